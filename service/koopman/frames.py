@@ -1,0 +1,40 @@
+"""Planar frames: angle wrapping and the robot-local frame of section V-B."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def wrap_angle(a: np.ndarray | float) -> np.ndarray:
+    """Wrap to (-pi, pi]."""
+    return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2.0 * np.pi)
+
+
+def rotate(vx: np.ndarray, vy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """R(yaw) [vx, vy]: body-frame vector into the frame the yaw is measured in."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return c * vx - s * vy, s * vx + c * vy
+
+
+def to_local(state: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """Express states (..., >=3) in the frame of ``origin`` = [px, py, yaw] (broadcast).
+
+    Position: R(-yaw0) (p - p0); heading: yaw - yaw0 (not wrapped: the caller unwraps first, so
+    a window that turns by more than pi stays continuous); body-frame entries unchanged.
+    """
+    out = np.array(state, dtype=np.float64, copy=True)
+    dx = state[..., 0] - origin[..., 0]
+    dy = state[..., 1] - origin[..., 1]
+    out[..., 0], out[..., 1] = rotate(dx, dy, -origin[..., 2])
+    out[..., 2] = state[..., 2] - origin[..., 2]
+    return out
+
+
+def to_world(state: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """Inverse of :func:`to_local`; the heading is wrapped to (-pi, pi]."""
+    out = np.array(state, dtype=np.float64, copy=True)
+    x, y = rotate(state[..., 0], state[..., 1], origin[..., 2])
+    out[..., 0] = origin[..., 0] + x
+    out[..., 1] = origin[..., 1] + y
+    out[..., 2] = wrap_angle(state[..., 2] + origin[..., 2])
+    return out

@@ -1,0 +1,120 @@
+"""MLP baseline (paper sections IV-A and V-D): x_{t+1} = f_MLP(x_t, u_t).
+
+Two hidden layers [32, 32] with ReLU, trained for 400 epochs on the L2 loss, as in the paper.
+Two standard choices that do not change the function class: inputs are standardised, and the
+network outputs the standardised increment x_{t+1} - x_t. Training uses torch (imported only
+here, inside fit workers); prediction is plain numpy so the service never loads torch to serve.
+Training uses at most ``spec.max_train_samples`` transitions (drawn uniformly with the fit's
+seed) so that 400 epochs stay in the minutes on a CPU.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from service.errors import FitError
+from service.koopman.models.base import DynamicsModel, register
+from service.koopman.spec import ModelSpec
+
+
+@register
+class MLPModel(DynamicsModel):
+    kind = "mlp"
+
+    def __init__(self, spec: ModelSpec, dt: float, params: dict[str, np.ndarray]) -> None:
+        super().__init__(spec, dt)
+        self._params = {k: np.asarray(v, dtype=np.float64) for k, v in params.items()}
+        self.n_layers = sum(1 for k in self._params if k.startswith("W"))
+
+    def _forward(self, xu: np.ndarray) -> np.ndarray:
+        p = self._params
+        h = (xu - p["in_mean"]) / p["in_std"]
+        for i in range(self.n_layers):
+            h = h @ p[f"W{i}"].T + p[f"b{i}"]
+            if i < self.n_layers - 1:
+                h = np.maximum(h, 0.0)
+        return h * p["out_std"] + p["out_mean"]
+
+    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        x0, U = self._check_inputs(x0, U)
+        out = np.empty((x0.shape[0], U.shape[1] + 1, self.state_dim))
+        out[:, 0] = x = x0
+        for k in range(U.shape[1]):
+            x = x + self._forward(np.hstack([x, U[:, k]]))
+            out[:, k + 1] = x
+        return out
+
+    def params(self) -> dict[str, np.ndarray]:
+        return dict(self._params)
+
+    @classmethod
+    def from_params(
+        cls, spec: ModelSpec, dt: float, params: dict[str, np.ndarray], extra: dict[str, Any]
+    ) -> DynamicsModel:
+        return cls(spec, dt, params)
+
+
+def train_mlp(
+    spec: ModelSpec,
+    dt: float,
+    x: np.ndarray,
+    u: np.ndarray,
+    x_next: np.ndarray,
+    *,
+    seed: int = 0,
+    progress: Callable[[float, str], None] | None = None,
+) -> MLPModel:
+    """Fit the MLP with Adam on min ||x_{t+1} - f(x_t, u_t)||^2 (mini-batches)."""
+    try:
+        import torch
+    except ImportError as exc:  # pragma: no cover - depends on the install
+        raise FitError("the MLP baseline needs torch (pip install 'koopnav[mlp]')") from exc
+
+    rng = np.random.default_rng(seed)
+    if x.shape[0] > spec.max_train_samples:
+        keep = rng.choice(x.shape[0], spec.max_train_samples, replace=False)
+        x, u, x_next = x[keep], u[keep], x_next[keep]
+    xu = np.hstack([x, u])
+    dx = x_next - x
+    in_mean, in_std = xu.mean(0), xu.std(0) + 1e-8
+    out_mean, out_std = dx.mean(0), dx.std(0) + 1e-8
+
+    # One thread: fit workers already run in parallel processes on a small machine.
+    torch.set_num_threads(1)
+    torch.manual_seed(seed)
+    sizes = [xu.shape[1], *spec.hidden, dx.shape[1]]
+    layers: list[torch.nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(torch.nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(torch.nn.ReLU())
+    net = torch.nn.Sequential(*layers).double()
+    opt = torch.optim.Adam(net.parameters(), lr=spec.learning_rate)
+    X = torch.from_numpy((xu - in_mean) / in_std)
+    Yt = torch.from_numpy((dx - out_mean) / out_std)
+    n = X.shape[0]
+    gen = torch.Generator().manual_seed(seed)
+    with torch.set_grad_enabled(True):
+        for epoch in range(spec.epochs):
+            perm = torch.randperm(n, generator=gen)
+            for b in range(0, n, spec.batch_size):
+                idx = perm[b : b + spec.batch_size]
+                opt.zero_grad()
+                loss = torch.mean((net(X[idx]) - Yt[idx]) ** 2)
+                loss.backward()
+                opt.step()
+            if progress is not None and (epoch % 10 == 0 or epoch == spec.epochs - 1):
+                progress((epoch + 1) / spec.epochs, f"MLP epoch {epoch + 1}/{spec.epochs}")
+    if not torch.isfinite(loss):
+        raise FitError("MLP training diverged (non-finite loss)")
+    params: dict[str, np.ndarray] = {
+        "in_mean": in_mean, "in_std": in_std, "out_mean": out_mean, "out_std": out_std,
+    }
+    linear = [m for m in net if isinstance(m, torch.nn.Linear)]
+    for i, m in enumerate(linear):
+        params[f"W{i}"] = m.weight.detach().numpy().copy()
+        params[f"b{i}"] = m.bias.detach().numpy().copy()
+    return MLPModel(spec, dt, params)

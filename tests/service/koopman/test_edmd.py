@@ -1,0 +1,94 @@
+import numpy as np
+import pytest
+
+from service.errors import FitError
+from service.koopman.edmd import GramAccumulator
+from service.koopman.models.lifted import accumulate_lifted
+from service.koopman.observables import Identity, Lifting, paper_lifting
+
+
+def _chunks(x: np.ndarray, u: np.ndarray, size: int):
+    for i in range(0, x.shape[0], size):
+        yield x[i : i + size], u[i : i + size]
+
+
+def test_known_linear_system_is_recovered_exactly() -> None:
+    rng = np.random.default_rng(1)
+    n, W, L = 6, 400, 8
+    A = rng.normal(size=(n, n)) * 0.3
+    B = rng.normal(size=(n, 3))
+    x = np.zeros((W, L, n))
+    x[:, 0] = rng.normal(size=(W, n))
+    u = rng.normal(size=(W, L - 1, 3))
+    for k in range(L - 1):
+        x[:, k + 1] = x[:, k] @ A.T + u[:, k] @ B.T
+    acc = accumulate_lifted(Lifting((Identity(),)), n, _chunks(x, u, 37))
+    K = acc.solve()
+    np.testing.assert_allclose(K[:, :n], A, atol=1e-8)
+    np.testing.assert_allclose(K[:, n:], B, atol=1e-8)
+
+
+def test_known_koopman_invariant_lifting_is_recovered_exactly() -> None:
+    # x' = a x has the finite Koopman-invariant dictionary [x, x^2, x^3, 1]:
+    # (x^k)' = a^k x^k, so A = diag(a, a^2, a^3, 1) and B = 0 (commands have no effect).
+    a = 0.9
+    rng = np.random.default_rng(2)
+    W, L = 300, 6
+    x = np.zeros((W, L, 1))
+    x[:, 0, 0] = rng.uniform(-1.5, 1.5, W)
+    for k in range(L - 1):
+        x[:, k + 1] = a * x[:, k]
+    u = rng.normal(size=(W, L - 1, 3))
+    acc = accumulate_lifted(paper_lifting(3, True, False), 1, _chunks(x, u, 50))
+    K = acc.solve()
+    np.testing.assert_allclose(K[:, :4], np.diag([a, a**2, a**3, 1.0]), atol=1e-8)
+    np.testing.assert_allclose(K[:, 4:], 0.0, atol=1e-8)
+
+
+def test_streaming_merge_equals_one_pass_and_matches_numpy_lstsq() -> None:
+    rng = np.random.default_rng(3)
+    psi = rng.normal(size=(1000, 10))
+    target = psi @ rng.normal(size=(10, 4)) + 0.01 * rng.normal(size=(1000, 4))
+    a, b = GramAccumulator(10, 4), GramAccumulator(10, 4)
+    a.update(psi[:600], target[:600])
+    b.update(psi[600:], target[600:])
+    whole = GramAccumulator(10, 4)
+    whole.update(psi, target)
+    merged = a.merge(b)
+    assert merged.count == 1000
+    np.testing.assert_allclose(merged.solve(), whole.solve(), rtol=1e-12, atol=1e-12)
+    ref = np.linalg.lstsq(psi, target, rcond=None)[0].T
+    np.testing.assert_allclose(whole.solve(), ref, atol=1e-10)
+
+
+def test_subset_solve_equals_solving_the_subset_alone() -> None:
+    rng = np.random.default_rng(4)
+    psi = rng.normal(size=(500, 6))
+    target = rng.normal(size=(500, 3))
+    acc = GramAccumulator(6, 3)
+    acc.update(psi, target)
+    sub = GramAccumulator(3, 1)
+    sub.update(psi[:, [0, 2, 5]], target[:, [1]])
+    np.testing.assert_allclose(
+        acc.solve(features=np.array([0, 2, 5]), targets=np.array([1])), sub.solve(), atol=1e-12
+    )
+
+
+def test_rank_deficient_gram_gives_finite_min_norm_fit_and_ridge_shrinks() -> None:
+    rng = np.random.default_rng(5)
+    ang = rng.uniform(0, 2 * np.pi, 400)
+    # sin^2 + cos^2 == 1: the features are linearly dependent, as with phase augmentation.
+    psi = np.column_stack([np.sin(ang) ** 2, np.cos(ang) ** 2, np.ones(400), rng.normal(size=400)])
+    target = (2.0 + 3.0 * psi[:, 3])[:, None]
+    acc = GramAccumulator(4, 1)
+    acc.update(psi, target)
+    K = acc.solve()
+    assert np.all(np.isfinite(K))
+    np.testing.assert_allclose(psi @ K.T, target, atol=1e-8)
+    K_ridge = acc.solve(ridge=1.0)
+    assert np.linalg.norm(K_ridge) < np.linalg.norm(K)
+
+
+def test_empty_accumulator_is_a_fit_error() -> None:
+    with pytest.raises(FitError):
+        GramAccumulator(3, 2).solve()

@@ -1,0 +1,175 @@
+import io
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from service.errors import InvalidInput
+from service.koopman.dataset import build_windows
+from service.koopman.fitting import (
+    leaderboard,
+    model_from_arrays,
+    predict_world,
+    run_fit,
+    run_sweep,
+)
+from service.koopman.observables import paper_lifting
+from service.koopman.spec import MODEL_KINDS, DatasetSpec, ModelSpec
+from service.koopman.trajectory import Trajectory
+from tests.helpers import synthetic_trajectory
+
+DS = DatasetSpec(window=13, window_stride=5, validation_fraction=0.25, seed=1)
+
+
+@pytest.fixture(scope="module")
+def trajs() -> list[Trajectory]:
+    return [synthetic_trajectory(i, duration=40.0) for i in range(8)]
+
+
+def _spec(kind: str) -> ModelSpec:
+    return ModelSpec(kind=kind, epochs=3, max_train_samples=5000)
+
+
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_every_kind_fits_scores_and_round_trips_through_npz(kind: str, trajs) -> None:
+    res = run_fit(trajs, _spec(kind), DS)
+    m = res.metrics
+    assert m["split"] == "validation"
+    assert len(m["rollout_rmse_pos"]) == 12 and len(m["rollout_rmse_phys_std"]) == 12
+    assert all(np.isfinite(v) for v in m["rmse"].values())
+    assert res.transitions["validation"] == m["transitions"] > 0
+    buf = io.BytesIO()
+    np.savez(buf, **res.model.to_arrays())
+    buf.seek(0)
+    with np.load(buf, allow_pickle=False) as f:
+        loaded = model_from_arrays(dict(f))
+    x0 = np.zeros((2, res.model.state_dim))
+    x0[:, 3] = [0.2, -0.1]
+    if res.model.state_dim == 8:
+        x0[:, 7] = 1.0
+    U = np.full((2, 5, 3), 0.3)
+    np.testing.assert_array_equal(loaded.rollout(x0, U), res.model.rollout(x0, U))
+
+
+def _lifted_rows(trajs, ds, spec: ModelSpec) -> tuple[np.ndarray, np.ndarray]:
+    n = 8 if spec.uses_phase else 6
+    lift = paper_lifting(spec.poly_degree, spec.cross, spec.trig) if spec.kind == "koopman" \
+        else paper_lifting(1, False, False, constant=False)
+    ws = build_windows(trajs, ds, phase=spec.uses_phase)
+    rows_psi, rows_next = [], []
+    for x, u in ws.iter_chunks(4096):
+        w, L = x.shape[:2]
+        phi = lift.transform(x.reshape(w * L, n)).reshape(w, L, -1)
+        rows_psi.append(np.concatenate([phi[:, :-1], u], axis=2).reshape(-1, phi.shape[2] + 3))
+        rows_next.append(phi[:, 1:].reshape(-1, phi.shape[2]))
+    return np.concatenate(rows_psi), np.concatenate(rows_next)
+
+
+def test_linear_ab_equal_numpy_lstsq(trajs) -> None:
+    spec = ModelSpec(kind="linear", phase=True, spectral_clipping=False)
+    ds = replace(DS, validation_fraction=0.0)
+    res = run_fit(trajs, spec, ds)
+    psi, nxt = _lifted_rows(trajs, ds, spec)
+    K = np.linalg.lstsq(psi, nxt, rcond=None)[0].T
+    np.testing.assert_allclose(np.hstack([res.model.A, res.model.B]), K, atol=1e-8)
+
+
+def test_koopman_ab_agree_with_numpy_lstsq_on_the_same_lifted_data(trajs) -> None:
+    spec = ModelSpec(kind="koopman", phase=False, spectral_clipping=False)
+    ds = replace(DS, validation_fraction=0.0)
+    res = run_fit(trajs, spec, ds)
+    psi, nxt = _lifted_rows(trajs, ds, spec)
+    K = np.linalg.lstsq(psi, nxt, rcond=None)[0].T
+    ours = np.hstack([res.model.A, res.model.B])
+    # The paper's closed form goes through the Gram matrix Y, whose condition number is the
+    # square of the lifted data's (here ~1e6 -> ~1e12), so K itself agrees only where it is
+    # well determined; the fitted values and the residual agree to that precision.
+    np.testing.assert_allclose(psi @ ours.T, psi @ K.T, atol=1e-4)
+    r_ours = np.linalg.norm(psi @ ours.T - nxt)
+    r_ref = np.linalg.norm(psi @ K.T - nxt)
+    assert r_ours == pytest.approx(r_ref, rel=1e-6)
+    np.testing.assert_allclose(ours[:6, :6], K[:6, :6], rtol=1e-3, atol=1e-3)
+
+
+def test_se2_model_recovers_an_exact_structured_system() -> None:
+    # Step-level system: v_{k+1} = a v_k + b u_k, constant body velocity within each 0.5 s
+    # step and no rotation, so the step displacement is exactly dt * [vx, vy, 0]: linear in z.
+    rng = np.random.default_rng(0)
+    trajs = []
+    for seed in range(4):
+        steps, rate, dt = 80, 50, 0.5
+        u = rng.uniform(-0.5, 0.5, (steps, 3))
+        u[:, 2] = 0.0
+        v = np.zeros((steps + 1, 3))
+        for k in range(steps):
+            v[k + 1] = 0.6 * v[k] + 0.4 * u[k]
+        n = steps * 25 + 1
+        t = np.arange(n) / rate
+        k_of = np.minimum(np.arange(n) // 25, steps - 1)
+        yaw = np.full(n, rng.uniform(-3, 3))
+        vel = v[np.arange(n) // 25]
+        pos = np.zeros((n, 2))
+        for i in range(1, n):
+            c, s = np.cos(yaw[0]), np.sin(yaw[0])
+            vb = vel[i - 1]
+            pos[i] = pos[i - 1] + (1 / rate) * np.array([c * vb[0] - s * vb[1],
+                                                          s * vb[0] + c * vb[1]])
+        del seed, dt
+        state = np.column_stack([pos, yaw, vel])
+        trajs.append(Trajectory(t, state, u[k_of]))
+    ds = DatasetSpec(window=13, window_stride=25, validation_fraction=0.25)
+    res = run_fit(trajs, ModelSpec(kind="se2_koopman", phase=False, poly_degree=1,
+                                   cross=False, trig=False), ds)
+    assert res.metrics["rollout_rmse_pos"][-1] < 1e-8
+    assert res.metrics["rmse_phys"] < 1e-8
+
+
+def test_structured_model_beats_paper_models_at_12_steps_on_lagged_walker(trajs) -> None:
+    ds = replace(DS, window=16)
+    roll = {k: run_fit(trajs, ModelSpec(kind=k), ds).metrics["rollout_rmse_pos"][-1]
+            for k in ("koopman", "linear", "se2_koopman", "integrator")}
+    assert roll["se2_koopman"] < 0.5 * roll["linear"]
+    assert roll["se2_koopman"] < roll["integrator"]
+    assert roll["se2_koopman"] < roll["koopman"]
+
+
+def test_sweep_covers_the_grid_sorted_and_matches_single_fits(trajs) -> None:
+    base = ModelSpec(epochs=2, max_train_samples=3000)
+    results = run_sweep(trajs, DS, base)
+    labels = [r.label for r in results]
+    assert len(results) == 24 + 24 + 2 + 1 + 2 + 1
+    for name in ("Koopman-PA (Poly3+Cross+Trig)", "Koopman-NP (Poly3+Cross)", "Linear-PA",
+                 "Linear-NP", "Component-Wise Linear", "MLP-PA", "MLP-NP", "Integrator",
+                 "SE2-Koopman-PA (Poly3+Cross+Trig)"):
+        assert name in labels
+    phys = [r.metrics["rmse_phys"] for r in results]
+    assert phys == sorted(phys)
+    dims = {r.label: r.lift_dim for r in results}
+    assert dims["Koopman-PA (Poly3+Cross+Trig)"] == 72 and dims["Koopman-NP (Poly3+Cross)"] == 37
+    # The shared-sums shortcut solves exactly the problem a single fit solves.
+    for spec in (ModelSpec(kind="koopman", phase=False, poly_degree=2, trig=True, cross=True),
+                 ModelSpec(kind="linear", phase=True), ModelSpec(kind="component_linear")):
+        single = run_fit(trajs, spec, DS)
+        swept = next(r for r in results if r.label == spec.label())
+        # Same regression, summed in another order: K agrees to the Gram's conditioning and
+        # the predictions (what the metrics measure) agree much more tightly.
+        np.testing.assert_allclose(swept.model.A, single.model.A, rtol=1e-3, atol=1e-2)
+        assert swept.metrics["rmse_phys"] == pytest.approx(single.metrics["rmse_phys"], rel=1e-6)
+    rows = leaderboard(results)
+    assert rows[0]["rmse_phys"] == phys[0] and "rmse_yaw" in rows[0]
+
+
+def test_predict_world_is_equivariant_and_validates(trajs) -> None:
+    model = run_fit(trajs, ModelSpec(kind="se2_koopman"), DS).model
+    cmds = np.tile([0.5, 0.0, 0.3], (6, 1))
+    a = predict_world(model, np.array([0, 0, 0, 0.4, 0, 0.1, 0.25]), cmds)
+    b = predict_world(model, np.array([3, -2, 1.0, 0.4, 0, 0.1, 0.25]), cmds)
+    c, s = np.cos(1.0), np.sin(1.0)
+    moved = a["states"][:, :2] @ np.array([[c, s], [-s, c]]) + [3, -2]
+    np.testing.assert_allclose(b["states"][:, :2], moved, atol=1e-12)
+    assert a["phase"] is not None and a["phase"].min() >= 0 and a["phase"].max() < 1
+    with pytest.raises(InvalidInput) as e:
+        predict_world(model, np.array([0, 0, 0, 0, 0, 0, np.nan]), cmds)
+    assert e.value.field == "state.phase"
+    with pytest.raises(InvalidInput):
+        predict_world(model, np.zeros(7), np.zeros((3, 2)))
