@@ -3,7 +3,7 @@
 Definitions (documented in docs/dataset.md too):
 
 * **Model step.** A log sampled at r Hz is used at the model step ``dt`` by taking every
-  s = dt * r-th sample; s must be an integer (to 1e-6), otherwise the fit is refused with a
+  s = dt * r-th sample; s must be a whole number (to 1 %), otherwise the fit is refused with a
   message naming ``dt``. No interpolation, so every state used is a logged state.
 * **Command of a step.** The command u_t of the step from sample i to sample i + s is the mean
   of the logged commands at samples i, ..., i + s - 1 (each logged command holds until the next
@@ -35,12 +35,15 @@ from service.koopman.frames import to_local
 from service.koopman.spec import DatasetSpec
 from service.koopman.trajectory import Trajectory
 
+STRIDE_TOLERANCE = 0.01
+
 
 def step_stride(traj: Trajectory, dt: float, index: int = 0) -> int:
     """Samples per model step, s = dt * rate; refuses a non-integer ratio."""
     ratio = dt * traj.rate_hz
     s = round(ratio)
-    if s < 1 or abs(ratio - s) > 1e-6 * max(1.0, ratio):
+    # 1 %: timestamps rounded or jittered by the logger still give the intended stride.
+    if s < 1 or abs(ratio - s) > STRIDE_TOLERANCE * ratio:
         raise DatasetError(
             f"dt = {dt} s is not a whole number of samples of log {index} "
             f"(rate {traj.rate_hz:.6g} Hz gives {ratio:.6g} samples per step)",

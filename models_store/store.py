@@ -1,0 +1,457 @@
+"""The store: ``<root>/{logs,models,jobs}`` (layout in docs/design.md).
+
+Commit protocol: every file is written to a temp file in its final directory, fsynced and
+``os.replace``d into place (atomic on POSIX), then the directory is fsynced. For logs and models
+the JSON sidecar holding the payload checksums is written *last*: an object exists iff its
+sidecar exists and every payload matches the checksum recorded there. A crash mid-write thus
+leaves at most an orphan payload (removed by :meth:`Store.cleanup`), never a half object.
+
+Models keep their (possibly large) ``A`` and ``B`` matrices in ``<id>.matrices.json`` so that the
+sidecar, read by listings, stays small.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import io
+import json
+import math
+import os
+import re
+import secrets
+import tempfile
+import threading
+from collections.abc import Iterator
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from service.errors import CorruptData, NotFound
+from service.koopman.trajectory import Trajectory
+
+ID_RE = re.compile(r"^(log|mdl|job)_[0-9a-f]{12}$")
+_PREFIX = {"logs": "log", "models": "mdl", "jobs": "job"}
+_NOUN = {"logs": "log", "models": "model", "jobs": "job"}
+#: model matrices kept out of the sidecar (see module docstring)
+MATRIX_KEYS: tuple[str, ...] = ("A", "B")
+TERMINAL_STATUSES = frozenset({"succeeded", "failed"})
+
+
+def new_id(prefix: str) -> str:
+    """A fresh random id like ``mdl_0123456789ab`` (48 random bits)."""
+    return f"{prefix}_{secrets.token_hex(6)}"
+
+
+def validate_id(kind: str, item_id: object) -> str:
+    """Return ``item_id`` if it is a well-formed id of ``kind``; else raise NotFound.
+
+    Runs before any path is built, so ``../x`` and friends never reach the filesystem.
+    """
+    noun = _NOUN[kind]
+    if (
+        not isinstance(item_id, str)
+        or not ID_RE.match(item_id)
+        or not item_id.startswith(_PREFIX[kind] + "_")
+    ):
+        raise NotFound(f"no {noun} with id {str(item_id)[:80]!r}", field="id")
+    return item_id
+
+
+def now_iso() -> str:
+    """UTC timestamp with microseconds; fixed width, so it sorts as a string."""
+    return datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%S.%fZ")
+
+
+def jsonable(obj: Any) -> Any:
+    """Convert numpy scalars/arrays, tuples and non-finite floats into strict JSON values.
+
+    NaN/inf become ``None``: strict JSON has no NaN, and the HTTP layer refuses to emit it.
+    """
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return jsonable(obj.item())
+    if isinstance(obj, complex):
+        return [jsonable(obj.real), jsonable(obj.imag)]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def write_atomic(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` so that readers see the old file or the whole new one."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(path.parent)
+
+
+def _dumps(obj: Any) -> bytes:
+    return json.dumps(jsonable(obj), allow_nan=False, sort_keys=True).encode("utf-8")
+
+
+def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+    buf = io.BytesIO()
+    clean: dict[str, np.ndarray] = {}
+    for k, v in arrays.items():
+        arr = np.asarray(v)
+        if arr.dtype.kind == "O":
+            # np.load(allow_pickle=False) could never read it back; refuse before writing.
+            raise TypeError(f"array {k!r} has dtype object; only plain arrays can be stored")
+        clean[k] = arr
+    np.savez(buf, **clean)  # type: ignore[arg-type]
+    return buf.getvalue()
+
+
+@dataclass
+class Listing:
+    """Result of a listing: the readable items (sorted by created_at) and the corrupt ones."""
+
+    items: list[dict[str, Any]] = field(default_factory=list)
+    corrupt: list[dict[str, str]] = field(default_factory=list)
+
+
+class Store:
+    """Logs, models and jobs under one root directory; safe to share between processes."""
+
+    def __init__(self, root: str | os.PathLike[str]) -> None:
+        self.root = Path(root)
+        for sub in _PREFIX:
+            (self.root / sub).mkdir(parents=True, exist_ok=True)
+        # payload path -> (mtime_ns, size) already verified, so listings do not rehash
+        self._verified: dict[Path, tuple[int, int]] = {}
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------------ generic objects
+
+    def _paths(self, kind: str, item_id: str) -> tuple[Path, Path]:
+        d = self.root / kind
+        return d / f"{item_id}.json", d / f"{item_id}.npz"
+
+    def _read_sidecar(self, kind: str, item_id: str) -> dict[str, Any]:
+        validate_id(kind, item_id)
+        meta_path, _ = self._paths(kind, item_id)
+        try:
+            raw = meta_path.read_bytes()
+        except FileNotFoundError:
+            raise NotFound(f"no {_NOUN[kind]} with id {item_id!r}", field="id") from None
+        try:
+            meta = json.loads(raw)
+            if not isinstance(meta, dict) or meta.get("id") != item_id:
+                raise ValueError("sidecar does not describe this id")
+        except ValueError as exc:
+            raise CorruptData(
+                f"{_NOUN[kind]} {item_id} is corrupt: unreadable metadata ({exc})", field="id"
+            ) from None
+        return meta
+
+    def _read_payload(self, kind: str, item_id: str, name: str, expected: str | None) -> bytes:
+        """Read one payload file and check it against the checksum in the sidecar."""
+        path = self.root / kind / name
+        try:
+            data = path.read_bytes()
+        except FileNotFoundError:
+            raise CorruptData(
+                f"{_NOUN[kind]} {item_id} is corrupt: {name} is missing", field="id"
+            ) from None
+        if expected is None or _sha256(data) != expected:
+            raise CorruptData(
+                f"{_NOUN[kind]} {item_id} is corrupt: checksum mismatch in {name}", field="id"
+            )
+        st = path.stat()
+        with self._lock:
+            self._verified[path] = (st.st_mtime_ns, st.st_size)
+        return data
+
+    def _verify_payload(self, kind: str, item_id: str, name: str, expected: str | None) -> None:
+        path = self.root / kind / name
+        try:
+            st = path.stat()
+        except FileNotFoundError:
+            raise CorruptData(
+                f"{_NOUN[kind]} {item_id} is corrupt: {name} is missing", field="id"
+            ) from None
+        with self._lock:
+            if self._verified.get(path) == (st.st_mtime_ns, st.st_size):
+                return
+        self._read_payload(kind, item_id, name, expected)
+
+    def _payloads(self, kind: str, item_id: str, meta: dict[str, Any]) -> dict[str, str | None]:
+        checks = meta.get("checksums")
+        if not isinstance(checks, dict) or not checks:
+            raise CorruptData(f"{_NOUN[kind]} {item_id} is corrupt: no checksums", field="id")
+        return {str(k): v for k, v in checks.items()}
+
+    def _get_meta(self, kind: str, item_id: str, *, verify: bool = True) -> dict[str, Any]:
+        meta = self._read_sidecar(kind, item_id)
+        if verify:
+            for name, digest in self._payloads(kind, item_id, meta).items():
+                self._verify_payload(kind, item_id, name, digest)
+        return meta
+
+    def _put(
+        self, kind: str, item_id: str, payloads: dict[str, bytes], meta: dict[str, Any]
+    ) -> dict[str, Any]:
+        meta = dict(meta)
+        meta["id"] = item_id
+        meta.setdefault("created_at", now_iso())
+        meta["checksums"] = {name: _sha256(data) for name, data in payloads.items()}
+        # design.md names the sha256 of the npz; "checksums" covers every payload file
+        meta["sha256"] = meta["checksums"].get(f"{item_id}.npz")
+        meta_bytes = _dumps(meta)  # serialise first: a bad meta must not leave payloads behind
+        d = self.root / kind
+        for name, data in payloads.items():
+            write_atomic(d / name, data)
+        write_atomic(d / f"{item_id}.json", meta_bytes)  # the commit marker, last
+        return json.loads(meta_bytes)
+
+    def _delete(self, kind: str, item_id: str) -> None:
+        meta_path, _ = self._paths(kind, validate_id(kind, item_id))
+        try:
+            meta = json.loads(meta_path.read_bytes())
+            names = list((meta.get("checksums") or {}).keys())
+        except FileNotFoundError:
+            raise NotFound(f"no {_NOUN[kind]} with id {item_id!r}", field="id") from None
+        except ValueError:
+            names = []
+        # Sidecar first: the object disappears atomically, payloads are then just orphans.
+        meta_path.unlink()
+        _fsync_dir(meta_path.parent)
+        for name in {*names, f"{item_id}.npz", f"{item_id}.matrices.json"}:
+            if "/" in name or not name.startswith(item_id):
+                continue  # never follow a path from a tampered sidecar
+            with contextlib.suppress(FileNotFoundError):
+                (self.root / kind / name).unlink()
+
+    def _list(self, kind: str, *, verify: bool = True) -> Listing:
+        out = Listing()
+        for path in (self.root / kind).glob("*.json"):
+            item_id = path.name[: -len(".json")]
+            if not ID_RE.match(item_id):
+                continue  # e.g. <id>.matrices.json
+            try:
+                out.items.append(self._get_meta(kind, item_id, verify=verify))
+            except NotFound:
+                continue  # deleted while listing
+            except CorruptData as exc:
+                out.corrupt.append({"id": item_id, "error": exc.message})
+        out.items.sort(key=lambda m: (str(m.get("created_at", "")), m["id"]))
+        out.corrupt.sort(key=lambda c: c["id"])
+        return out
+
+    def cleanup(self) -> int:
+        """Remove temp files and payloads left without a sidecar by an interrupted write.
+
+        Call only when no other process is writing (at server start-up). Returns the count.
+        """
+        removed = 0
+        for kind in _PREFIX:
+            d = self.root / kind
+            for p in d.iterdir():
+                if not p.is_file() or p.name == ".lock":
+                    continue
+                item_id, _, rest = p.name.partition(".")
+                if rest == "json" and ID_RE.match(item_id):
+                    continue  # a sidecar (or job record): committed by definition
+                if p.name.endswith(".tmp") or not (d / f"{item_id}.json").exists():
+                    p.unlink()
+                    removed += 1
+        return removed
+
+    # ------------------------------------------------------------------ logs
+
+    def put_log(self, traj: Trajectory, filename: str | None) -> dict[str, Any]:
+        """Store a validated trajectory; returns its metadata (with the new id)."""
+        item_id = new_id("log")
+        meta = {
+            "samples": traj.samples,
+            "rate_hz": traj.rate_hz,
+            "duration_s": traj.duration_s,
+            "has_phase": traj.has_phase,
+            "filename": filename,
+        }
+        return self._put("logs", item_id, {f"{item_id}.npz": _npz_bytes(traj.to_arrays())}, meta)
+
+    def get_log_meta(self, log_id: str) -> dict[str, Any]:
+        return self._get_meta("logs", log_id)
+
+    def load_log(self, log_id: str) -> Trajectory:
+        meta = self._read_sidecar("logs", log_id)
+        name = f"{log_id}.npz"
+        checks = self._payloads("logs", log_id, meta)
+        data = self._read_payload("logs", log_id, name, checks.get(name))
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+                return Trajectory.from_arrays({k: npz[k] for k in npz.files})
+        except Exception:
+            raise CorruptData(f"log {log_id} is corrupt: undecodable arrays", field="id") from None
+
+    def list_logs(self) -> Listing:
+        return self._list("logs")
+
+    def delete_log(self, log_id: str) -> None:
+        self._delete("logs", log_id)
+
+    # ------------------------------------------------------------------ models
+
+    def put_model(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> dict[str, Any]:
+        """Store an immutable model: ``arrays`` as NPZ, ``meta`` as its sidecar.
+
+        ``meta["A"]`` and ``meta["B"]`` (if present) go to ``<id>.matrices.json``; the returned
+        metadata (the sidecar) does not contain them; see :meth:`load_model_matrices`.
+        """
+        item_id = new_id("mdl")
+        meta = dict(meta)
+        matrices = {k: meta.pop(k, None) for k in MATRIX_KEYS}
+        payloads = {
+            f"{item_id}.npz": _npz_bytes(arrays),
+            f"{item_id}.matrices.json": _dumps(matrices),
+        }
+        return self._put("models", item_id, payloads, meta)
+
+    def get_model_meta(self, model_id: str) -> dict[str, Any]:
+        return self._get_meta("models", model_id)
+
+    def load_model_arrays(self, model_id: str) -> dict[str, np.ndarray]:
+        meta = self._read_sidecar("models", model_id)
+        name = f"{model_id}.npz"
+        checks = self._payloads("models", model_id, meta)
+        data = self._read_payload("models", model_id, name, checks.get(name))
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+                return {k: npz[k] for k in npz.files}
+        except Exception:
+            raise CorruptData(
+                f"model {model_id} is corrupt: undecodable arrays", field="id"
+            ) from None
+
+    def model_npz_bytes(self, model_id: str) -> bytes:
+        """The verified NPZ file of a model, for download."""
+        meta = self._read_sidecar("models", model_id)
+        name = f"{model_id}.npz"
+        checks = self._payloads("models", model_id, meta)
+        return self._read_payload("models", model_id, name, checks.get(name))
+
+    def load_model_matrices(self, model_id: str) -> dict[str, Any]:
+        """``{"A": [[...]] | None, "B": [[...]] | None}`` of a model."""
+        meta = self._read_sidecar("models", model_id)
+        name = f"{model_id}.matrices.json"
+        checks = self._payloads("models", model_id, meta)
+        if name not in checks:
+            return dict.fromkeys(MATRIX_KEYS)
+        data = self._read_payload("models", model_id, name, checks.get(name))
+        return json.loads(data)
+
+    def list_models(self) -> Listing:
+        return self._list("models")
+
+    def delete_model(self, model_id: str) -> None:
+        self._delete("models", model_id)
+
+    # ------------------------------------------------------------------ jobs
+
+    @contextlib.contextmanager
+    def _job_lock(self) -> Iterator[None]:
+        """Serialise read-modify-write of job records across threads *and* processes."""
+        with self._lock, open(self.root / "jobs" / ".lock", "a+b") as f:
+            fcntl.flock(f.fileno(), fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f.fileno(), fcntl.LOCK_UN)
+
+    def create_job(self, kind: str, request: dict[str, Any]) -> dict[str, Any]:
+        """Persist a new queued job; returns its record."""
+        now = now_iso()
+        record: dict[str, Any] = {
+            "id": new_id("job"),
+            "kind": kind,
+            "status": "queued",
+            "progress": 0.0,
+            "message": "queued",
+            "model_id": None,
+            "model_ids": None,
+            "leaderboard": None,
+            "error": None,
+            "created_at": now,
+            "updated_at": now,
+            "request": request,
+        }
+        data = _dumps(record)
+        write_atomic(self.root / "jobs" / f"{record['id']}.json", data)
+        return json.loads(data)
+
+    def get_job(self, job_id: str) -> dict[str, Any]:
+        validate_id("jobs", job_id)
+        path = self.root / "jobs" / f"{job_id}.json"
+        try:
+            record = json.loads(path.read_bytes())
+        except FileNotFoundError:
+            raise NotFound(f"no job with id {job_id!r}", field="id") from None
+        except ValueError:
+            raise CorruptData(f"job {job_id} is corrupt: unreadable record", field="id") from None
+        if not isinstance(record, dict) or record.get("id") != job_id:
+            raise CorruptData(f"job {job_id} is corrupt: unreadable record", field="id")
+        return record
+
+    def update_job(self, job_id: str, *, force: bool = False, **fields: Any) -> dict[str, Any]:
+        """Merge ``fields`` into a job record atomically; returns the new record.
+
+        A finished job (succeeded/failed) is left unchanged unless ``force``: a late progress
+        write from a worker must not resurrect a job already marked failed.
+        """
+        with self._job_lock():
+            record = self.get_job(job_id)
+            if record.get("status") in TERMINAL_STATUSES and not force:
+                return record
+            record.update(fields)
+            record["updated_at"] = now_iso()
+            data = _dumps(record)
+            write_atomic(self.root / "jobs" / f"{job_id}.json", data)
+        return json.loads(data)
+
+    def list_jobs(self) -> Listing:
+        out = Listing()
+        for path in (self.root / "jobs").glob("*.json"):
+            job_id = path.name[: -len(".json")]
+            if not ID_RE.match(job_id):
+                continue
+            try:
+                out.items.append(self.get_job(job_id))
+            except NotFound:
+                continue
+            except CorruptData as exc:
+                out.corrupt.append({"id": job_id, "error": exc.message})
+        out.items.sort(key=lambda m: (str(m.get("created_at", "")), m["id"]))
+        return out

@@ -1,0 +1,1 @@
+"""HTTP boundary: the only package (with service/core/config.py) that imports fastapi/pydantic."""

@@ -1,0 +1,93 @@
+"""The one place where errors become HTTP responses.
+
+Every error body is ``{"detail": {"code", "message", "field"}}``: ``KoopnavError`` subclasses
+carry their own status code; request validation names the field path (``model.poly_degree``);
+anything unexpected is logged and answered with a generic 500 that leaks nothing.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from typing import Any
+
+from fastapi import FastAPI, Request
+from fastapi.exceptions import RequestValidationError
+from fastapi.responses import JSONResponse
+from starlette.exceptions import HTTPException as StarletteHTTPException
+
+from service.errors import KoopnavError, LimitExceeded
+
+log = logging.getLogger("koopnav.api")
+
+#: request locations FastAPI prefixes to a field path; not part of the caller's field name
+_LOCATIONS = frozenset({"body", "query", "path", "header", "cookie"})
+
+
+def error_body(code: str, message: str, field: str | None = None) -> dict[str, Any]:
+    return {"detail": {"code": code, "message": message, "field": field}}
+
+
+def field_path(loc: Sequence[int | str]) -> str | None:
+    """``("body", "model", "poly_degree")`` -> ``model.poly_degree``; ``logs, 2`` -> ``logs[2]``."""
+    parts = list(loc)
+    if parts and parts[0] in _LOCATIONS:
+        parts = parts[1:]
+    out = ""
+    for p in parts:
+        if isinstance(p, int):
+            out += f"[{p}]"
+        elif str(p).startswith(("function-", "union[", "json-or-python")):
+            continue  # pydantic's internal validator names, meaningless to a caller
+        else:
+            out += f".{p}" if out else str(p)
+    return out or None
+
+
+async def koopnav_error_handler(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, KoopnavError)
+    headers = {}
+    if isinstance(exc, LimitExceeded):
+        headers["Retry-After"] = str(exc.retry_after)
+    if exc.status_code >= 500:
+        log.error("%s %s -> %s: %s", request.method, request.url.path, exc.code, exc.message)
+    return JSONResponse(
+        error_body(exc.code, exc.message, exc.field), status_code=exc.status_code, headers=headers
+    )
+
+
+async def validation_error_handler(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RequestValidationError)
+    errors = list(exc.errors())
+    first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
+    field = field_path(first.get("loc", ())) or "body"
+    msg = str(first.get("msg", "invalid value"))
+    message = f"{field}: {msg}" if field else msg
+    if len(errors) > 1:
+        message += f" (and {len(errors) - 1} more problem(s))"
+    return JSONResponse(error_body("invalid_input", message, field), status_code=422)
+
+
+async def http_error_handler(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, StarletteHTTPException)
+    code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
+    return JSONResponse(
+        error_body(code, str(exc.detail)),
+        status_code=exc.status_code,
+        headers=getattr(exc, "headers", None),
+    )
+
+
+async def unhandled_error_handler(request: Request, exc: Exception) -> JSONResponse:
+    log.exception("unhandled error on %s %s", request.method, request.url.path)
+    return JSONResponse(
+        error_body("internal_error", "internal server error; see the server log"),
+        status_code=500,
+    )
+
+
+def install_error_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(KoopnavError, koopnav_error_handler)
+    app.add_exception_handler(RequestValidationError, validation_error_handler)
+    app.add_exception_handler(StarletteHTTPException, http_error_handler)
+    app.add_exception_handler(Exception, unhandled_error_handler)

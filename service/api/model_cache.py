@@ -1,0 +1,38 @@
+"""In-process LRU cache of loaded models for predict (models are immutable, so never stale)."""
+
+from __future__ import annotations
+
+import threading
+from collections import OrderedDict
+from typing import Any
+
+from models_store import Store
+
+
+class ModelCache:
+    """Maps model id -> loaded ``DynamicsModel``; thread-safe (sync routes run in a pool)."""
+
+    def __init__(self, size: int = 32) -> None:
+        self.size = size
+        self._items: OrderedDict[str, Any] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, store: Store, model_id: str) -> Any:
+        with self._lock:
+            if model_id in self._items:
+                self._items.move_to_end(model_id)
+                return self._items[model_id]
+        # Loading happens outside the lock; two concurrent misses just load twice.
+        from service.koopman.fitting import model_from_arrays
+
+        model = model_from_arrays(store.load_model_arrays(model_id))
+        with self._lock:
+            self._items[model_id] = model
+            self._items.move_to_end(model_id)
+            while len(self._items) > self.size:
+                self._items.popitem(last=False)
+        return model
+
+    def evict(self, model_id: str) -> None:
+        with self._lock:
+            self._items.pop(model_id, None)

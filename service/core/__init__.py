@@ -1,0 +1,1 @@
+"""Service configuration (the only non-API module allowed to import pydantic)."""

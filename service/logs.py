@@ -1,0 +1,301 @@
+"""Parse and validate one uploaded trajectory log (CSV or NPZ) into a :class:`Trajectory`.
+
+Pure: bytes in, a validated ``Trajectory`` or a :class:`~service.errors.LogFormatError` out; no
+file I/O. Every error names what to fix: the column (``field="vx"``) and, for per-sample
+problems, the data row (``field="row 17"``, 1-based, not counting the CSV header; for NPZ the
+1-based sample index).
+
+Whether a log is long enough for one window depends on the fit's ``dt`` and ``window``, so that
+check happens when a fit builds its dataset (``DatasetError`` from the core), not here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import io
+import zipfile
+from typing import Any, Protocol
+
+import numpy as np
+
+from service.errors import LogFormatError
+from service.koopman.trajectory import OPTIONAL_COLUMNS, REQUIRED_COLUMNS, Trajectory
+
+#: a sample interval may differ from the median interval by this fraction before the rate is
+#: called irregular. Dropped samples (100 % off) and real jitter are caught; timestamps written
+#: with 3-4 decimals (up to ~2 % rounding at 30 Hz) are not rejected.
+RATE_TOLERANCE = 0.05
+
+ZIP_MAGIC = b"PK\x03\x04"
+_USED_COLUMNS: tuple[str, ...] = (*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS)
+
+
+def parse_log(data: bytes, filename: str | None, *, max_samples: int) -> Trajectory:
+    """Decode ``data`` (CSV with a header row, or NPZ) and validate it as one trajectory.
+
+    Args:
+        data: the uploaded file's bytes.
+        filename: the client's file name, used only to pick the format (``.npz``) and for
+            messages; the content's zip magic also selects NPZ.
+        max_samples: refuse logs with more samples than this.
+
+    Raises:
+        LogFormatError: with ``field`` naming the column or row at fault.
+    """
+    if not data:
+        raise LogFormatError("the uploaded file is empty", field="file")
+    is_npz = data[:4] == ZIP_MAGIC or (filename or "").lower().endswith(".npz")
+    cols = _read_npz(data, max_samples) if is_npz else _read_csv(data, max_samples)
+    return _validate(cols, max_samples)
+
+
+# --------------------------------------------------------------------------- CSV
+
+
+def _read_csv(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
+    try:
+        # utf-8-sig drops a leading byte-order mark (spreadsheet exports write one).
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        raise LogFormatError(
+            "unreadable file: expected a UTF-8 CSV with a header row or an NPZ archive "
+            f"(byte {exc.start} is not UTF-8)",
+            field="file",
+        ) from None
+    if "\x00" in text:
+        raise LogFormatError(
+            "unreadable file: binary content; expected a CSV with a header row or an NPZ archive",
+            field="file",
+        )
+    lines = text.splitlines()
+    while lines and not lines[-1].strip():
+        lines.pop()  # trailing blank lines are harmless
+    if not lines or not lines[0].strip():
+        raise LogFormatError("the CSV has no header row", field="file")
+    header = [h.strip() for h in next(csv.reader([lines[0]]))]
+    if len(header) == 1 and any(sep in header[0] for sep in (";", "\t", "|")):
+        raise LogFormatError(
+            "the CSV must be comma-separated (the header row has no commas)", field="file"
+        )
+    body = lines[1:]
+    if len(body) > max_samples:
+        raise LogFormatError(
+            f"the log has {len(body)} samples; at most {max_samples} are accepted", field="file"
+        )
+    index = _column_index(header)
+    n_fields = len(header)
+
+    if not body:
+        return {name: np.empty(0) for name in index}
+    try:
+        table = np.loadtxt(
+            body, delimiter=",", dtype=np.float64, ndmin=2, quotechar='"', comments=None
+        )
+        ok = table.shape == (len(body), n_fields)
+    except ValueError:
+        ok = False
+    if not ok:
+        # Slow path only to find and name the first bad cell; the fast path above is C code.
+        table = _csv_slow(body, header)
+    return {name: table[:, i] for name, i in index.items()}
+
+
+def _column_index(header: list[str]) -> dict[str, int]:
+    """Map each used column to its position; name duplicated and missing columns."""
+    seen: dict[str, int] = {}
+    for i, name in enumerate(header):
+        if name in seen and name in _USED_COLUMNS:
+            raise LogFormatError(f"column {name!r} appears more than once", field=name)
+        seen.setdefault(name, i)
+    missing = [c for c in REQUIRED_COLUMNS if c not in seen]
+    if missing:
+        raise LogFormatError(
+            f"missing column {missing[0]!r} (missing: {', '.join(missing)}); a log needs the "
+            f"columns {', '.join(REQUIRED_COLUMNS)} and optionally phase",
+            field=missing[0],
+        )
+    return {c: seen[c] for c in _USED_COLUMNS if c in seen}
+
+
+def _csv_slow(body: list[str], header: list[str]) -> np.ndarray:
+    out = np.empty((len(body), len(header)))
+    for r, fields in enumerate(csv.reader(body)):
+        row = r + 1
+        if not fields or all(not f.strip() for f in fields):
+            raise LogFormatError(f"row {row} (line {row + 1}) is empty", field=f"row {row}")
+        if len(fields) != len(header):
+            raise LogFormatError(
+                f"row {row} (line {row + 1}) has {len(fields)} values but the header has "
+                f"{len(header)} columns",
+                field=f"row {row}",
+            )
+        for c, cell in enumerate(fields):
+            try:
+                out[r, c] = float(cell)
+            except ValueError:
+                raise LogFormatError(
+                    f"non-numeric value {cell.strip()[:40]!r} in column {header[c]!r} at "
+                    f"row {row} (line {row + 1})",
+                    field=header[c],
+                ) from None
+    return out
+
+
+# --------------------------------------------------------------------------- NPZ
+
+
+def _read_npz(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
+    try:
+        archive = zipfile.ZipFile(io.BytesIO(data))
+        sizes = {info.filename: info.file_size for info in archive.infolist()}
+        npz = np.load(io.BytesIO(data), allow_pickle=False)
+    except Exception:
+        # zipfile/numpy raise many types (BadZipFile, ValueError, OSError, EOFError...);
+        # all of them mean the same thing to the caller.
+        raise LogFormatError(
+            "unreadable NPZ archive (not a valid .npz written by numpy.savez)", field="file"
+        ) from None
+    if not isinstance(npz, np.lib.npyio.NpzFile):
+        raise LogFormatError("expected an .npz archive of named columns", field="file")
+    with npz:
+        missing = [c for c in REQUIRED_COLUMNS if c not in npz.files]
+        if missing:
+            raise LogFormatError(
+                f"missing column {missing[0]!r} (missing: {', '.join(missing)}); the NPZ needs "
+                f"arrays named {', '.join(REQUIRED_COLUMNS)} and optionally phase",
+                field=missing[0],
+            )
+        # Guard against zip bombs: a member's uncompressed size bounds its array size.
+        limit = max_samples * 8 + 4096
+        cols: dict[str, np.ndarray] = {}
+        for name in _USED_COLUMNS:
+            if name not in npz.files:
+                continue
+            if sizes.get(f"{name}.npy", 0) > limit:
+                raise LogFormatError(
+                    f"column {name!r} holds more than {max_samples} samples", field=name
+                )
+            try:
+                arr = npz[name]
+            except Exception:
+                # allow_pickle=False turns object arrays into a ValueError here.
+                raise LogFormatError(
+                    f"column {name!r} is not a plain numeric array (object arrays are refused)",
+                    field=name,
+                ) from None
+            if arr.dtype.kind not in "fiu":
+                raise LogFormatError(
+                    f"column {name!r} has dtype {arr.dtype}; expected a real number type",
+                    field=name,
+                )
+            if arr.ndim != 1:
+                raise LogFormatError(
+                    f"column {name!r} must be one-dimensional, got shape {list(arr.shape)}",
+                    field=name,
+                )
+            cols[name] = arr.astype(np.float64)
+    n = cols["t"].shape[0]
+    for name, arr in cols.items():
+        if arr.shape[0] != n:
+            raise LogFormatError(
+                f"column {name!r} has {arr.shape[0]} samples but 't' has {n}", field=name
+            )
+    if n > max_samples:
+        raise LogFormatError(
+            f"the log has {n} samples; at most {max_samples} are accepted", field="file"
+        )
+    return cols
+
+
+# --------------------------------------------------------------------------- checks
+
+
+def _validate(cols: dict[str, np.ndarray], max_samples: int) -> Trajectory:
+    n = cols["t"].shape[0]
+    if n > max_samples:
+        raise LogFormatError(
+            f"the log has {n} samples; at most {max_samples} are accepted", field="file"
+        )
+    for name in _USED_COLUMNS:
+        if name not in cols:
+            continue
+        bad = np.flatnonzero(~np.isfinite(cols[name]))
+        if bad.size:
+            row = int(bad[0]) + 1
+            value = "NaN" if np.isnan(cols[name][bad[0]]) else "infinite value"
+            raise LogFormatError(
+                f"{value} in column {name!r} at row {row} ({bad.size} non-finite values)",
+                field=name,
+            )
+    if n < 2:
+        raise LogFormatError(f"the log has {n} samples; at least 2 are needed", field="file")
+
+    t = cols["t"]
+    dt = np.diff(t)
+    bad = np.flatnonzero(dt <= 0)
+    if bad.size:
+        row = int(bad[0]) + 2
+        raise LogFormatError(
+            f"time is not strictly increasing at row {row} (t={t[row - 1]!r} after "
+            f"t={t[row - 2]!r})",
+            field="t",
+        )
+    median = float(np.median(dt))
+    bad = np.flatnonzero(np.abs(dt - median) > RATE_TOLERANCE * median)
+    if bad.size:
+        row = int(bad[0]) + 2
+        raise LogFormatError(
+            f"irregular sample rate at row {row}: interval {dt[bad[0]]:.6g} s against the "
+            f"median {median:.6g} s (a log must have a fixed rate; "
+            f"tolerance {RATE_TOLERANCE:.0%})",
+            field="t",
+        )
+    if "phase" in cols:
+        ph = cols["phase"]
+        bad = np.flatnonzero((ph < 0.0) | (ph >= 1.0))
+        if bad.size:
+            row = int(bad[0]) + 1
+            raise LogFormatError(
+                f"phase {ph[bad[0]]!r} at row {row} is outside [0, 1)", field="phase"
+            )
+    return Trajectory.from_arrays(cols)
+
+
+def ingest_logs(
+    store: LogSink, uploads: list[tuple[bytes, str | None]], *, max_samples: int
+) -> list[dict[str, Any]]:
+    """Parse every upload, then store them all: one bad file stores none of them.
+
+    The error of a bad file names it (``file[1]`` when several were sent) so the caller knows
+    which one to fix.
+    """
+    trajs = []
+    for i, (data, filename) in enumerate(uploads):
+        try:
+            trajs.append(parse_log(data, filename, max_samples=max_samples))
+        except LogFormatError as exc:
+            if len(uploads) == 1:
+                raise
+            name = f" ({filename})" if filename else ""
+            raise LogFormatError(
+                f"file[{i}]{name}: {exc.message}", field=f"file[{i}].{exc.field}"
+            ) from None
+    stored: list[dict[str, Any]] = []
+    try:
+        for traj, (_, filename) in zip(trajs, uploads, strict=True):
+            stored.append(store.put_log(traj, filename))
+    except BaseException:
+        for meta in stored:  # a disk error midway must not leave half of the batch
+            with contextlib.suppress(Exception):
+                store.delete_log(meta["id"])
+        raise
+    return stored
+
+
+class LogSink(Protocol):
+    """What :func:`ingest_logs` needs from the store."""
+
+    def put_log(self, traj: Trajectory, filename: str | None) -> dict[str, Any]: ...
+
+    def delete_log(self, log_id: str) -> None: ...

@@ -1,0 +1,55 @@
+"""Build the FastAPI app: lifespan, middleware, routers, error handlers. Nothing else."""
+
+from __future__ import annotations
+
+from collections.abc import AsyncIterator
+from contextlib import asynccontextmanager
+
+from fastapi import FastAPI
+
+from models_store import Store
+from service import __version__
+from service.api.errors import install_error_handlers
+from service.api.main import api_router
+from service.api.middleware import BodySizeLimit
+from service.api.model_cache import ModelCache
+from service.api.openapi import install_openapi
+from service.core.config import Settings, get_settings
+from service.jobs import JobManager
+
+
+def create_app(settings: Settings | None = None) -> FastAPI:
+    """The koopnav service; ``settings`` defaults to the environment's (``KOOPNAV_*``)."""
+    settings = settings or get_settings()
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        store = Store(settings.store)
+        store.cleanup()  # nothing else writes yet: safe to drop half-written leftovers
+        jobs = JobManager(
+            store,
+            max_workers=settings.max_fit_workers,
+            max_queued_jobs=settings.max_queued_jobs,
+        )
+        jobs.start()  # fails jobs a previous server process left queued or running
+        app.state.store = store
+        app.state.jobs = jobs
+        app.state.model_cache = ModelCache(settings.model_cache_size)
+        try:
+            yield
+        finally:
+            jobs.shutdown()
+
+    app = FastAPI(
+        title="koopnav",
+        version=__version__,
+        description="Koopman/EDMD forward models of a walking humanoid base: upload trajectory "
+        "logs, fit models (with spectral clipping), inspect and roll them out.",
+        lifespan=lifespan,
+    )
+    app.dependency_overrides[get_settings] = lambda: settings
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
+    install_error_handlers(app)
+    app.include_router(api_router)
+    install_openapi(app)
+    return app

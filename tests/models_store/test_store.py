@@ -1,0 +1,205 @@
+"""The store: atomic writes, checksums per item, safe ids, and restart = reopen the same root."""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from models_store import Store
+from models_store.store import write_atomic
+from service.errors import CorruptData, NotFound
+from tests.helpers import synthetic_trajectory
+
+
+@pytest.fixture()
+def store(tmp_path: Path) -> Store:
+    return Store(tmp_path / "store")
+
+
+def _model(store: Store, label: str = "m") -> dict:
+    arrays = {"A": np.eye(3), "B": np.ones((3, 2)), "kind": np.array("koopman")}
+    meta = {"kind": "koopman", "label": label, "dt": 0.5, "A": np.eye(3), "B": np.ones((3, 2))}
+    return store.put_model(arrays, meta)
+
+
+def test_log_round_trip_and_meta(store: Store) -> None:
+    traj = synthetic_trajectory(1, duration=5.0)
+    meta = store.put_log(traj, "a.csv")
+    assert meta["id"].startswith("log_") and meta["samples"] == traj.samples
+    assert meta["has_phase"] is True and meta["filename"] == "a.csv"
+    back = store.load_log(meta["id"])
+    np.testing.assert_array_equal(back.state, traj.state)
+    np.testing.assert_array_equal(back.phase, traj.phase)
+    assert store.get_log_meta(meta["id"]) == meta
+
+
+def test_model_round_trip_matrices_kept_out_of_sidecar(store: Store) -> None:
+    meta = _model(store)
+    assert "A" not in meta and "B" not in meta
+    assert "A" not in json.loads((store.root / "models" / f"{meta['id']}.json").read_text())
+    arrays = store.load_model_arrays(meta["id"])
+    np.testing.assert_array_equal(arrays["A"], np.eye(3))
+    assert str(arrays["kind"]) == "koopman"
+    assert store.load_model_matrices(meta["id"])["B"] == [[1.0, 1.0]] * 3
+    with np.load(store.root / "models" / f"{meta['id']}.npz", allow_pickle=False) as npz:
+        assert set(npz.files) == {"A", "B", "kind"}
+
+
+def test_object_arrays_refused_and_nothing_written(store: Store) -> None:
+    with pytest.raises(TypeError):
+        store.put_model({"x": np.array([object()])}, {"kind": "koopman"})
+    assert list((store.root / "models").iterdir()) == []
+
+
+def test_nan_in_meta_becomes_null(store: Store) -> None:
+    meta = store.put_model({"A": np.eye(2)}, {"metrics": {"rmse": float("nan")}, "dt": 0.5})
+    assert store.get_model_meta(meta["id"])["metrics"]["rmse"] is None
+
+
+def test_write_atomic_replaces_and_leaves_no_temp(tmp_path: Path) -> None:
+    target = tmp_path / "x.json"
+    write_atomic(target, b"one")
+    write_atomic(target, b"two")
+    assert target.read_bytes() == b"two"
+    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
+
+
+def test_failed_write_keeps_old_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    target = tmp_path / "x.json"
+    write_atomic(target, b"old")
+
+    def boom(src: str, dst: str) -> None:
+        raise OSError("disk full")
+
+    monkeypatch.setattr(os, "replace", boom)
+    with pytest.raises(OSError):
+        write_atomic(target, b"new")
+    assert target.read_bytes() == b"old"
+    assert [p.name for p in tmp_path.iterdir()] == ["x.json"]
+
+
+def test_crash_before_sidecar_leaves_no_object(
+    store: Store, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The sidecar is the commit marker: a payload without it is invisible and cleaned up."""
+    import models_store.store as mod
+
+    real = mod.write_atomic
+
+    def crash_on_sidecar(path: Path, data: bytes) -> None:
+        if path.suffix == ".json" and path.name.count(".") == 1:
+            raise OSError("power cut")
+        real(path, data)
+
+    monkeypatch.setattr(mod, "write_atomic", crash_on_sidecar)
+    with pytest.raises(OSError):
+        store.put_log(synthetic_trajectory(2, duration=2.0), "x.csv")
+    monkeypatch.setattr(mod, "write_atomic", real)
+    assert store.list_logs().items == [] and store.list_logs().corrupt == []
+    assert store.cleanup() == 1
+    assert list((store.root / "logs").iterdir()) == []
+
+
+def test_corruption_detected_for_that_item_only(store: Store) -> None:
+    good = store.put_log(synthetic_trajectory(1, duration=2.0), "good.csv")
+    bad = store.put_log(synthetic_trajectory(2, duration=2.0), "bad.csv")
+    m_good, m_bad = _model(store, "good"), _model(store, "bad")
+    store.list_logs()  # warm the verification cache: corruption must still be seen
+    for kind, item in (("logs", bad), ("models", m_bad)):
+        path = store.root / kind / f"{item['id']}.npz"
+        data = bytearray(path.read_bytes())
+        data[len(data) // 2] ^= 0xFF
+        path.write_bytes(bytes(data))
+        os.utime(path, ns=(1, 1))  # even with an odd mtime the size/mtime key changes
+    with pytest.raises(CorruptData):
+        store.load_log(bad["id"])
+    with pytest.raises(CorruptData):
+        store.load_model_arrays(m_bad["id"])
+    assert store.load_log(good["id"]).samples == good["samples"]
+    logs = store.list_logs()
+    assert [m["id"] for m in logs.items] == [good["id"]]
+    assert [c["id"] for c in logs.corrupt] == [bad["id"]]
+    models = store.list_models()
+    assert [m["id"] for m in models.items] == [m_good["id"]]
+    assert [c["id"] for c in models.corrupt] == [m_bad["id"]]
+
+
+def test_corrupt_sidecar_and_matrices(store: Store) -> None:
+    a, b = _model(store, "a"), _model(store, "b")
+    (store.root / "models" / f"{a['id']}.json").write_text("{not json")
+    (store.root / "models" / f"{b['id']}.matrices.json").write_text('{"A": [[0]]}')
+    with pytest.raises(CorruptData):
+        store.get_model_meta(a["id"])
+    with pytest.raises(CorruptData):
+        store.load_model_matrices(b["id"])
+    assert {c["id"] for c in store.list_models().corrupt} == {a["id"], b["id"]}
+
+
+@pytest.mark.parametrize(
+    "bad_id",
+    ["../x", "log_../../etc", "log_0123456789ab/../x", "LOG_0123456789AB", "log_123", "", "/etc"],
+)
+def test_path_like_ids_refused(store: Store, bad_id: str) -> None:
+    for fn in (store.get_log_meta, store.load_log, store.delete_log):
+        with pytest.raises(NotFound):
+            fn(bad_id)
+    with pytest.raises(NotFound):
+        store.get_model_meta(bad_id)
+    with pytest.raises(NotFound):
+        store.get_job(bad_id)
+
+
+def test_wrong_prefix_refused(store: Store) -> None:
+    meta = store.put_log(synthetic_trajectory(1, duration=2.0), None)
+    with pytest.raises(NotFound):
+        store.get_model_meta(meta["id"])  # a log id is not a model id
+    with pytest.raises(NotFound):
+        store.get_log_meta("log_000000000000")
+
+
+def test_delete(store: Store) -> None:
+    log = store.put_log(synthetic_trajectory(1, duration=2.0), None)
+    mdl = _model(store)
+    store.delete_log(log["id"])
+    store.delete_model(mdl["id"])
+    for kind in ("logs", "models"):
+        assert list((store.root / kind).iterdir()) == []
+    with pytest.raises(NotFound):
+        store.delete_log(log["id"])
+    with pytest.raises(NotFound):
+        store.get_model_meta(mdl["id"])
+
+
+def test_jobs_create_update_terminal_is_sticky(store: Store) -> None:
+    job = store.create_job("fit", {"logs": ["log_0123456789ab"]})
+    assert job["status"] == "queued" and job["progress"] == 0.0
+    store.update_job(job["id"], status="running", progress=0.5)
+    store.update_job(job["id"], status="failed", error="boom")
+    after = store.update_job(job["id"], status="running", progress=0.9)  # late worker write
+    assert after["status"] == "failed" and after["error"] == "boom"
+    assert store.get_job(job["id"])["progress"] == 0.5
+
+
+def test_restart_lists_everything_in_created_order(tmp_path: Path) -> None:
+    first = Store(tmp_path)
+    logs = [first.put_log(synthetic_trajectory(i, duration=2.0), f"{i}.csv") for i in range(3)]
+    models = [_model(first, str(i)) for i in range(2)]
+    job = first.create_job("sweep", {"logs": [logs[0]["id"]]})
+    again = Store(tmp_path)  # a new process on the same root
+    assert [m["id"] for m in again.list_logs().items] == [m["id"] for m in logs]
+    assert [m["id"] for m in again.list_models().items] == [m["id"] for m in models]
+    assert [j["id"] for j in again.list_jobs().items] == [job["id"]]
+    assert again.load_log(logs[2]["id"]).samples == logs[2]["samples"]
+
+
+def test_cleanup_removes_orphans_of_every_payload_kind(store: Store) -> None:
+    kept = _model(store)
+    for name in ("mdl_0123456789ab.npz", "mdl_0123456789ab.matrices.json", ".x.json.abc.tmp"):
+        (store.root / "models" / name).write_bytes(b"half")
+    assert store.cleanup() == 3
+    assert store.get_model_meta(kept["id"])["id"] == kept["id"]
+    assert store.load_model_matrices(kept["id"])["A"] is not None

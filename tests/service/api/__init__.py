@@ -1,0 +1,1 @@
+"""Tests (package so that `tests.helpers` imports from every test module)."""

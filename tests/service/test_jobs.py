@@ -1,0 +1,119 @@
+"""JobManager: restart recovery, dead workers, queue limit, and worker error reporting."""
+
+from __future__ import annotations
+
+from concurrent.futures import Future
+from concurrent.futures.process import BrokenProcessPool
+from pathlib import Path
+
+import pytest
+
+from models_store import Store
+from service.errors import DatasetError, LimitExceeded
+from service.jobs import INTERRUPTED, JobManager, error_message, run_job
+
+
+@pytest.fixture()
+def store(tmp_path: Path) -> Store:
+    return Store(tmp_path)
+
+
+def test_restart_fails_jobs_left_queued_or_running(store: Store) -> None:
+    queued = store.create_job("fit", {"logs": []})
+    running = store.create_job("fit", {"logs": []})
+    store.update_job(running["id"], status="running", progress=0.4)
+    done = store.create_job("fit", {"logs": []})
+    store.update_job(done["id"], status="succeeded", progress=1.0, model_id="mdl_0123456789ab")
+    manager = JobManager(store)
+    assert set(manager.recover_interrupted()) == {queued["id"], running["id"]}
+    for job in (queued, running):
+        record = store.get_job(job["id"])
+        assert record["status"] == "failed" and record["error"] == INTERRUPTED
+    assert store.get_job(done["id"])["status"] == "succeeded"
+
+
+def test_dead_worker_fails_its_job(store: Store) -> None:
+    manager = JobManager(store)
+    job = store.create_job("fit", {"logs": []})
+    store.update_job(job["id"], status="running")
+    fut: Future[None] = Future()
+    fut.set_exception(BrokenProcessPool("killed"))
+    manager._on_done(job["id"], fut)
+    record = store.get_job(job["id"])
+    assert record["status"] == "failed" and "worker process" in record["error"]
+
+
+def test_queue_limit_is_429_with_retry_after(store: Store) -> None:
+    manager = JobManager(store, max_queued_jobs=1)
+    manager._futures["job_0123456789ab"] = Future()  # one job in flight
+    with pytest.raises(LimitExceeded) as info:
+        manager.submit("fit", {"logs": []})
+    assert info.value.retry_after > 0
+    assert store.list_jobs().items == []  # refused before anything was stored
+
+
+def test_worker_reports_missing_log_as_failed_job(store: Store) -> None:
+    job = store.create_job("fit", {"logs": ["log_0123456789ab"], "model": {}, "dataset": {}})
+    run_job(str(store.root), job["id"])  # in-process: the worker function itself
+    record = store.get_job(job["id"])
+    assert record["status"] == "failed" and "log_0123456789ab" in record["error"]
+
+
+def test_error_messages() -> None:
+    assert error_message(DatasetError("too short")) == "too short"
+    assert error_message(ValueError("x")) == "internal error: ValueError: x"
+
+
+def test_queued_job_of_a_broken_pool_is_retried_once(
+    store: Store, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    manager = JobManager(store)
+    job = store.create_job("fit", {"logs": []})
+    redispatched: list[str] = []
+    monkeypatch.setattr(manager, "_dispatch", redispatched.append)
+    manager._handle_broken_pool(job["id"], attempts=1)
+    assert redispatched == [job["id"]] and store.get_job(job["id"])["status"] == "queued"
+    manager._handle_broken_pool(job["id"], attempts=2)  # the fresh pool broke too
+    assert redispatched == [job["id"]]
+    record = store.get_job(job["id"])
+    assert record["status"] == "failed" and "no worker process" in record["error"]
+
+
+def test_killed_worker_fails_job_and_pool_recovers(store: Store) -> None:
+    """End to end with real processes: SIGKILL the worker mid-fit, then run another job."""
+    import time
+
+    from service.jobs import build_request
+    from tests.helpers import synthetic_trajectory
+
+    ids = [store.put_log(synthetic_trajectory(i, duration=120.0), None)["id"] for i in range(3)]
+    request = build_request(
+        store, logs=ids, model={"kind": "koopman"}, dataset={"window_stride": 1}, max_logs=10
+    )
+    manager = JobManager(store)
+    manager.start()
+    try:
+        job = manager.submit("fit", request)
+        deadline = time.monotonic() + 60
+        while store.get_job(job["id"])["status"] == "queued":
+            assert time.monotonic() < deadline, "job never started"
+            time.sleep(0.05)
+        pool = manager._pool
+        assert pool is not None
+        for proc in list(pool._processes.values()):  # type: ignore[attr-defined]
+            proc.kill()
+        while store.get_job(job["id"])["status"] == "running":
+            assert time.monotonic() < deadline, "dead worker not noticed"
+            time.sleep(0.05)
+        record = store.get_job(job["id"])
+        assert record["status"] in ("failed", "succeeded")  # it may have won the race
+        if record["status"] == "failed":
+            assert "worker process" in record["error"]
+        # the next job gets a fresh pool and runs (and fails cleanly: no such log)
+        bad = manager.submit("fit", {**request, "logs": ["log_0123456789ab"]})
+        while store.get_job(bad["id"])["status"] in ("queued", "running"):
+            assert time.monotonic() < deadline + 60, "pool did not recover"
+            time.sleep(0.05)
+        assert "log_0123456789ab" in store.get_job(bad["id"])["error"]
+    finally:
+        manager.shutdown()
