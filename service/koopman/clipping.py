@@ -21,6 +21,7 @@ than the Schur route's; otherwise the Schur route. The report says which, and wh
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 
 import numpy as np
@@ -39,6 +40,8 @@ class ClipReport:
     eigen_route_frobenius_change: float | None
     reason: str
     margin: float = 0.0
+    score_schur: float | None = None
+    score_eigen: float | None = None
 
     def to_dict(self) -> dict[str, object]:
         """JSON-safe: non-finite numbers become None."""
@@ -95,12 +98,47 @@ def clip_schur(A: np.ndarray, radius: float = 1.0) -> np.ndarray:
     return Z @ T @ Z.T
 
 
+def _schur_with_margin(A: np.ndarray, tol: float) -> tuple[np.ndarray, float]:
+    """Schur-route clipping; see the margin note in :func:`spectral_clip`."""
+    out = A
+    for m in _MARGINS:
+        out = clip_schur(A, 1.0 - m)
+        if _radius(out) <= 1.0 + tol:
+            return out, m
+    return out, _MARGINS[-1]
+
+
+def _radius(M: np.ndarray) -> float:
+    return float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
+
+
 def spectral_clip(
-    A: np.ndarray, *, cond_limit: float = 1e4, tol: float = 1e-9
+    A: np.ndarray,
+    *,
+    scale: np.ndarray | None = None,
+    score: Callable[[np.ndarray], float] | None = None,
+    cond_limit: float = 1e4,
+    tol: float = 1e-9,
 ) -> tuple[np.ndarray, ClipReport]:
     """Clip every eigenvalue of ``A`` with |lambda| > 1 onto the unit circle.
 
-    Returns the clipped matrix (real, every |lambda| <= 1 + tol) and a report.
+    Both routes are computed (see the module docstring). ``scale`` (one positive entry per
+    lifted coordinate, e.g. each observable's RMS over the training data) makes the Schur
+    route work in the equilibrated coordinates S^-1 A S (a similarity: same eigenvalues), so
+    that its orthogonal basis does not favour observables that happen to be numerically large
+    (x^3 of a 5 m position is 125).
+
+    ``score`` (optional) rates a candidate matrix, lower is better; the fitting code passes the
+    multi-step prediction error on (a sample of) the training windows, so the route that
+    damages the model least is taken. Without it, the eigen route is used when cond(V) <=
+    ``cond_limit`` and it changes A (Frobenius) by at most 10x the Schur route.
+
+    Eigenvalues on the unit circle that belong to a (nearly) defective block cannot be computed
+    to better than ~sqrt(eps) (a Jordan block at 1 reads as 1 +- 1e-8), so a clipped matrix
+    may *measure* as slightly unstable; then the clipped eigenvalues (only those) are placed at
+    1 - margin, the smallest margin in 1e-8..1e-3 that passes.
+
+    Returns the clipped matrix (real, every computed |lambda| <= 1 + tol) and a report.
     """
     A = np.asarray(A, dtype=np.float64)
     lam = np.linalg.eigvals(A)
@@ -109,55 +147,42 @@ def spectral_clip(
     if n_out == 0:
         return A.copy(), ClipReport("none", 0, rho, rho, float("nan"), 0.0, 0.0, None,
                                     "spectral radius <= 1: nothing to clip")
-
-    def radius(M: np.ndarray) -> float:
-        return float(np.max(np.abs(np.linalg.eigvals(M))))
-
-    # Eigenvalues on the unit circle that belong to a (nearly) defective block cannot be
-    # computed to better than ~sqrt(eps) (a Jordan block at 1 reads as 1 +- 1e-8), so a
-    # clipped matrix may *measure* as slightly unstable. When that happens the clipped
-    # eigenvalues (only those) are placed at 1 - margin, the smallest margin that passes.
-    margin = 0.0
-    As = A
-    for m in _MARGINS:
-        As = clip_schur(A, 1.0 - m)
-        margin = m
-        if radius(As) <= 1.0 + tol:
-            break
-    schur_change = float(np.linalg.norm(As - A))
+    s = np.ones(A.shape[0]) if scale is None else np.asarray(scale, dtype=np.float64)
+    s = np.where(s > 0, s, 1.0)
+    A_s = A * (1.0 / s)[:, None] * s[None, :]
+    As_s, margin = _schur_with_margin(A_s, tol)
+    As = As_s * s[:, None] * (1.0 / s)[None, :]
     Ae, cond = clip_eigen(A)
-    eigen_change = float(np.linalg.norm(Ae - A)) if np.all(np.isfinite(Ae)) else float("inf")
-    eigen_ok = (
-        np.isfinite(eigen_change)
-        and cond <= cond_limit
-        and eigen_change <= 10.0 * max(schur_change, 1e-12)
-        and radius(Ae) <= 1.0 + tol
-    )
-    if eigen_ok:
-        out, route, margin = Ae, "eigen", 0.0
-        reason = f"eigenbasis well conditioned (cond(V) = {cond:.3g} <= {cond_limit:.3g})"
+    eigen_valid = bool(np.all(np.isfinite(Ae))) and _radius(Ae) <= 1.0 + tol
+    f_schur = float(np.linalg.norm(As - A))
+    f_eigen = float(np.linalg.norm(Ae - A)) if eigen_valid else float("inf")
+    scores: tuple[float, float] | None = None
+    if score is not None:
+        scores = (score(As), score(Ae) if eigen_valid else float("inf"))
+        use_eigen = eigen_valid and scores[1] <= scores[0]
+        why = (f"score on training data {scores[1]:.4g} (eigen) vs {scores[0]:.4g} (Schur)")
     else:
-        out, route = As, "schur"
-        if cond > cond_limit or not np.isfinite(eigen_change):
-            reason = (
-                f"eigenbasis ill-conditioned or defective (cond(V) = {cond:.3g}); clipping "
-                f"through V would change A by {eigen_change:.3g} (Frobenius) against "
-                f"{schur_change:.3g} in the real Schur basis"
-            )
-        else:
-            reason = "the eigen route changed A much more than the Schur route, or left it unstable"
-        if margin > 0:
-            reason += f"; clipped eigenvalues placed at radius 1 - {margin:g} (defective block)"
-    rho_after = radius(out)
+        use_eigen = eigen_valid and cond <= cond_limit and f_eigen <= 10.0 * max(f_schur, 1e-12)
+        why = (f"Frobenius change {f_eigen:.3g} (eigen) vs {f_schur:.3g} (Schur), "
+               f"cond(V) = {cond:.3g} (limit {cond_limit:.3g})")
+    if not eigen_valid:
+        why += "; the eigenbasis is defective or too ill-conditioned to clip through V"
+    out, route = (Ae, "eigen") if use_eigen else (As, "schur")
+    if use_eigen:
+        margin = 0.0
+    elif margin > 0:
+        why += f"; clipped eigenvalues placed at radius 1 - {margin:g} (defective block)"
     return out, ClipReport(
         route=route,
         clipped=n_out,
         spectral_radius_before=rho,
-        spectral_radius_after=rho_after,
+        spectral_radius_after=_radius(out),
         eigvec_condition=cond,
         max_abs_change=float(np.max(np.abs(out - A))),
         frobenius_change=float(np.linalg.norm(out - A)),
-        eigen_route_frobenius_change=eigen_change if np.isfinite(eigen_change) else None,
-        reason=reason,
+        eigen_route_frobenius_change=f_eigen if eigen_valid else None,
+        reason=f"{route} route: {why}",
         margin=margin,
+        score_schur=None if scores is None else scores[0],
+        score_eigen=None if scores is None else scores[1],
     )

@@ -22,7 +22,7 @@ from service.errors import DatasetError, InvalidInput
 from service.koopman.dataset import WindowSet, build_windows, split_by_trajectory
 from service.koopman.edmd import GramAccumulator
 from service.koopman.frames import to_world
-from service.koopman.metrics import evaluate
+from service.koopman.metrics import evaluate, rollout_score
 from service.koopman.models import DynamicsModel, IntegratorModel, model_from_arrays
 from service.koopman.models.lifted import (
     COMMAND_NAMES,
@@ -85,6 +85,11 @@ class NamedSums:
         self.features = features
         self.targets = targets
 
+    def rms(self, features: Sequence[str]) -> np.ndarray:
+        """Root mean square of each named feature over the data (sqrt of diag Y)."""
+        idx = subset_indices(self.features, features)
+        return np.sqrt(np.diag(self.acc.G)[idx] / max(self.acc.count, 1))
+
     def solve(self, features: Sequence[str], targets: Sequence[str], ridge: float) -> np.ndarray:
         return self.acc.solve(
             ridge=ridge,
@@ -114,9 +119,16 @@ def _progress_chunks(ws: WindowSet, progress: Progress, chunk: int = 512) -> Any
         progress(done / total, f"accumulating {done}/{total} windows")
 
 
-def solve_from_sums(spec: ModelSpec, dt: float, sums: NamedSums) -> DynamicsModel:
-    """Closed-form fit of a lifted-linear or SE(2) model from (possibly larger) sums."""
+def solve_from_sums(
+    spec: ModelSpec, dt: float, sums: NamedSums, train: WindowSet | None = None
+) -> DynamicsModel:
+    """Closed-form fit of a lifted-linear or SE(2) model from (possibly larger) sums.
+
+    With ``train``, spectral clipping picks its route by the rollout error on a sample of the
+    training windows (``metrics.rollout_score``), never by the validation data.
+    """
     n = 8 if spec.uses_phase else 6
+    score = None if train is None else (lambda m: rollout_score(m, train))
     if spec.kind == "component_linear":
         return solve_component_linear(
             lambda f, t: sums.solve(f, t, spec.ridge), spec, dt
@@ -125,14 +137,14 @@ def solve_from_sums(spec: ModelSpec, dt: float, sums: NamedSums) -> DynamicsMode
         names = lifting_for(spec).feature_names(STATE_NAMES[:n])
         K = sums.solve([*names, *COMMAND_NAMES], names, spec.ridge)
         cls = KoopmanModel if spec.kind == "koopman" else LinearModel
-        return finish_linear(cls, spec, dt, K, len(names))
+        return finish_linear(cls, spec, dt, K, len(names), scale=sums.rms(names), score=score)
     if spec.kind == "se2_koopman":
         h = 5 if spec.uses_phase else 3
         names = se2_lifting(spec).feature_names(HEADING_FREE_NAMES[:h])
         feats = [*names, *COMMAND_NAMES]
         K_z = sums.solve(feats, names, spec.ridge)
         K_d = sums.solve(feats, list(DISPLACEMENT_NAMES), spec.ridge)
-        return finish_se2(spec, dt, K_z, K_d)
+        return finish_se2(spec, dt, K_z, K_d, scale=sums.rms(names), score=score)
     raise InvalidInput(f"{spec.kind} is not a closed-form model", field="model.kind")
 
 
@@ -227,12 +239,12 @@ def run_fit(
     elif model.kind == "se2_koopman":
         h = 5 if model.uses_phase else 3
         sums = se2_sums(se2_lifting(model), h, train, stage(0.05, 0.8))
-        fitted = solve_from_sums(model, dataset.dt, sums)
+        fitted = solve_from_sums(model, dataset.dt, sums, train)
     else:
         lift = lifting_for(model)
         nn = 6 if model.kind == "component_linear" else n
         sums = lifted_sums(lift, nn, train, stage(0.05, 0.8))
-        fitted = solve_from_sums(model, dataset.dt, sums)
+        fitted = solve_from_sums(model, dataset.dt, sums, train)
     seconds = time.perf_counter() - t0
     progress(0.85, "evaluating")
     result = _result(fitted, model, val, held_out, train, dataset, info, seconds)
@@ -295,9 +307,9 @@ def run_sweep(
             model = _mlp_fit(spec, train, dataset.seed,
                              lambda f, m, lo=lo: progress(lo + 0.7 / len(specs) * f, m))
         elif spec.kind == "se2_koopman":
-            model, shared = solve_from_sums(spec, dataset.dt, se2), t2 - t1
+            model, shared = solve_from_sums(spec, dataset.dt, se2, train), t2 - t1
         else:
-            model, shared = solve_from_sums(spec, dataset.dt, lifted), t1 - t0
+            model, shared = solve_from_sums(spec, dataset.dt, lifted, train), t1 - t0
         seconds = time.perf_counter() - s0 + shared
         res = _result(model, spec, val, held_out, train, dataset, info, seconds)
         res.dataset = {**info, "shared_accumulation_seconds": shared}

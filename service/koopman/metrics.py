@@ -81,3 +81,28 @@ def evaluate(
         "rollout_rmse_pos_std": np.sqrt(pos).std(0).tolist(),
         "rollout_rmse_phys_std": np.sqrt(phys).std(0).tolist(),
     }
+
+
+def rollout_score(
+    model: DynamicsModel, ws: WindowSet, horizon: int = 12, *, max_windows: int = 2000,
+    seed: int = 0,
+) -> float:
+    """Mean over k = 1..H of the rollout RMSE_phys on (a sample of) ``ws``: one number that
+    says how well a candidate model predicts over the horizon the MPC uses."""
+    n = model.state_dim
+    H = min(horizon, ws.window - 1)
+    select = None
+    if ws.n_windows > max_windows:
+        select = np.sort(np.random.default_rng(seed).choice(ws.n_windows, max_windows,
+                                                            replace=False))
+    total, count = 0.0, 0
+    for x, u in ws.iter_chunks(2048, select=select):
+        pred = model.rollout(x[:, 0, :n], u[:, :H])[:, 1:]
+        e = _errors(pred, x[:, 1 : H + 1, :n])
+        sq = np.mean(e**2, axis=(0, 2)) * e.shape[0]
+        total = total + sq
+        count += e.shape[0]
+    if count == 0:
+        return float("inf")
+    value = float(np.mean(np.sqrt(np.asarray(total) / count)))
+    return value if np.isfinite(value) else float("inf")

@@ -99,14 +99,25 @@ class LiftedLinearModel(DynamicsModel):
 
 
 def finish_linear(
-    cls: type[LiftedLinearModel], spec: ModelSpec, dt: float, K: np.ndarray, p: int
+    cls: type[LiftedLinearModel],
+    spec: ModelSpec,
+    dt: float,
+    K: np.ndarray,
+    p: int,
+    scale: np.ndarray | None = None,
+    score: Callable[[DynamicsModel], float] | None = None,
 ) -> LiftedLinearModel:
-    """Split K = [A B], clip A when asked, build the model."""
+    """Split K = [A B], clip A when asked, build the model.
+
+    ``scale`` and ``score`` are passed to :func:`spectral_clip` (``score`` rates a candidate
+    *model*; lower is better).
+    """
     A_raw, B = K[:, :p], K[:, p:]
     report: ClipReport | None = None
     A = A_raw
     if spec.spectral_clipping:
-        A, report = spectral_clip(A_raw)
+        rate = None if score is None else (lambda Ac: score(cls(spec, dt, Ac, B)))
+        A, report = spectral_clip(A_raw, scale=scale, score=rate)
     return cls(spec, dt, A, B, A_raw, None if report is None else report.to_dict())
 
 

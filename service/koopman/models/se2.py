@@ -18,6 +18,7 @@ model is equivariant to where the robot stands and which way it faces.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -144,13 +145,23 @@ def accumulate_se2(
     return acc
 
 
-def finish_se2(spec: ModelSpec, dt: float, K_z: np.ndarray, K_d: np.ndarray) -> SE2KoopmanModel:
+def finish_se2(
+    spec: ModelSpec,
+    dt: float,
+    K_z: np.ndarray,
+    K_d: np.ndarray,
+    scale: np.ndarray | None = None,
+    score: Callable[[DynamicsModel], float] | None = None,
+) -> SE2KoopmanModel:
     """Split the regressions [A B] (z rows) and [C D] (displacement rows); clip A if asked."""
     q = K_z.shape[0]
     A_raw, B = K_z[:, :q], K_z[:, q:]
     C, D = K_d[:, :q], K_d[:, q:]
     A, clip = A_raw, None
     if spec.spectral_clipping:
-        A, report = spectral_clip(A_raw)
+        rate = None if score is None else (
+            lambda Ac: score(SE2KoopmanModel(spec, dt, Ac, B, C, D))
+        )
+        A, report = spectral_clip(A_raw, scale=scale, score=rate)
         clip = report.to_dict()
     return SE2KoopmanModel(spec, dt, A, B, C, D, A_raw, clip)

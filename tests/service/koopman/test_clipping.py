@@ -95,3 +95,28 @@ def test_ill_conditioned_basis_uses_schur_and_bounds_the_change() -> None:
     assert rep.route == "schur"
     assert np.max(np.abs(np.linalg.eigvals(Ac))) <= 1 + 1e-9
     assert rep.frobenius_change <= rep.eigen_route_frobenius_change
+
+
+def test_score_picks_the_route_that_damages_the_model_least() -> None:
+    A = _matrix_with_spectrum([*INSIDE_REAL, *OUTSIDE_REAL], OUTSIDE_PAIR, seed=6)
+    Ae, _ = clip_eigen(A)
+    As = clip_schur(A)
+    # A score that prefers whichever candidate is closer to the Schur result, then the eigen.
+    for target, route in ((As, "schur"), (Ae, "eigen")):
+        out, rep = spectral_clip(A, score=lambda M, t=target: float(np.linalg.norm(M - t)))
+        assert rep.route == route
+        assert rep.score_schur is not None and rep.score_eigen is not None
+        assert np.max(np.abs(np.linalg.eigvals(out))) <= 1 + 1e-9
+
+
+def test_scaled_schur_route_keeps_eigenvalues() -> None:
+    A = _matrix_with_spectrum([*INSIDE_REAL, *OUTSIDE_REAL], OUTSIDE_PAIR, seed=7)
+    scale = np.array([1.0, 10.0, 100.0, 0.1, 1.0, 5.0, 2.0])
+    Ae, _ = clip_eigen(A)
+    out, rep = spectral_clip(A, scale=scale,
+                             score=lambda M: 1.0 if np.allclose(M, Ae) else 0.0)
+    assert rep.route == "schur"
+    lam = np.linalg.eigvals(out)
+    assert np.max(np.abs(lam)) <= 1 + 1e-9
+    for v in INSIDE_REAL:
+        assert np.min(np.abs(lam - v)) < 1e-8
