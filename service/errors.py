@@ -45,6 +45,15 @@ class DatasetError(InvalidInput):
     code = "invalid_dataset"
 
 
+class PlanningError(InvalidInput):
+    """No collision-free path: start/goal blocked or outside the map, or the goal unreachable.
+
+    ``field`` names the culprit (``start``, ``goal``); HTTP 422 like any other bad input.
+    """
+
+    code = "no_path"
+
+
 class NotFound(KoopnavError):
     """A log, model or job id that is not in the store (HTTP 404)."""
 

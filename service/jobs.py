@@ -16,11 +16,12 @@ import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import replace
 from typing import Any
 
 from models_store import Store
 from service.errors import InvalidInput, KoopnavError, LimitExceeded, NotFound
-from service.koopman.spec import DatasetSpec, ModelSpec
+from service.koopman.spec import DatasetSpec, ModelSpec, lift_dim
 from service.logs import ingest_logs
 
 log = logging.getLogger("koopnav.jobs")
@@ -298,6 +299,22 @@ class JobManager:
             )
 
 
+def check_lift_dim(spec: ModelSpec, kind: str, max_lift_dim: int) -> None:
+    """Refuse a fit (or a sweep, whose largest grid member is Poly3+Cross+Trig with phase)
+    whose lifted dimension would exceed ``max_lift_dim``; the field is ``model.poly_degree``,
+    the knob that moves the dimension most."""
+    if kind == "sweep":
+        spec = replace(spec, kind="koopman", poly_degree=3, cross=True, trig=True, phase=True)
+    dim = lift_dim(spec)
+    if dim is not None and dim > max_lift_dim:
+        what = "the sweep's largest model" if kind == "sweep" else "this model"
+        raise InvalidInput(
+            f"{what} ({spec.label()}) has lifted dimension {dim}, above the limit of "
+            f"{max_lift_dim} (KOOPNAV_MAX_LIFT_DIM); lower poly_degree or drop cross/trig",
+            field="model.poly_degree",
+        )
+
+
 def build_request(
     store: Store,
     *,
@@ -307,6 +324,7 @@ def build_request(
     max_logs: int,
     require_logs: bool = True,
     kind: str = "fit",
+    max_lift_dim: int | None = None,
 ) -> dict[str, Any]:
     """Validate a fit/sweep request against the core's specs and the store; return it as JSON.
 
@@ -315,6 +333,8 @@ def build_request(
     """
     model_spec = ModelSpec.from_dict(model)  # raises InvalidInput(field="model.<name>")
     dataset_spec = DatasetSpec(**dataset)
+    if max_lift_dim is not None:
+        check_lift_dim(model_spec, kind, max_lift_dim)
     if require_logs and not logs:
         raise InvalidInput("at least one log is needed: give log ids or upload files", field="logs")
     if len(logs) > max_logs:
@@ -330,7 +350,9 @@ def build_request(
         try:
             store.get_log_meta(log_id)
         except NotFound:
-            raise NotFound(f"no log with id {log_id[:80]!r}", field=f"logs[{i}]") from None
+            raise NotFound(
+                f"logs[{i}]: no log with id {log_id[:80]!r}", field=f"logs[{i}]"
+            ) from None
     # A sweep without model fields passes base=None so the core picks its own grid defaults.
     stored_model = model_spec.to_dict() if (model or kind == "fit") else None
     return {"logs": list(logs), "model": stored_model, "dataset": dataset_spec.to_dict()}
@@ -347,6 +369,7 @@ def submit_job(
     uploads: list[tuple[bytes, str | None]],
     max_logs: int,
     max_samples: int,
+    max_lift_dim: int | None = None,
 ) -> dict[str, Any]:
     """Validate a fit/sweep, store its uploaded logs, queue it; returns the job record.
 
@@ -366,6 +389,7 @@ def submit_job(
         max_logs=max_logs,
         require_logs=not uploads,
         kind=kind,
+        max_lift_dim=max_lift_dim,
     )
     jobs.check_capacity()
     new_ids = [m["id"] for m in ingest_logs(store, uploads, max_samples=max_samples)]

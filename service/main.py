@@ -9,6 +9,7 @@ from fastapi import FastAPI
 
 from models_store import Store
 from service import __version__
+from service.api.auth import BearerAuth
 from service.api.errors import install_error_handlers
 from service.api.main import api_router
 from service.api.middleware import BodySizeLimit
@@ -16,6 +17,7 @@ from service.api.model_cache import ModelCache
 from service.api.openapi import install_openapi
 from service.core.config import Settings, get_settings
 from service.jobs import JobManager
+from service.sessions import SessionManager
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -35,6 +37,11 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.store = store
         app.state.jobs = jobs
         app.state.model_cache = ModelCache(settings.model_cache_size)
+        app.state.sessions = SessionManager(
+            settings.max_sessions,
+            settings.session_idle_s,
+            max_grid_cells=settings.max_grid_cells,
+        )
         try:
             yield
         finally:
@@ -44,11 +51,15 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         title="koopnav",
         version=__version__,
         description="Koopman/EDMD forward models of a walking humanoid base: upload trajectory "
-        "logs, fit models (with spectral clipping), inspect and roll them out.",
+        "logs, fit models (with spectral clipping), inspect and roll them out; plan waypoints (A*) "
+        "and track them with a lifted linear MPC around obstacles, per request or per session.",
         lifespan=lifespan,
     )
     app.dependency_overrides[get_settings] = lambda: settings
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
+    # Added last = outermost: a request without a valid token is refused before anything
+    # else (even the size check) looks at it.
+    app.add_middleware(BearerAuth, tokens=settings.tokens)
     install_error_handlers(app)
     app.include_router(api_router)
     install_openapi(app)

@@ -2,11 +2,28 @@
 
 from __future__ import annotations
 
+import contextlib
 import io
+import itertools
+import json
+import os
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
 
+import httpx
 import numpy as np
+import pytest
 
+from service.geometry import Box, Obstacle
 from service.koopman.trajectory import OPTIONAL_COLUMNS, REQUIRED_COLUMNS, Trajectory
+
+ROOT = Path(__file__).resolve().parents[1]
+JOB_TIMEOUT_S = 180.0
 
 #: log columns in their canonical order
 COLUMNS: tuple[str, ...] = (*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS)
@@ -70,3 +87,135 @@ def npz_bytes(cols: dict[str, np.ndarray] | Trajectory) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, **cols)
     return buf.getvalue()
+
+
+# ---------------------------------------------------------------- a real server
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def spawn_server(
+    store: Path, env: dict[str, str] | None = None
+) -> tuple[subprocess.Popen[bytes], str]:
+    """Start ``python -m service`` on 127.0.0.1 and wait for ``/healthz``; returns the process
+    and its base URL. The server leads its own process group (``start_new_session``), so a
+    crash test can SIGKILL it together with its fit workers (``os.killpg``).
+    """
+    port = free_port()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "service", "--host", "127.0.0.1", "--port", str(port),
+         "--store", str(store), "--log-level", "warning"],
+        cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})},
+        start_new_session=True,
+    )
+    base = f"http://127.0.0.1:{port}"
+    deadline = time.monotonic() + 30
+    while True:
+        try:
+            if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
+                break
+        except httpx.TransportError:
+            pass
+        if proc.poll() is not None or time.monotonic() > deadline:
+            proc.kill()
+            pytest.fail(f"server did not start (exit code {proc.poll()})")
+        time.sleep(0.1)
+    return proc, base
+
+
+def stop_server(proc: subprocess.Popen[bytes]) -> None:
+    """SIGTERM, then SIGKILL after 15 s; a no-op for a process that already exited."""
+    if proc.poll() is not None:
+        return
+    proc.terminate()
+    try:
+        proc.wait(timeout=15)
+    except subprocess.TimeoutExpired:
+        proc.kill()
+        proc.wait()
+
+
+@contextlib.contextmanager
+def running_server(store: Path, env: dict[str, str] | None = None) -> Iterator[str]:
+    """``python -m service`` on 127.0.0.1 (a subprocess, real uvicorn); yields its base URL.
+
+    ``env`` adds ``KOOPNAV_*`` settings (e.g. ``{"KOOPNAV_MAX_SESSIONS": "2"}``).
+    """
+    proc, base = spawn_server(store, env)
+    try:
+        yield base
+    finally:
+        stop_server(proc)
+
+
+def wait_job(client: httpx.Client, job_id: str) -> dict[str, Any]:
+    """Poll a job until it finishes, with a hard deadline."""
+    deadline = time.monotonic() + JOB_TIMEOUT_S
+    while time.monotonic() < deadline:
+        r = client.get(f"/v1/jobs/{job_id}")
+        assert r.status_code == 200, r.text
+        job = r.json()
+        assert 0.0 <= job["progress"] <= 1.0
+        if job["status"] in ("succeeded", "failed"):
+            return job
+        time.sleep(0.25)
+    pytest.fail(f"job {job_id} did not finish within {JOB_TIMEOUT_S} s")
+
+
+def fit_over_http(client: httpx.Client, model: dict[str, Any], seeds: tuple[int, ...] = (70, 71),
+                  duration: float = 30.0) -> str:
+    """Upload synthetic logs and fit one model through the API; returns the model id."""
+    files = [("file", (f"m{s}.npz", npz_bytes(synthetic_trajectory(s, duration=duration))))
+             for s in seeds]
+    spec = {"model": model, "window": 8}
+    r = client.post("/v1/fits", files=files, data={"spec": json.dumps(spec)})
+    assert r.status_code == 202, r.text
+    job = wait_job(client, r.json()["job_id"])
+    assert job["status"] == "succeeded", job["error"]
+    return str(job["model_id"])
+
+
+# ---------------------------------------------------------------- planning problems
+
+#: map of the maze below: [xmin, ymin, xmax, ymax]
+MAZE_BOUNDS: tuple[float, float, float, float] = (0.0, 0.0, 6.0, 4.0)
+MAZE_START: tuple[float, float] = (1.0, 1.0)
+MAZE_GOAL: tuple[float, float] = (5.0, 3.0)
+
+
+def maze(closed: bool = False) -> list[Obstacle]:
+    """Two walls forcing an S-shaped path (a gap at the top of the first wall, at the bottom
+    of the second); ``closed`` extends the first wall to the full height."""
+    first = Box((2.0, 2.0), (0.2, 4.0)) if closed else Box((2.0, 1.4), (0.2, 2.8))
+    return [first, Box((4.0, 2.6), (0.2, 2.8))]
+
+
+def obstacle_json(obs: Obstacle) -> dict[str, Any]:
+    """A ``service.geometry`` shape as the API's JSON."""
+    from service.geometry import Circle, Polygon, Segment
+
+    if isinstance(obs, Circle):
+        return {"type": "circle", "center": list(obs.center), "radius": obs.radius}
+    if isinstance(obs, Box):
+        return {"type": "box", "center": list(obs.center), "size": list(obs.size), "yaw": obs.yaw}
+    if isinstance(obs, Polygon):
+        return {"type": "polygon", "vertices": [list(v) for v in obs.vertices]}
+    assert isinstance(obs, Segment)
+    return {"type": "segment", "a": list(obs.a), "b": list(obs.b)}
+
+
+def polyline_min_distance(obstacles: list[Obstacle], waypoints: np.ndarray,
+                          step: float = 0.005) -> float:
+    """Smallest signed distance to the obstacles along a polyline, sampled every ``step`` m."""
+    from service.geometry import min_signed_distance
+
+    pts = [waypoints[:1]]
+    for a, b in itertools.pairwise(waypoints):
+        n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
+        pts.append(a + (b - a) * np.linspace(0.0, 1.0, n)[:, None])
+    return float(np.min(min_signed_distance(obstacles, np.vstack(pts))))

@@ -10,6 +10,7 @@ from models_store import Store
 from service.api.model_cache import ModelCache
 from service.core.config import Settings, get_settings
 from service.jobs import JobManager
+from service.sessions import SessionManager
 
 
 def get_store(request: Request) -> Store:
@@ -26,7 +27,13 @@ def get_model_cache(request: Request) -> ModelCache:
     return request.app.state.model_cache
 
 
+def get_sessions(request: Request) -> SessionManager:
+    """The in-memory MPC sessions created by the app's lifespan."""
+    return request.app.state.sessions
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[Store, Depends(get_store)]
 JobsDep = Annotated[JobManager, Depends(get_jobs)]
 ModelCacheDep = Annotated[ModelCache, Depends(get_model_cache)]
+SessionsDep = Annotated[SessionManager, Depends(get_sessions)]

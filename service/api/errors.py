@@ -16,12 +16,16 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from service.api.schemas import OBSTACLE_TYPES
 from service.errors import KoopnavError, LimitExceeded
 
 log = logging.getLogger("koopnav.api")
 
 #: request locations FastAPI prefixes to a field path; not part of the caller's field name
 _LOCATIONS = frozenset({"body", "query", "path", "header", "cookie"})
+#: tags pydantic inserts after a list index for a discriminated union member
+#: (``obstacles, 3, "circle", "radius"``); no list-item model has a field of these names
+_UNION_TAGS = frozenset(OBSTACLE_TYPES)
 
 
 def error_body(code: str, message: str, field: str | None = None) -> dict[str, Any]:
@@ -34,7 +38,9 @@ def field_path(loc: Sequence[int | str]) -> str | None:
     if parts and parts[0] in _LOCATIONS:
         parts = parts[1:]
     out = ""
-    for p in parts:
+    for k, p in enumerate(parts):
+        if k > 0 and isinstance(parts[k - 1], int) and p in _UNION_TAGS:
+            continue  # the union member's tag, not a field the caller wrote
         if isinstance(p, int):
             out += f"[{p}]"
         elif str(p).startswith(("function-", "union[", "json-or-python")):
@@ -62,6 +68,11 @@ async def validation_error_handler(request: Request, exc: Exception) -> JSONResp
     first = errors[0] if errors else {"loc": (), "msg": "invalid request"}
     field = field_path(first.get("loc", ())) or "body"
     msg = str(first.get("msg", "invalid value"))
+    if first.get("type") == "json_invalid":
+        # FastAPI puts the character offset in loc (("body", 11)); that is not a field name.
+        pos = next((p for p in first.get("loc", ()) if isinstance(p, int)), None)
+        field = "body"
+        msg = "the body is not valid JSON" + (f" (error at character {pos})" if pos else "")
     message = f"{field}: {msg}" if field else msg
     if len(errors) > 1:
         message += f" (and {len(errors) - 1} more problem(s))"

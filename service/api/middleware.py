@@ -24,7 +24,8 @@ class BodySizeLimit:
             {
                 "detail": {
                     "code": "payload_too_large",
-                    "message": f"request body exceeds the limit of {self.max_bytes} bytes",
+                    "message": f"request body (file upload) exceeds the limit of {self.max_bytes} "
+                    "bytes (KOOPNAV_MAX_UPLOAD_BYTES)",
                     "field": "file",
                 }
             }

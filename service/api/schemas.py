@@ -199,3 +199,198 @@ class PredictOut(BaseModel):
     dt: float
     #: the initial state followed by one state per command (H + 1 entries)
     states: list[PredictedState]
+
+
+# ---------------------------------------------------------------- obstacles (MPC, plan, sessions)
+
+Point = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2, description="[x, y] (m)")]
+PositiveFinite = Annotated[float, Field(allow_inf_nan=False, gt=0)]
+
+#: the ``type`` tags of the obstacle union. ``service.api.errors.field_path`` drops them from
+#: error locations, so a bad radius is reported as ``obstacles[3].radius``, not
+#: ``obstacles[3].circle.radius``.
+OBSTACLE_TYPES: tuple[str, ...] = ("circle", "box", "polygon", "segment")
+
+
+class CircleObstacle(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    type: Literal["circle"]
+    center: Point
+    radius: PositiveFinite
+
+
+class BoxObstacle(BaseModel):
+    """A rectangle of full ``size`` [width, height] centred at ``center``, rotated by ``yaw``."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    type: Literal["box"]
+    center: Point
+    size: Annotated[list[PositiveFinite], Field(min_length=2, max_length=2)]
+    yaw: FiniteFloat = 0.0
+
+
+class PolygonObstacle(BaseModel):
+    """A convex polygon (either orientation)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    type: Literal["polygon"]
+    vertices: list[Point] = Field(min_length=3, max_length=1000)
+
+
+class SegmentObstacle(BaseModel):
+    """A line segment (a wall without thickness)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    type: Literal["segment"]
+    a: Point
+    b: Point
+
+
+ObstacleBody = Annotated[
+    CircleObstacle | BoxObstacle | PolygonObstacle | SegmentObstacle,
+    Field(discriminator="type"),
+]
+
+
+class FootprintCircleBody(BaseModel):
+    """One circle of the robot footprint, at ``offset`` [dx, dy] in the robot's body frame."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    offset: Point = Field(default_factory=lambda: [0.0, 0.0])
+    radius: Annotated[float, Field(allow_inf_nan=False, gt=0, le=10)]
+
+
+def _default_footprint() -> list[FootprintCircleBody]:
+    return [FootprintCircleBody(offset=[0.0, 0.0], radius=0.2)]
+
+
+Command = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
+#: static ceilings (parse cost); the configured caps (``Settings.max_*``) are checked by the routes
+_MAX_ITEMS = 100_000
+
+
+# ---------------------------------------------------------------- plan
+
+
+class PlanBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    bounds: Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)] = Field(
+        description="[xmin, ymin, xmax, ymax] (m)"
+    )
+    obstacles: list[ObstacleBody] = Field(default_factory=list, max_length=_MAX_ITEMS)
+    start: Point
+    goal: Point
+    clearance: FiniteFloat = Field(default=0.2, ge=0, description="inflation radius (m)")
+    resolution: FiniteFloat = Field(default=0.05, gt=0, description="grid cell side (m)")
+
+
+class PlanOut(BaseModel):
+    waypoints: list[list[float]]
+    length: float
+
+
+# ---------------------------------------------------------------- mpc
+
+
+class _ControllerFields(BaseModel):
+    """What the MPC needs besides the state and reference (shared by /v1/mpc and sessions)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    model_id: str
+    obstacles: list[ObstacleBody] = Field(default_factory=list, max_length=_MAX_ITEMS)
+    footprint: list[FootprintCircleBody] = Field(
+        default_factory=_default_footprint, min_length=1, max_length=1000
+    )
+    horizon: int = Field(default=4, ge=1, description="steps of the model's dt")
+    speed: FiniteFloat = Field(default=0.4, gt=0, description="nominal speed along the path (m/s)")
+    cbf_gamma: FiniteFloat | None = Field(
+        default=None, ge=0, lt=1,
+        description="discrete CBF h(x_{k+1}) >= gamma h(x_k), gamma in [0, 1); null: plain "
+        "distance constraints"
+    )
+    solver: str = Field(default="osqp", min_length=1, max_length=64,
+                        description='"osqp" (default), "ipopt" or another registered backend')
+    margin: FiniteFloat = Field(default=0.0, ge=0, description="extra clearance (m)")
+
+
+class MPCBody(_ControllerFields):
+    state: RobotState
+    reference: list[Point] = Field(min_length=1, max_length=_MAX_ITEMS,
+                                   description="world-frame waypoints to follow")
+    last_command: Command = Field(default_factory=lambda: [0.0, 0.0, 0.0],
+                                  description="the command applied last (body frame)")
+    warm_start: list[Command] | None = Field(
+        default=None, max_length=_MAX_ITEMS, description="previous commands (H x 3), optional"
+    )
+
+
+class MPCOut(BaseModel):
+    status: Literal["optimal", "relaxed", "infeasible"]
+    #: body-frame [vx, vy, wz] per step; apply the first
+    commands: list[list[float]]
+    #: world-frame [x, y, yaw] after each command
+    predicted: list[list[float]]
+    solve_ms: float
+    iterations: int
+    #: min over steps, footprint circles and obstacles of (signed distance - radius) of the
+    #: prediction; 1e9 without obstacles
+    min_clearance: float | None = None
+    violation: float = 0.0
+    solver: str = ""
+    message: str = ""
+
+
+# ---------------------------------------------------------------- sessions
+
+
+class SessionBody(_ControllerFields):
+    bounds: Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)] = Field(
+        description="[xmin, ymin, xmax, ymax] (m) of the planning map"
+    )
+    goal: Point
+    start: Point | None = Field(
+        default=None, description="plan from here now; omitted: plan from the first state"
+    )
+    clearance: FiniteFloat | None = Field(
+        default=None, ge=0,
+        description="A* inflation (m); default: the footprint's circumscribed radius + margin",
+    )
+    resolution: FiniteFloat | None = Field(default=None, gt=0, description="A* grid cell (m)")
+    goal_tolerance: FiniteFloat = Field(default=0.2, gt=0, description="goal reached within (m)")
+
+
+class SessionCreated(BaseModel):
+    id: str
+    #: null until the first step when no ``start`` was given
+    waypoints: list[list[float]] | None = None
+
+
+class SessionPublic(BaseModel):
+    id: str
+    model_id: str
+    goal: list[float]
+    waypoints: list[list[float]] | None = None
+    steps: int
+    goal_reached: bool
+    last_command: list[float]
+    #: a session not stepped or read for this long (s) is dropped
+    idle_timeout_s: float
+
+
+class StepBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    state: RobotState
+
+
+class StepOut(MPCOut):
+    goal_reached: bool
+    distance_to_goal: float
+    waypoints: list[list[float]]

@@ -9,9 +9,10 @@ from __future__ import annotations
 
 from functools import lru_cache
 from pathlib import Path
+from typing import Annotated
 
-from pydantic import Field, field_validator
-from pydantic_settings import BaseSettings, SettingsConfigDict
+from pydantic import AliasChoices, Field, field_validator
+from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
 MiB = 1024 * 1024
 
@@ -38,6 +39,36 @@ class Settings(BaseSettings):
     max_queued_jobs: int = Field(default=16, ge=1, le=10_000)
     #: how many loaded models the predict endpoint keeps in memory
     model_cache_size: int = Field(default=32, ge=1, le=10_000)
+    #: largest lifted dimension (Table I count: observables + 3 commands) a fit may ask for;
+    #: the dictionary's Gram matrices grow with its square. The paper's largest is 72.
+    max_lift_dim: int = Field(default=128, ge=4, le=4096)
+
+    # ---- auth (issue 6; docs/security.md)
+    #: bearer tokens, any of which is accepted; empty = auth off. From ``KOOPNAV_TOKEN``, several
+    #: separated by commas (NoDecode: the env value is split here, not parsed as JSON).
+    tokens: Annotated[tuple[str, ...], NoDecode] = Field(
+        default=(), validation_alias=AliasChoices("KOOPNAV_TOKEN", "tokens")
+    )
+
+    # ---- MPC, planning and sessions (issue 4): caps so one request cannot take the server down
+    #: longest MPC horizon (steps) a request may ask for
+    max_horizon: int = Field(default=50, ge=1, le=1000)
+    #: most obstacles in one MPC, plan or session request
+    max_obstacles: int = Field(default=500, ge=0, le=100_000)
+    #: most circles in a robot footprint
+    max_footprint_circles: int = Field(default=8, ge=1, le=64)
+    #: most reference waypoints in one MPC request
+    max_reference_points: int = Field(default=1000, ge=2, le=100_000)
+    #: wall-clock budget handed to the MPC solver per solve, in seconds
+    mpc_time_budget_s: float = Field(default=0.5, gt=0, le=60)
+    #: most cells of an A* occupancy grid (about 8 bytes of search state each)
+    max_grid_cells: int = Field(default=1_000_000, ge=100, le=100_000_000)
+    #: grid resolution (m) sessions plan with when the request does not name one
+    plan_resolution: float = Field(default=0.05, gt=0, le=10)
+    #: live sessions above which creating one answers 429
+    max_sessions: int = Field(default=64, ge=1, le=100_000)
+    #: a session not touched for this many seconds is dropped
+    session_idle_s: float = Field(default=300.0, gt=0, le=7 * 86_400)
 
     @field_validator("store", mode="before")
     @classmethod
@@ -54,6 +85,26 @@ class Settings(BaseSettings):
         # under it, which must never be "/" by accident (e.g. KOOPNAV_STORE="").
         if v.resolve() == Path(v.resolve().anchor):
             raise ValueError("store must be a directory other than the filesystem root")
+        return v
+
+    @field_validator("tokens", mode="before")
+    @classmethod
+    def _split_tokens(cls, v: object) -> object:
+        if isinstance(v, str):
+            v = v.split(",")
+        if isinstance(v, list | tuple):
+            return tuple(t.strip() for t in v if isinstance(t, str) and t.strip())
+        return v
+
+    @field_validator("tokens")
+    @classmethod
+    def _tokens_strong_enough(cls, v: tuple[str, ...]) -> tuple[str, ...]:
+        # A short token is guessable over a lab network; refuse it rather than run "protected".
+        for t in v:
+            if len(t) < 16:
+                raise ValueError("every token must be at least 16 characters long")
+            if not t.isascii() or not t.isprintable() or " " in t:
+                raise ValueError("tokens must be printable ASCII without spaces")
         return v
 
     @field_validator("host")

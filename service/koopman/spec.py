@@ -134,3 +134,28 @@ class FitRequest:
     logs: tuple[str, ...]
     model: ModelSpec = field(default_factory=ModelSpec)
     dataset: DatasetSpec = field(default_factory=DatasetSpec)
+
+
+#: command entries counted into the lifted dimension, as Table I does
+N_COMMANDS = 3
+
+
+def lift_dim(spec: ModelSpec) -> int | None:
+    """Lifted dimension of ``spec`` counted as Table I does (observables + 3 commands), or None
+    for kinds that lift nothing (integrator, component-wise linear, MLP).
+
+    Computed from the spec alone, before any data is read, so an oversized fit can be refused
+    at the door: ``koopman`` lifts the whole state (6, or 8 with phase), ``se2_koopman`` only
+    [vx, vy, wz] (plus the 2 phase entries), ``linear`` uses phi = x.
+    """
+    from service.koopman.observables import paper_lifting  # pure numpy; avoids an import cycle
+
+    if spec.kind == "koopman":
+        n = 8 if spec.uses_phase else 6
+        return paper_lifting(spec.poly_degree, spec.cross, spec.trig).dim(n) + N_COMMANDS
+    if spec.kind == "se2_koopman":
+        n = 5 if spec.uses_phase else 3
+        return paper_lifting(spec.poly_degree, spec.cross, spec.trig).dim(n) + N_COMMANDS
+    if spec.kind == "linear":
+        return (8 if spec.uses_phase else 6) + N_COMMANDS
+    return None

@@ -138,6 +138,7 @@ def _submit(
         uploads=uploads,
         max_logs=settings.max_logs_per_fit,
         max_samples=settings.max_samples_per_log,
+        max_lift_dim=settings.max_lift_dim,
     )
     return FitAccepted(job_id=record["id"], log_ids=record["request"]["logs"], status="queued")
 

@@ -9,6 +9,7 @@ from fastapi import APIRouter, Response, status
 
 from service.api.deps import ModelCacheDep, StoreDep
 from service.api.schemas import ErrorBody, ModelList, ModelPublic, PredictBody, PredictOut
+from service.errors import InvalidInput
 
 router = APIRouter(prefix="/v1/models", tags=["models"])
 
@@ -62,6 +63,15 @@ def predict(model_id: str, body: PredictBody, store: StoreDep, cache: ModelCache
     state = np.array([s.px, s.py, s.yaw, s.vx, s.vy, s.wz, np.nan if s.phase is None else s.phase])
     out = predict_world(model, state, np.asarray(body.commands, dtype=np.float64))
     states = np.asarray(out["states"], dtype=np.float64)
+    bad = np.flatnonzero(~np.isfinite(states).all(axis=1))
+    if bad.size:
+        # Finite but huge inputs can overflow (a 1e300 command times a gain); the schema
+        # promises numbers, and null or inf would only move the failure to the client.
+        raise InvalidInput(
+            f"the rollout overflowed at step {int(bad[0])}: state or commands too large for "
+            "this model (values must stay far below 1e300)",
+            field="state" if bad[0] == 0 else "commands",
+        )
     phase = out.get("phase")
     rows = []
     for i, row in enumerate(states):

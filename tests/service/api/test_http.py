@@ -8,94 +8,26 @@ from __future__ import annotations
 
 import io
 import json
-import os
-import socket
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import httpx
 import numpy as np
 import pytest
 
-from tests.helpers import csv_bytes, npz_bytes, synthetic_trajectory
-
-ROOT = Path(__file__).resolve().parents[3]
-JOB_TIMEOUT_S = 180.0
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+from tests.helpers import csv_bytes, npz_bytes, running_server, synthetic_trajectory, wait_job
 
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    store = tmp_path_factory.mktemp("store")
-    port = _free_port()
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    proc = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "service",
-            "--host",
-            "127.0.0.1",
-            "--port",
-            str(port),
-            "--store",
-            str(store),
-            "--log-level",
-            "warning",
-        ],
-        cwd=ROOT,
-        env=env,
-    )
-    base = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 30
-    while True:
-        try:
-            if httpx.get(f"{base}/healthz", timeout=1).status_code == 200:
-                break
-        except httpx.TransportError:
-            pass
-        if proc.poll() is not None or time.monotonic() > deadline:
-            proc.kill()
-            pytest.fail(f"server did not start (exit code {proc.poll()})")
-        time.sleep(0.1)
-    try:
+    with running_server(tmp_path_factory.mktemp("store")) as base:
         yield base
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(timeout=15)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait()
 
 
 @pytest.fixture(scope="module")
 def client(server: str) -> Iterator[httpx.Client]:
     with httpx.Client(base_url=server, timeout=30) as c:
         yield c
-
-
-def _wait(client: httpx.Client, job_id: str) -> dict[str, Any]:
-    """Poll a job until it finishes, with a hard deadline."""
-    deadline = time.monotonic() + JOB_TIMEOUT_S
-    while time.monotonic() < deadline:
-        r = client.get(f"/v1/jobs/{job_id}")
-        assert r.status_code == 200, r.text
-        job = r.json()
-        assert 0.0 <= job["progress"] <= 1.0
-        if job["status"] in ("succeeded", "failed"):
-            return job
-        time.sleep(0.25)
-    pytest.fail(f"job {job_id} did not finish within {JOB_TIMEOUT_S} s")
 
 
 def _upload(client: httpx.Client, name: str, data: bytes) -> dict[str, Any]:
@@ -136,7 +68,7 @@ def test_curl_flow(client: httpx.Client) -> None:
     )
     assert r.status_code == 202, r.text
     assert r.json()["log_ids"] == [m["id"] for m in logs]
-    job = _wait(client, r.json()["job_id"])
+    job = wait_job(client, r.json()["job_id"])
     assert job["status"] == "succeeded", job["error"]
     assert job["progress"] == 1.0
     model_id = job["model_id"]
@@ -203,7 +135,7 @@ def test_multipart_upload_and_fit_in_one_request(client: httpx.Client) -> None:
     assert len(log_ids) == 3
     for log_id in log_ids:
         assert client.get(f"/v1/logs/{log_id}").status_code == 200
-    job = _wait(client, r.json()["job_id"])
+    job = wait_job(client, r.json()["job_id"])
     assert job["status"] == "succeeded", job["error"]
     assert job["request"]["dataset"]["window"] == 8
     model = client.get(f"/v1/models/{job['model_id']}").json()
@@ -229,7 +161,7 @@ def test_log_too_short_for_one_window_fails_the_job(client: httpx.Client) -> Non
     short = _upload(client, "short.csv", csv_bytes(synthetic_trajectory(40, duration=3.0)))
     r = client.post("/v1/fits", json={"logs": [short["id"]], "model": {"kind": "linear"}})
     assert r.status_code == 202, r.text
-    job = _wait(client, r.json()["job_id"])
+    job = wait_job(client, r.json()["job_id"])
     assert job["status"] == "failed"
     assert job["error"] and not job["error"].startswith("internal error")
 
@@ -287,7 +219,7 @@ def test_sweep_returns_sorted_leaderboard(client: httpx.Client) -> None:
     spec = {"model": {"epochs": 3, "max_train_samples": 2000}, "window": 8}
     r = client.post("/v1/sweeps", files=files, data={"spec": json.dumps(spec)})
     assert r.status_code == 202, r.text
-    job = _wait(client, r.json()["job_id"])
+    job = wait_job(client, r.json()["job_id"])
     assert job["status"] == "succeeded", job["error"]
     board = job["leaderboard"]
     assert len(board) == len(job["model_ids"]) > 10
@@ -308,7 +240,7 @@ def test_kinds_without_lifting_have_null_or_plain_matrices(client: httpx.Client,
     spec = {"model": {"kind": kind}, "window": 8, "validation_fraction": 0.5}
     r = client.post("/v1/fits", files=files, data={"spec": json.dumps(spec)})
     assert r.status_code == 202, r.text
-    job = _wait(client, r.json()["job_id"])
+    job = wait_job(client, r.json()["job_id"])
     assert job["status"] == "succeeded", job["error"]
     model = client.get(f"/v1/models/{job['model_id']}").json()
     assert model["kind"] == kind

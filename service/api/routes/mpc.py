@@ -1,0 +1,54 @@
+"""One MPC solve: ``POST /v1/mpc`` (stateless; see sessions for the per-tick variant)."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from fastapi import APIRouter
+
+from service.api import convert
+from service.api.deps import ModelCacheDep, SettingsDep, StoreDep
+from service.api.schemas import ErrorBody, MPCBody, MPCOut
+from service.errors import InvalidInput
+from service.sessions import run_mpc
+
+router = APIRouter(prefix="/v1", tags=["mpc"])
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorBody, "description": "unknown `model_id`"},
+    422: {"model": ErrorBody, "description": "bad input; `field` names it"},
+    503: {"model": ErrorBody, "description": "the solver failed without a safe answer"},
+}
+
+
+@router.post("/mpc", response_model=MPCOut, responses=_ERRORS)
+def mpc(body: MPCBody, store: StoreDep, cache: ModelCacheDep, settings: SettingsDep) -> MPCOut:
+    """Commands for the next ``horizon`` steps tracking ``reference`` around ``obstacles``.
+
+    An infeasible problem is still HTTP 200: ``status`` is ``relaxed`` (slacks, see
+    ``violation``) or ``infeasible`` (a stop command).
+    """
+    from service.mpc.problem import MPCRequest
+
+    convert.check_horizon(body.horizon, settings)
+    kwargs: dict[str, Any] = {
+        "model": convert.load_model(store, cache, body.model_id),
+        "state": convert.state_vector(body.state),
+        "reference": convert.check_reference(body.reference, settings),
+        "obstacles": convert.obstacles(body.obstacles, settings),
+        "footprint": convert.footprint(body.footprint, settings),
+        "horizon": body.horizon,
+        "speed": body.speed,
+        "cbf_gamma": body.cbf_gamma,
+        "solver": body.solver,
+        "last_command": np.asarray(body.last_command, dtype=np.float64),
+        "margin": body.margin,
+        "time_budget_s": settings.mpc_time_budget_s,
+    }
+    if body.warm_start is not None:
+        if len(body.warm_start) != body.horizon:
+            raise InvalidInput(f"warm_start needs {body.horizon} commands (the horizon), got "
+                               f"{len(body.warm_start)}", field="warm_start")
+        kwargs["warm_start"] = np.asarray(body.warm_start, dtype=np.float64)
+    return MPCOut.model_validate(convert.mpc_result(run_mpc(MPCRequest(**kwargs))))

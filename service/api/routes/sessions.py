@@ -1,0 +1,95 @@
+"""MPC sessions: create (plans once), step with the robot's state, inspect, delete."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from fastapi import APIRouter, Response, status
+
+from service.api import convert
+from service.api.deps import ModelCacheDep, SessionsDep, SettingsDep, StoreDep
+from service.api.schemas import (
+    ErrorBody,
+    SessionBody,
+    SessionCreated,
+    SessionPublic,
+    StepBody,
+    StepOut,
+)
+from service.sessions import Session, SessionConfig
+
+router = APIRouter(prefix="/v1/sessions", tags=["sessions"])
+
+_ERRORS: dict[int | str, dict[str, Any]] = {
+    404: {"model": ErrorBody, "description": "unknown (or expired) session, or unknown model"},
+    422: {"model": ErrorBody, "description": "bad input or no path; `field` names it"},
+}
+
+
+def _public(s: Session, idle_s: float) -> SessionPublic:
+    wps = None if s.waypoints is None else s.waypoints.tolist()
+    return SessionPublic(
+        id=s.id, model_id=s.config.model_id, goal=list(s.config.goal), waypoints=wps,
+        steps=s.steps, goal_reached=s.goal_reached, last_command=s.last_command.tolist(),
+        idle_timeout_s=idle_s,
+    )
+
+
+@router.post(
+    "",
+    status_code=status.HTTP_201_CREATED,
+    response_model=SessionCreated,
+    responses={**_ERRORS, 429: {"model": ErrorBody, "description": "too many sessions"}},
+)
+def create_session(
+    body: SessionBody,
+    store: StoreDep,
+    cache: ModelCacheDep,
+    sessions: SessionsDep,
+    settings: SettingsDep,
+) -> SessionCreated:
+    """Open a session; plans with A* now from ``start``, or from the first stepped state."""
+    convert.check_horizon(body.horizon, settings)
+    config = SessionConfig(
+        model_id=body.model_id,
+        model=convert.load_model(store, cache, body.model_id),
+        bounds=(body.bounds[0], body.bounds[1], body.bounds[2], body.bounds[3]),
+        goal=(body.goal[0], body.goal[1]),
+        obstacles=convert.obstacles(body.obstacles, settings),
+        footprint=convert.footprint(body.footprint, settings),
+        horizon=body.horizon,
+        speed=body.speed,
+        cbf_gamma=body.cbf_gamma,
+        solver=body.solver,
+        margin=body.margin,
+        clearance=body.clearance,
+        resolution=body.resolution or settings.plan_resolution,
+        goal_tolerance=body.goal_tolerance,
+        time_budget_s=settings.mpc_time_budget_s,
+    )
+    start = None if body.start is None else (body.start[0], body.start[1])
+    s = sessions.create(config, start)
+    return SessionCreated(id=s.id, waypoints=None if s.waypoints is None else s.waypoints.tolist())
+
+
+@router.post("/{session_id}/step", response_model=StepOut, responses=_ERRORS)
+def step_session(session_id: str, body: StepBody, sessions: SessionsDep) -> StepOut:
+    """One control tick: the robot's current state in, the MPC answer (+ ``goal_reached``) out."""
+    r = sessions.step(session_id, convert.state_vector(body.state))
+    return StepOut.model_validate({
+        **convert.mpc_result(r.result),
+        "goal_reached": r.goal_reached,
+        "distance_to_goal": r.distance_to_goal,
+        "waypoints": r.waypoints.tolist(),
+    })
+
+
+@router.get("/{session_id}", response_model=SessionPublic, responses=_ERRORS)
+def get_session(session_id: str, sessions: SessionsDep) -> SessionPublic:
+    return _public(sessions.get(session_id), sessions.idle_s)
+
+
+@router.delete("/{session_id}", status_code=status.HTTP_204_NO_CONTENT, responses=_ERRORS)
+def delete_session(session_id: str, sessions: SessionsDep) -> Response:
+    sessions.delete(session_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

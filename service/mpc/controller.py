@@ -1,0 +1,426 @@
+"""solve_mpc: the Koopman MPC of paper section IV-B, as a short sequence of convex QPs.
+
+Frames. The problem is solved in the robot-local frame of the current state (origin at the
+robot, heading 0), the frame the models predict in (section V-B). The reference and the
+obstacles are transformed *into* that frame (rigid motions, so distances are unchanged); the
+prediction is transformed *out* to the world frame for ``MPCResult.predicted``.
+
+Condensed QP. With U = [u_0; ...; u_{H-1}] (3H variables) and the prediction
+X(U) ~ X_bar + J (U - U_bar) (exact, X = c + G U, for the lifted-linear kinds, see
+:mod:`service.mpc.dynamics`), the cost
+
+    J(U) = sum_{k=1..H} (x_k - xhat_k)^T P (x_k - xhat_k) + sum_{k=0..H-1} ||u_k - u_{k-1}||^2_R
+
+(u_{-1} = last command) is the quadratic 1/2 U^T Hq U + f^T U with
+Hq = 2 (J^T W J + D^T R D), f = 2 (J^T W (X_bar - J U_bar - Xhat) - D^T R e), D the first
+difference matrix and e = [u_{-1}; 0 ...]. The distance constraints are the half-planes of
+:mod:`service.mpc.constraints`, the command box is the variable box.
+
+Sequential QPs. The half-planes (and, for se2_koopman / integrator, the dynamics) are
+linearised around the previous iterate's prediction (first iterate: the warm start, or the
+last command held). After each QP the true model rollout of the new commands is checked: the
+iteration stops when it is consistent (every distance constraint holds to ``tolerance`` and the
+linearised dynamics match the true rollout to ``tolerance``), when the commands stop changing,
+after ``max_iterations`` or when ``time_budget_s`` is spent.
+
+Infeasibility. A hard QP that the backend reports infeasible is re-solved with one slack
+s >= 0 per distance row (cost rho_2 s^2 + rho_1 s); the answer is then "relaxed" and
+``violation`` says by how much the true prediction misses the constraints. If that fails as
+well the answer is "infeasible" with stop commands (zeros). Nothing here raises for an
+infeasible problem; only a malformed request raises InvalidInput naming its field.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from service.errors import InvalidInput, KoopnavError
+from service.geometry import validate as validate_obstacle
+from service.koopman.frames import to_local, to_world
+from service.koopman.models.base import DynamicsModel
+from service.mpc.constraints import (
+    Near,
+    ObstacleField,
+    centre_jacobian,
+    footprint_centres,
+)
+from service.mpc.dynamics import Predictor, local_initial_state, predictor_for
+from service.mpc.problem import NO_OBSTACLE_CLEARANCE, MPCRequest, MPCResult
+from service.mpc.qp import QP
+from service.mpc.reference import build_reference
+from service.mpc.solvers import available, get_solver
+
+MAX_HORIZON = 100
+#: models that only the NLP path can use (no exact Jacobian, non-smooth dynamics)
+NLP_ONLY_KINDS: frozenset[str] = frozenset({"mlp"})
+
+
+# --------------------------------------------------------------------------- validation
+
+def _vec(value: Any, n: int, name: str) -> np.ndarray:
+    try:
+        a = np.asarray(value, dtype=np.float64).reshape(-1)
+    except (TypeError, ValueError):
+        raise InvalidInput(f"{name} must be {n} numbers", field=name) from None
+    if a.shape[0] != n:
+        raise InvalidInput(f"{name} must have {n} entries, got {a.shape[0]}", field=name)
+    return a
+
+
+def validate_request(req: MPCRequest) -> None:
+    """Raise InvalidInput naming the first bad field of ``req``."""
+    if not isinstance(req.model, DynamicsModel):
+        raise InvalidInput("model must be a fitted DynamicsModel", field="model")
+    state = _vec(req.state, 7, "state")
+    if not np.all(np.isfinite(state[:6])):
+        raise InvalidInput("state must be finite", field="state")
+    if req.model.uses_phase and not np.isfinite(state[6]):
+        raise InvalidInput("this model uses the gait phase: give state.phase",
+                           field="state.phase")
+    ref = np.asarray(req.reference, dtype=np.float64)
+    if ref.ndim != 2 or ref.shape[1] != 2 or ref.shape[0] < 1:
+        raise InvalidInput("reference must be a non-empty list of [x, y]", field="reference")
+    if not np.all(np.isfinite(ref)):
+        raise InvalidInput("reference must be finite", field="reference")
+    if not isinstance(req.horizon, int | np.integer) or not 1 <= req.horizon <= MAX_HORIZON:
+        raise InvalidInput(f"horizon must be an integer in [1, {MAX_HORIZON}]", field="horizon")
+    if not (math.isfinite(req.speed) and req.speed >= 0):
+        raise InvalidInput("speed must be >= 0", field="speed")
+    if req.cbf_gamma is not None and not 0.0 <= req.cbf_gamma < 1.0:
+        raise InvalidInput("cbf_gamma must be in [0, 1)", field="cbf_gamma")
+    if not req.footprint:
+        raise InvalidInput("footprint needs at least one circle", field="footprint")
+    for i, f in enumerate(req.footprint):
+        off = np.asarray(f.offset, dtype=np.float64)
+        if off.shape != (2,) or not np.all(np.isfinite(off)):
+            raise InvalidInput("offset must be [dx, dy]", field=f"footprint[{i}].offset")
+        if not (math.isfinite(f.radius) and f.radius > 0):
+            raise InvalidInput("radius must be > 0", field=f"footprint[{i}].radius")
+    for i, obs in enumerate(req.obstacles):
+        validate_obstacle(obs, field=f"obstacles[{i}]")
+    last = _vec(req.last_command, 3, "last_command")
+    if not np.all(np.isfinite(last)):
+        raise InvalidInput("last_command must be finite", field="last_command")
+    lo, hi = _vec(req.u_min, 3, "u_min"), _vec(req.u_max, 3, "u_max")
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise InvalidInput("command bounds must be finite", field="u_min")
+    if np.any(lo > 0) or np.any(hi < 0):
+        # zero (stop) must be admissible: it is the fallback command
+        raise InvalidInput("command bounds must contain 0 (u_min <= 0 <= u_max)",
+                           field="u_min" if np.any(lo > 0) else "u_max")
+    for name in ("margin", "weight_pos", "weight_yaw", "weight_vel", "slack_l2", "slack_l1",
+                 "prune_distance"):
+        v = float(getattr(req, name))
+        if not (math.isfinite(v) and v >= 0):
+            raise InvalidInput(f"{name} must be >= 0", field=name)
+    du = _vec(req.weight_du, 3, "weight_du")
+    if not (np.all(np.isfinite(du)) and np.all(du > 0)):
+        # R > 0 keeps the QP strictly convex (unique commands)
+        raise InvalidInput("weight_du must be > 0", field="weight_du")
+    for name in ("tolerance", "dynamics_tolerance"):
+        v = float(getattr(req, name))
+        if not (math.isfinite(v) and v > 0):
+            raise InvalidInput(f"{name} must be > 0", field=name)
+    if not isinstance(req.max_iterations, int | np.integer) or req.max_iterations < 1:
+        raise InvalidInput("max_iterations must be >= 1", field="max_iterations")
+    if req.time_budget_s is not None and not (req.time_budget_s > 0):
+        raise InvalidInput("time_budget_s must be > 0", field="time_budget_s")
+    if req.warm_start is not None:
+        w = np.asarray(req.warm_start, dtype=np.float64)
+        if w.ndim != 2 or w.shape[1] != 3 or w.shape[0] < 1 or not np.all(np.isfinite(w)):
+            raise InvalidInput("warm_start must be a list of finite [vx, vy, wz]",
+                               field="warm_start")
+    if req.solver != "ipopt":
+        get_solver(req.solver)  # InvalidInput(field="solver") listing the valid names
+        if req.model.kind in NLP_ONLY_KINDS:
+            raise InvalidInput(
+                f"a {req.model.kind} model can only be used with solver 'ipopt' (its dynamics "
+                f"are not linear in a lifted space); QP solvers: {', '.join(available())}",
+                field="solver",
+            )
+
+
+# --------------------------------------------------------------------------- context
+
+@dataclass
+class Context:
+    """Everything one solve needs, in the robot-local frame."""
+
+    req: MPCRequest
+    H: int
+    origin: np.ndarray  # world [px, py, yaw] of the robot
+    x0: np.ndarray  # local initial model state
+    xref: np.ndarray  # (H, 6) local reference for k = 1..H
+    xref_world: np.ndarray  # (H, 3)
+    field: ObstacleField
+    w: np.ndarray  # (6,) diagonal of P
+    R: np.ndarray  # (3,) diagonal of R
+    lo: np.ndarray  # (3H,) command box
+    hi: np.ndarray
+    u_prev: np.ndarray  # (3,)
+    predictor: Predictor | None
+    t0: float
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def remaining(self) -> float | None:
+        b = self.req.time_budget_s
+        return None if b is None else b - self.elapsed()
+
+    def tracking_cost(self, X: np.ndarray, U: np.ndarray) -> float:
+        """The true cost J of commands U (H, 3) with local predictions X (H, 6)."""
+        e = X - self.xref
+        du = np.diff(np.vstack([self.u_prev, U.reshape(self.H, 3)]), axis=0)
+        return float(np.sum(self.w * e**2) + np.sum(self.R * du**2))
+
+
+def _initial_commands(req: MPCRequest, H: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Warm start (truncated / padded with its last row to H) or the last command held."""
+    if req.warm_start is not None:
+        w = np.asarray(req.warm_start, dtype=np.float64)
+        w = w[:H] if w.shape[0] >= H else np.vstack([w, np.repeat(w[-1:], H - w.shape[0], 0)])
+    else:
+        w = np.repeat(np.asarray(req.last_command, dtype=np.float64)[None], H, 0)
+    return np.clip(w.reshape(-1), lo, hi)
+
+
+def build_context(req: MPCRequest, t0: float) -> Context:
+    H = int(req.horizon)
+    state = np.asarray(req.state, dtype=np.float64).reshape(7)
+    origin = state[:3].copy()
+    x0 = local_initial_state(req.model, state)
+    ref_world = build_reference(np.asarray(req.reference, dtype=np.float64), origin[:2],
+                                float(origin[2]), float(req.speed), req.model.dt, H)[1:]
+    xref = to_local(ref_world, origin)  # positions and heading into the frame; velocities kept
+    gamma = 0.0 if req.cbf_gamma is None else float(req.cbf_gamma)
+    fld = ObstacleField(tuple(req.obstacles), tuple(req.footprint), req.margin,
+                        req.prune_distance, gamma, origin)
+    w = np.array([req.weight_pos, req.weight_pos, req.weight_yaw,
+                  req.weight_vel, req.weight_vel, req.weight_vel], dtype=np.float64)
+    lo = np.tile(np.asarray(req.u_min, dtype=np.float64), H)
+    hi = np.tile(np.asarray(req.u_max, dtype=np.float64), H)
+    predictor = None if req.solver == "ipopt" else predictor_for(req.model, x0, H)
+    return Context(req, H, origin, x0, xref, ref_world[:, :3], fld, w,
+                   np.asarray(req.weight_du, dtype=np.float64), lo, hi,
+                   np.asarray(req.last_command, dtype=np.float64).reshape(3), predictor, t0)
+
+
+# --------------------------------------------------------------------------- the QP
+
+def _difference_terms(H: int, R: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """D^T R D (3H, 3H) and D^T R e (3H,) for sum ||u_k - u_{k-1}||^2_R."""
+    N = 3 * H
+    D = np.eye(N) - np.eye(N, k=-3)
+    Rw = np.tile(R, H)
+    e = np.zeros(N)
+    e[:3] = u_prev
+    return D.T @ (Rw[:, None] * D), D.T @ (Rw * e)
+
+
+def build_qp(ctx: Context, X: np.ndarray, J: np.ndarray, U_bar: np.ndarray,
+             G: np.ndarray, b: np.ndarray, relaxed: bool) -> QP:
+    """The condensed QP around (U_bar, X = X(U_bar), J = dX/dU) with rows G U >= b."""
+    H, N = ctx.H, 3 * ctx.H
+    keep = ctx.w > 0  # drop unweighted outputs (velocities by default)
+    Jm = J[:, keep, :].reshape(-1, N)
+    wv = np.tile(ctx.w[keep], H)
+    c = (X[:, keep] - (J[:, keep, :] @ U_bar) - ctx.xref[:, keep]).reshape(-1)
+    DRD, DRe = _difference_terms(H, ctx.R, ctx.u_prev)
+    JW = Jm.T * wv
+    P = 2.0 * (JW @ Jm + DRD)
+    q = 2.0 * (JW @ c - DRe)
+    m = G.shape[0]
+    if not relaxed or m == 0:
+        return QP(P, q, G, b, np.full(m, np.inf), ctx.lo, ctx.hi)
+    # slack s_r >= 0 per row: G U + s >= b, cost rho_2 s^2 + rho_1 s
+    Ps = np.zeros((N + m, N + m))
+    Ps[:N, :N] = P
+    Ps[N:, N:] = 2.0 * ctx.req.slack_l2 * np.eye(m)
+    qs = np.concatenate([q, np.full(m, ctx.req.slack_l1)])
+    Gs = np.hstack([G, np.eye(m)])
+    return QP(Ps, qs, Gs, b, np.full(m, np.inf), np.concatenate([ctx.lo, np.zeros(m)]),
+              np.concatenate([ctx.hi, np.full(m, np.inf)]))
+
+
+# --------------------------------------------------------------------------- the loop
+
+@dataclass
+class Iterate:
+    U: np.ndarray  # (3H,)
+    X: np.ndarray  # (H, 6) true local prediction
+    near: Near  # distances at X
+    violation: float
+    cost: float
+    relaxed: bool
+
+
+@dataclass
+class StepOutcome:
+    found: bool
+    status: str
+    U: np.ndarray | None = None
+    model_error: float = 0.0  # |true - linearised| prediction, positions (m)
+    solve_s: float = 0.0
+
+
+StepFn = Callable[[Context, np.ndarray, np.ndarray, Near, bool, dict[str, Any]], StepOutcome]
+
+
+def qp_step(ctx: Context, U_bar: np.ndarray, X_bar: np.ndarray, near: Near, relaxed: bool,
+            ws: dict[str, Any]) -> StepOutcome:
+    """One sequential-QP step around U_bar."""
+    assert ctx.predictor is not None
+    t = time.perf_counter()
+    Xl, J = ctx.predictor.linearize(U_bar)
+    Jc = centre_jacobian(Xl, J, ctx.field.footprint)
+    G, b = ctx.field.rows(near, Jc, U_bar)
+    qp = build_qp(ctx, Xl, J, U_bar, G, b, relaxed)
+    ctx.timings["build"] = ctx.timings.get("build", 0.0) + time.perf_counter() - t
+    remaining = ctx.remaining()
+    sol = get_solver(ctx.req.solver)(qp, np.concatenate([U_bar, np.zeros(qp.n - U_bar.shape[0])]),
+                                     remaining, workspace=ws)
+    ctx.timings["solver"] = ctx.timings.get("solver", 0.0) + sol.solve_time
+    if not sol.found or sol.x is None:
+        return StepOutcome(False, sol.status, solve_s=sol.solve_time)
+    U = np.clip(sol.x[: 3 * ctx.H], ctx.lo, ctx.hi)
+    lin = Xl + J @ (U - U_bar)
+    ws["_linearised"] = lin
+    return StepOutcome(True, sol.status, U, solve_s=sol.solve_time)
+
+
+def _true_prediction(ctx: Context, U: np.ndarray) -> np.ndarray:
+    if ctx.predictor is not None:
+        return ctx.predictor.rollout(U)
+    traj = ctx.req.model.rollout(ctx.x0[None], U.reshape(1, ctx.H, 3))
+    return traj[0, 1:, :6]
+
+
+def _better(a: Iterate, b: Iterate | None, tol: float) -> bool:
+    if b is None:
+        return True
+    # less excess violation wins; on a tie the later iterate (better linearised) wins
+    return max(a.violation - tol, 0.0) <= max(b.violation - tol, 0.0)
+
+
+def run_iterations(ctx: Context, step: StepFn) -> tuple[Iterate | None, int, str, bool]:
+    """The sequential loop shared by the QP and NLP paths.
+
+    Returns (best iterate, iterations, message, hard problem was relaxed)."""
+    req, tol = ctx.req, ctx.req.tolerance
+    U_bar = _initial_commands(req, ctx.H, ctx.lo, ctx.hi)
+    X_bar = _true_prediction(ctx, U_bar)
+    near = ctx.field.near(footprint_centres(X_bar, ctx.field.footprint))
+    relaxed, best, message = False, None, ""
+    ws: dict[str, Any] = {}
+    it = 0
+    for it in range(1, req.max_iterations + 1):
+        remaining = ctx.remaining()
+        if remaining is not None and remaining <= 0:
+            message = f"time budget of {req.time_budget_s} s spent after {it - 1} iterations"
+            it -= 1
+            break
+        try:
+            out = step(ctx, U_bar, X_bar, near, relaxed, ws)
+            if not out.found and not relaxed and out.status != "time_limit":
+                # hard linearised problem infeasible (or the backend failed): relax it
+                relaxed = True
+                ws.pop("osqp", None)  # the relaxed problem has another shape
+                out = step(ctx, U_bar, X_bar, near, relaxed, ws)
+        except KoopnavError as exc:  # a backend that failed in a way it reported
+            out = StepOutcome(False, "error")
+            message = exc.message
+        if not out.found or out.U is None:
+            message = message or f"solver status {out.status!r} at iteration {it}"
+            break
+        if out.status != "optimal":
+            message = f"solver stopped early ({out.status}) at iteration {it}"
+
+        U = out.U
+        X = _true_prediction(ctx, U)
+        near_new = ctx.field.near(footprint_centres(X, ctx.field.footprint))
+        viol = ctx.field.violation(near_new)
+        cand = Iterate(U, X, near_new, viol, ctx.tracking_cost(X, U), relaxed)
+        if _better(cand, best, tol):
+            best = cand
+        lin = ws.pop("_linearised", None)
+        model_err = 0.0 if lin is None else float(np.max(np.abs(lin[:, :3] - X[:, :3])))
+        step_size = float(np.max(np.abs(U - U_bar)))
+        U_bar, X_bar, near = U, X, near_new
+        if viol <= tol and model_err <= req.dynamics_tolerance:
+            message = message or f"converged in {it} iterations"
+            break
+        if step_size < 1e-6:
+            message = message or f"commands stopped changing after {it} iterations"
+            break
+    else:
+        message = message or f"max_iterations ({req.max_iterations}) reached"
+    return best, it, message, relaxed
+
+
+# --------------------------------------------------------------------------- entry point
+
+def solve_mpc(req: MPCRequest) -> MPCResult:
+    """Solve one MPC problem (paper section IV-B); see the module docstring for the method.
+
+    Raises InvalidInput (naming the field) for a malformed request, never for an infeasible
+    one: then the result's status is "relaxed" (with ``violation``) or "infeasible" (stop
+    commands).
+    """
+    t0 = time.perf_counter()
+    validate_request(req)
+    ctx = build_context(req, t0)
+    if req.solver == "ipopt":
+        from service.mpc.nlp import nlp_step  # casadi is imported only when asked for
+
+        step: StepFn = nlp_step
+    else:
+        step = qp_step
+    best, iterations, message, relaxed = run_iterations(ctx, step)
+    return _result(ctx, best, iterations, message, relaxed)
+
+
+def _result(ctx: Context, best: Iterate | None, iterations: int, message: str,
+            relaxed: bool) -> MPCResult:
+    H, tol = ctx.H, ctx.req.tolerance
+    if best is None:
+        status = "infeasible"
+        U = np.zeros(3 * H)
+        X = _true_prediction(ctx, U)
+        near = ctx.field.near(footprint_centres(X, ctx.field.footprint))
+        violation = ctx.field.violation(near)
+        cost = ctx.tracking_cost(X, U)
+        message = f"no solution ({message}); stop command"
+    else:
+        U, X, violation, cost = best.U, best.X, best.violation, best.cost
+        status = "optimal" if violation <= tol else "relaxed"
+        if relaxed:
+            message = f"hard constraints infeasible, slack-relaxed problem solved; {message}"
+    centres = footprint_centres(X, ctx.field.footprint)
+    clearance = ctx.field.min_clearance(centres)
+    predicted = to_world(X[:, :3], ctx.origin)
+    ctx.timings["total"] = ctx.elapsed()
+    return MPCResult(
+        status=status,
+        commands=U.reshape(H, 3).copy(),
+        predicted=predicted,
+        solve_ms=1e3 * ctx.elapsed(),
+        iterations=iterations,
+        min_clearance=NO_OBSTACLE_CLEARANCE if not math.isfinite(clearance) else clearance,
+        violation=float(violation),
+        solver=ctx.req.solver,
+        message=message,
+        cost=cost,
+        reference=ctx.xref_world.copy(),
+        timings={k: 1e3 * v for k, v in ctx.timings.items()},
+    )
+
+
+__all__ = ["build_context", "build_qp", "solve_mpc", "validate_request"]

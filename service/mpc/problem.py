@@ -1,0 +1,128 @@
+"""Value objects of the MPC controller (paper section IV-B): request, footprint, result.
+
+Pure data, no solver code. :func:`service.mpc.controller.solve_mpc` validates an
+:class:`MPCRequest` (raising :class:`service.errors.InvalidInput` naming the offending field)
+and always answers with an :class:`MPCResult`, infeasible problems included.
+
+Frames: ``state``, ``reference``, ``obstacles`` and ``MPCResult.predicted`` are in the world
+frame; ``last_command``, ``warm_start``, ``u_min``/``u_max`` and ``MPCResult.commands`` are
+body-frame velocity commands [vx, vy, wz] (what the locomotion policy is given).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from service.geometry import Obstacle
+from service.koopman.models.base import DynamicsModel
+
+#: ``MPCResult.min_clearance`` when there is no obstacle at all. A large finite number rather
+#: than ``inf`` so that the value is valid JSON everywhere (``json.dumps(allow_nan=False)``).
+NO_OBSTACLE_CLEARANCE: float = 1e9
+
+#: the statuses an :class:`MPCResult` can carry
+STATUSES: tuple[str, ...] = ("optimal", "relaxed", "infeasible")
+
+
+@dataclass(frozen=True)
+class FootprintCircle:
+    """One circle of the robot's footprint: centre ``offset`` (robot frame, m) and ``radius``.
+
+    The paper uses one 40 cm circle in corridors and two 30 cm circles in mazes (section V).
+    """
+
+    offset: tuple[float, float]
+    radius: float
+
+
+def _zeros3() -> np.ndarray:
+    return np.zeros(3)
+
+
+def _u_min() -> np.ndarray:
+    return np.array([-0.8, -0.3, -0.8])
+
+
+def _u_max() -> np.ndarray:
+    return np.array([0.8, 0.3, 0.8])
+
+
+@dataclass(frozen=True)
+class MPCRequest:
+    """One MPC solve.
+
+    The optimisation (paper section IV-B, condensed form) is
+
+        min_U  sum_{k=1..H} ||x_k - xhat_k||^2_P + sum_{k=0..H-1} ||u_k - u_{k-1}||^2_R
+               + slack penalty (relaxed problem only)
+        s.t.   x_k = model prediction from the current state under u_0..u_{k-1}
+               sd(c_{k,i}, obstacle_j) >= r_i + margin      (every step, circle, obstacle)
+               or, with ``cbf_gamma``,  h(x_{k+1}) >= gamma h(x_k),  h = sd - r_i - margin
+               u_min <= u_k <= u_max
+
+    with P = diag(weight_pos, weight_pos, weight_yaw, weight_vel, weight_vel, weight_vel),
+    R = diag(weight_du) and u_{-1} = ``last_command``.
+    """
+
+    model: DynamicsModel
+    state: np.ndarray  # (7,) world: px, py, yaw, vx, vy, wz, phase (nan if unknown)
+    reference: np.ndarray  # (K, 2) world waypoints
+    obstacles: tuple[Obstacle, ...] = ()
+    footprint: tuple[FootprintCircle, ...] = (FootprintCircle((0.0, 0.0), 0.2),)
+    horizon: int = 4
+    speed: float = 0.4
+    cbf_gamma: float | None = None
+    solver: str = "osqp"
+    last_command: np.ndarray = field(default_factory=_zeros3)
+    margin: float = 0.0
+    u_min: np.ndarray = field(default_factory=_u_min)
+    u_max: np.ndarray = field(default_factory=_u_max)
+    #: P: tracking weights on the predicted position (m), heading (rad) and body velocities
+    weight_pos: float = 10.0
+    weight_yaw: float = 1.0
+    weight_vel: float = 0.0
+    #: R: weights on the command increments u_k - u_{k-1} (vx, vy, wz)
+    weight_du: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    #: relaxed problem: penalty rho_2 s^2 + rho_1 s on each constraint's slack s >= 0
+    slack_l2: float = 1e4
+    slack_l1: float = 1e3
+    #: only obstacles whose distance to the linearisation trajectory, beyond the footprint
+    #: radius and margin, is below this many metres get constraints at a step (the consistency
+    #: check still looks at every obstacle and adds the ones a new prediction comes close to)
+    prune_distance: float = 1.0
+    #: the linearisation is consistent when the true prediction satisfies every distance
+    #: constraint to ``tolerance`` (m) and, for nonlinear dynamics (se2_koopman, integrator),
+    #: the linearised prediction matches the true rollout to ``dynamics_tolerance`` (m)
+    tolerance: float = 1e-3
+    dynamics_tolerance: float = 1e-2
+    max_iterations: int = 5  # SQP / linearisation iterations
+    time_budget_s: float | None = None
+    warm_start: np.ndarray | None = None  # (H, 3) previous commands (already shifted)
+
+
+@dataclass
+class MPCResult:
+    """The controller's answer.
+
+    ``commands`` (H, 3) body-frame [vx, vy, wz] for steps 0..H-1 (apply ``commands[0]`` now);
+    ``predicted`` (H, 3) world [x, y, yaw] for steps 1..H, from the model's own (nonlinear)
+    rollout of ``commands``, not from the linearisation. ``min_clearance`` is the minimum over
+    steps 1..H, footprint circles and obstacles of (signed distance - circle radius) of that
+    prediction (:data:`NO_OBSTACLE_CLEARANCE` without obstacles); ``violation`` is the largest
+    amount by which a constraint (margin included) is missed, 0 when all hold.
+    """
+
+    status: str
+    commands: np.ndarray
+    predicted: np.ndarray
+    solve_ms: float
+    iterations: int
+    min_clearance: float
+    violation: float
+    solver: str
+    message: str = ""
+    cost: float = float("nan")
+    reference: np.ndarray | None = None  # (H, 3) world [x, y, yaw] the commands tracked
+    timings: dict[str, float] = field(default_factory=dict)  # ms per phase (qp, setup, ...)

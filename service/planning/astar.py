@@ -1,0 +1,429 @@
+"""A* waypoints on an occupancy grid inflated by a clearance (issue 4, ``POST /v1/plan``).
+
+1. Grid: square cells of side ``resolution`` over ``bounds``; a cell is blocked when the signed
+   distance (``service.geometry``) from its centre to some obstacle is below ``clearance``, or
+   when its centre is closer than ``clearance`` to the map boundary. Blocking the centres of the
+   inflated set is the configuration-space trick: a disc of radius ``clearance`` placed at a free
+   centre touches nothing.
+2. Search: A* over cell centres, 8-connected (unit and sqrt(2) steps), diagonal moves only when
+   both orthogonal neighbours are free (no corner cutting), octile-distance heuristic (admissible
+   and consistent on this graph, so the first time the goal is popped its path is shortest).
+3. Shortening: the grid path's turning points are thinned greedily, from each kept point to the
+   farthest later one that is in line of sight. Line of sight is *exact*: the segment's true
+   distance to every obstacle (point-to-segment for circles, segment-to-segment against the
+   edges of boxes, polygons and segments) must be >= ``clearance``, so every shortcut keeps the
+   clearance everywhere along it, not only at samples.
+
+Pure numpy (plus ``heapq``); no fastapi, no pydantic, no I/O.
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+from collections.abc import Sequence
+
+import numpy as np
+
+from service.errors import InvalidInput, PlanningError
+from service.geometry import (
+    Box,
+    Circle,
+    Obstacle,
+    Polygon,
+    Segment,
+    box_vertices,
+    signed_distance,
+)
+
+__all__ = ["plan_path"]
+
+#: octile constant: a diagonal step saves (2 - sqrt 2) over two orthogonal ones
+_SQRT2 = math.sqrt(2.0)
+#: candidate end points tested per vectorised line-of-sight batch (bounds memory at E edges)
+_LOS_CHUNK = 128
+
+
+def plan_path(
+    bounds: Sequence[float],
+    obstacles: Sequence[Obstacle],
+    start: Sequence[float],
+    goal: Sequence[float],
+    clearance: float,
+    resolution: float,
+    *,
+    max_cells: int = 1_000_000,
+) -> tuple[np.ndarray, float]:
+    """Shortest-ish collision-free polyline from ``start`` to ``goal``.
+
+    Returns ``(waypoints, length)``: waypoints (K, 2) world frame, K >= 2, the first exactly
+    ``start`` and the last exactly ``goal``; ``length`` is the polyline's length in metres.
+
+    Raises ``InvalidInput`` for malformed arguments (``bounds``, ``clearance``, ``resolution``,
+    including a grid above ``max_cells``) and ``PlanningError`` (field ``start`` / ``goal``) when
+    an end point is outside the bounds, inside an obstacle or within ``clearance`` of one, or when
+    no path exists.
+    """
+    xmin, ymin, xmax, ymax = _check_bounds(bounds)
+    c = _check_scalar(clearance, "clearance", allow_zero=True)
+    res = _check_scalar(resolution, "resolution", allow_zero=False)
+    obstacles = tuple(obstacles)
+    p_start = _check_point(start, "start", obstacles, (xmin, ymin, xmax, ymax), c)
+    p_goal = _check_point(goal, "goal", obstacles, (xmin, ymin, xmax, ymax), c)
+
+    nx = max(1, math.ceil((xmax - xmin) / res - 1e-9))
+    ny = max(1, math.ceil((ymax - ymin) / res - 1e-9))
+    if nx * ny > max_cells:
+        finest = math.sqrt((xmax - xmin) * (ymax - ymin) / max_cells)
+        raise InvalidInput(
+            f"a {nx} x {ny} grid ({nx * ny} cells) exceeds the cap of {max_cells} cells; "
+            f"use a resolution of at least {finest:.4g} m for these bounds",
+            field="resolution",
+        )
+
+    blocked = _occupancy(obstacles, (xmin, ymin, xmax, ymax), c, res, nx, ny)
+    origin = np.array([xmin, ymin])
+    s_cell = _entry_cell(p_start, "start", blocked, origin, res, obstacles, c)
+    g_cell = _entry_cell(p_goal, "goal", blocked, origin, res, obstacles, c)
+
+    cells = _astar(blocked, s_cell, g_cell)
+    if cells is None:
+        raise PlanningError(
+            f"no collision-free path from start to goal with clearance {c:g} m at resolution "
+            f"{res:g} m: the goal is not reachable from the start (closed off by obstacles or "
+            "passages narrower than twice the clearance)",
+            field="goal",
+        )
+    centres = origin + (np.asarray(cells, dtype=np.float64)[:, ::-1] + 0.5) * res  # (ix, iy)
+    pts = np.vstack([p_start, _turning_points(centres), p_goal])
+    waypoints = _shorten(pts, obstacles, c)
+    length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1)))
+    return waypoints, length
+
+
+# ---------------------------------------------------------------- argument checks
+
+
+def _check_bounds(bounds: Sequence[float]) -> tuple[float, float, float, float]:
+    b = np.asarray(bounds, dtype=np.float64).ravel()
+    if b.shape != (4,) or not np.all(np.isfinite(b)):
+        raise InvalidInput("bounds must be 4 finite numbers [xmin, ymin, xmax, ymax]",
+                           field="bounds")
+    if not (b[0] < b[2] and b[1] < b[3]):
+        raise InvalidInput("bounds must satisfy xmin < xmax and ymin < ymax", field="bounds")
+    return float(b[0]), float(b[1]), float(b[2]), float(b[3])
+
+
+def _check_scalar(v: float, field: str, *, allow_zero: bool) -> float:
+    x = float(v)
+    if not math.isfinite(x) or x < 0 or (x == 0 and not allow_zero):
+        raise InvalidInput(f"{field} must be a finite number {'>=' if allow_zero else '>'} 0",
+                           field=field)
+    return x
+
+
+def _check_point(
+    p: Sequence[float],
+    field: str,
+    obstacles: tuple[Obstacle, ...],
+    bounds: tuple[float, float, float, float],
+    c: float,
+) -> np.ndarray:
+    q = np.asarray(p, dtype=np.float64).ravel()
+    if q.shape != (2,) or not np.all(np.isfinite(q)):
+        raise InvalidInput(f"{field} must be 2 finite numbers [x, y]", field=field)
+    xmin, ymin, xmax, ymax = bounds
+    x, y = float(q[0]), float(q[1])
+    if not (xmin <= x <= xmax and ymin <= y <= ymax):
+        raise PlanningError(f"{field} ({x:g}, {y:g}) lies outside the bounds", field=field)
+    edge = min(x - xmin, xmax - x, y - ymin, ymax - y)
+    if edge < c:
+        raise PlanningError(
+            f"{field} ({x:g}, {y:g}) is {edge:.3g} m from the map boundary, less than the "
+            f"clearance {c:g} m",
+            field=field,
+        )
+    for i, obs in enumerate(obstacles):
+        d = float(signed_distance(obs, q[None])[0])
+        if d < 0:
+            raise PlanningError(f"{field} ({x:g}, {y:g}) lies inside obstacles[{i}]", field=field)
+        if d < c:
+            raise PlanningError(
+                f"{field} ({x:g}, {y:g}) is {d:.3g} m from obstacles[{i}], less than the "
+                f"clearance {c:g} m",
+                field=field,
+            )
+    return q
+
+
+# ---------------------------------------------------------------- occupancy grid
+
+
+def _aabb(obs: Obstacle) -> tuple[float, float, float, float]:
+    """Axis-aligned bounding box (xmin, ymin, xmax, ymax) of a shape."""
+    if isinstance(obs, Circle):
+        (cx, cy), r = obs.center, obs.radius
+        return cx - r, cy - r, cx + r, cy + r
+    if isinstance(obs, Box):
+        v = box_vertices(obs)
+    elif isinstance(obs, Polygon):
+        v = np.asarray(obs.vertices, dtype=np.float64)
+    else:
+        v = np.asarray([obs.a, obs.b], dtype=np.float64)
+    lo, hi = v.min(axis=0), v.max(axis=0)
+    return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
+
+
+def _occupancy(
+    obstacles: tuple[Obstacle, ...],
+    bounds: tuple[float, float, float, float],
+    c: float,
+    res: float,
+    nx: int,
+    ny: int,
+) -> np.ndarray:
+    """Blocked cells (ny, nx), indexed [iy, ix].
+
+    Each obstacle is only evaluated on the cells within ``clearance`` of its bounding box: the
+    distance to a shape is at least the distance to its bounding box, so every cell outside
+    that window is free of it. This keeps the cost proportional to the obstacles' area instead
+    of (cells x obstacles).
+    """
+    xmin, ymin, xmax, ymax = bounds
+    xs = xmin + (np.arange(nx) + 0.5) * res
+    ys = ymin + (np.arange(ny) + 0.5) * res
+    # the clearance from the map boundary (and cells that spill past xmax / ymax)
+    bx = (xs - xmin < c) | (xmax - xs < c)
+    by = (ys - ymin < c) | (ymax - ys < c)
+    blocked = by[:, None] | bx[None, :]
+    for obs in obstacles:
+        lo_x, lo_y, hi_x, hi_y = _aabb(obs)
+        i0 = max(0, math.floor((lo_x - c - xmin) / res - 0.5))
+        i1 = min(nx, math.ceil((hi_x + c - xmin) / res + 0.5))
+        j0 = max(0, math.floor((lo_y - c - ymin) / res - 0.5))
+        j1 = min(ny, math.ceil((hi_y + c - ymin) / res + 0.5))
+        if i0 >= i1 or j0 >= j1:
+            continue  # entirely outside the map
+        gx, gy = np.meshgrid(xs[i0:i1], ys[j0:j1])
+        d = signed_distance(obs, np.column_stack([gx.ravel(), gy.ravel()]))
+        blocked[j0:j1, i0:i1] |= (d < c).reshape(gx.shape)
+    return blocked
+
+
+def _entry_cell(
+    p: np.ndarray,
+    field: str,
+    blocked: np.ndarray,
+    origin: np.ndarray,
+    res: float,
+    obstacles: tuple[Obstacle, ...],
+    c: float,
+) -> tuple[int, int]:
+    """The grid cell (iy, ix) the search starts / ends in for the exact point ``p``.
+
+    ``p`` itself is clear (checked exactly), but its cell's centre can be blocked when ``p`` is
+    within half a cell of the inflated set. Then the nearest free cell within two cells that is
+    in exact line of sight of ``p`` is used instead.
+    """
+    ny, nx = blocked.shape
+    ix = min(nx - 1, max(0, int((p[0] - origin[0]) // res)))
+    iy = min(ny - 1, max(0, int((p[1] - origin[1]) // res)))
+    if not blocked[iy, ix]:
+        return iy, ix
+    cands = [
+        (jy, jx)
+        for jy in range(max(0, iy - 2), min(ny, iy + 3))
+        for jx in range(max(0, ix - 2), min(nx, ix + 3))
+        if not blocked[jy, jx]
+    ]
+    if cands:
+        centres = origin + (np.asarray(cands, dtype=np.float64)[:, ::-1] + 0.5) * res
+        order = np.argsort(np.linalg.norm(centres - p, axis=1), kind="stable")
+        visible = _visible(p, centres[order], obstacles, c)
+        if np.any(visible):
+            return cands[int(order[np.argmax(visible)])]
+    raise PlanningError(
+        f"{field} is too close to obstacles for a grid of resolution {res:g} m (no free cell "
+        "next to it); use a finer resolution or move it away",
+        field=field,
+    )
+
+
+# ---------------------------------------------------------------- search
+
+
+def _astar(
+    blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, int]
+) -> list[tuple[int, int]] | None:
+    """Cells (iy, ix) from ``start`` to ``goal`` inclusive, or None when unreachable.
+
+    The grid is padded with one ring of blocked cells so that neighbour indices never leave it
+    (no bounds checks in the inner loop); flat indices and plain Python lists keep the loop
+    cheap (numpy scalar access per node would dominate).
+    """
+    nx = blocked.shape[1]
+    w = nx + 2
+    free = np.pad(~blocked, 1, constant_values=False).ravel().tolist()
+    s = (start[0] + 1) * w + start[1] + 1
+    t = (goal[0] + 1) * w + goal[1] + 1
+    if s == t:
+        return [start]
+    ty, tx = divmod(t, w)
+    # (flat offset, cost, orthogonal neighbour offsets that must be free for a diagonal)
+    moves = [
+        (1, 1.0, ()), (-1, 1.0, ()), (w, 1.0, ()), (-w, 1.0, ()),
+        (w + 1, _SQRT2, (w, 1)), (w - 1, _SQRT2, (w, -1)),
+        (-w + 1, _SQRT2, (-w, 1)), (-w - 1, _SQRT2, (-w, -1)),
+    ]
+    k = _SQRT2 - 2.0
+
+    def h(i: int) -> float:
+        iy, ix = divmod(i, w)
+        dx, dy = abs(ix - tx), abs(iy - ty)
+        return dx + dy + k * min(dx, dy)
+
+    g = {s: 0.0}
+    parent = {s: -1}
+    closed = bytearray(len(free))
+    hs = h(s)
+    heap = [(hs, hs, s)]  # ties broken towards the goal (smaller h) -> fewer expansions
+    while heap:
+        _, _, i = heapq.heappop(heap)
+        if closed[i]:
+            continue
+        if i == t:
+            break
+        closed[i] = 1
+        gi = g[i]
+        for off, cost, ortho in moves:
+            j = i + off
+            if not free[j] or closed[j]:
+                continue
+            if ortho and not (free[i + ortho[0]] and free[i + ortho[1]]):
+                continue  # no corner cutting between two blocked cells
+            gj = gi + cost
+            if gj < g.get(j, math.inf):
+                g[j] = gj
+                parent[j] = i
+                hj = h(j)
+                heapq.heappush(heap, (gj + hj, hj, j))
+    else:
+        return None
+    path = []
+    i = t
+    while i != -1:
+        iy, ix = divmod(i, w)
+        path.append((iy - 1, ix - 1))
+        i = parent[i]
+    return path[::-1]
+
+
+# ---------------------------------------------------------------- shortening
+
+
+def _turning_points(centres: np.ndarray) -> np.ndarray:
+    """Keep the first and last centre and every centre where the step direction changes."""
+    if len(centres) <= 2:
+        return centres
+    d = np.diff(centres, axis=0)
+    turn = np.any(np.abs(d[1:] - d[:-1]) > 1e-9, axis=1)
+    keep = np.concatenate([[True], turn, [True]])
+    return centres[keep]
+
+
+def _shorten(pts: np.ndarray, obstacles: tuple[Obstacle, ...], c: float) -> np.ndarray:
+    """Greedy farthest-visible thinning of the polyline ``pts`` (first and last kept).
+
+    Consecutive points of ``pts`` are grid neighbours along free cells, so when no later
+    point is visible the next one is kept as is (the grid step itself).
+    """
+    keep = [0]
+    i, n = 0, len(pts)
+    while i < n - 1:
+        j = i + 1
+        # farthest first, in chunks: stop at the first chunk with a visible point
+        for hi in range(n, i + 1, -_LOS_CHUNK):
+            lo = max(i + 1, hi - _LOS_CHUNK)
+            vis = _visible(pts[i], pts[lo:hi], obstacles, c)
+            if np.any(vis):
+                j = lo + int(np.flatnonzero(vis)[-1])
+                break
+        keep.append(j)
+        i = j
+    return pts[keep]
+
+
+def _visible(
+    p: np.ndarray, qs: np.ndarray, obstacles: tuple[Obstacle, ...], c: float
+) -> np.ndarray:
+    """For each q in ``qs`` (N, 2): is every point of segment p-q at distance >= c from all
+    obstacles? Exact, assuming p and q are themselves clear (then a segment that crosses no
+    edge cannot lie inside a convex shape). A tiny positive floor keeps c = 0 from accepting
+    segments that graze through a shape's boundary.
+    """
+    qs = np.atleast_2d(qs)
+    thresh = max(c, 1e-9)
+    ok = np.ones(len(qs), dtype=bool)
+    circles = [o for o in obstacles if isinstance(o, Circle)]
+    if circles:
+        cen = np.asarray([o.center for o in circles], dtype=np.float64)
+        rad = np.asarray([o.radius for o in circles], dtype=np.float64)
+        d = _point_segment_distance(cen[None, :, :], p[None, None, :], qs[:, None, :])
+        ok &= np.all(d - rad[None, :] >= thresh, axis=1)
+    edges_a, edges_b = _edges(obstacles)
+    if len(edges_a):
+        d = _segment_segment_distance(p, qs, edges_a, edges_b)
+        ok &= np.all(d >= thresh, axis=1)
+    return ok
+
+
+def _edges(obstacles: tuple[Obstacle, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Boundary edges (E, 2) start / end of every non-circle obstacle."""
+    a: list[np.ndarray] = []
+    b: list[np.ndarray] = []
+    for o in obstacles:
+        if isinstance(o, Segment):
+            a.append(np.asarray([o.a], dtype=np.float64))
+            b.append(np.asarray([o.b], dtype=np.float64))
+        elif isinstance(o, Box | Polygon):
+            v = box_vertices(o) if isinstance(o, Box) else np.asarray(o.vertices, np.float64)
+            a.append(v)
+            b.append(np.roll(v, -1, axis=0))
+    if not a:
+        return np.zeros((0, 2)), np.zeros((0, 2))
+    return np.vstack(a), np.vstack(b)
+
+
+def _point_segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """|x - closest point of segment a-b|, broadcasting over leading axes (last axis = 2)."""
+    ab = b - a
+    den = np.maximum(np.sum(ab * ab, axis=-1), 1e-300)
+    t = np.clip(np.sum((x - a) * ab, axis=-1) / den, 0.0, 1.0)
+    return np.linalg.norm(x - (a + t[..., None] * ab), axis=-1)
+
+
+def _segment_segment_distance(
+    p: np.ndarray, qs: np.ndarray, ea: np.ndarray, eb: np.ndarray
+) -> np.ndarray:
+    """Distance (N, E) between segments p-qs[n] and edges ea[e]-eb[e].
+
+    Zero when they cross; otherwise the smallest of the four end-point-to-segment distances
+    (the minimum of the distance between two non-crossing segments is attained at an end point).
+    """
+    P0 = np.broadcast_to(p, qs.shape)[:, None, :]
+    P1 = qs[:, None, :]
+    Q0, Q1 = ea[None, :, :], eb[None, :, :]
+
+    def orient(a: np.ndarray, b: np.ndarray, x: np.ndarray) -> np.ndarray:
+        return (b[..., 0] - a[..., 0]) * (x[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (
+            x[..., 0] - a[..., 0]
+        )
+
+    cross = (orient(P0, P1, Q0) * orient(P0, P1, Q1) < 0) & (
+        orient(Q0, Q1, P0) * orient(Q0, Q1, P1) < 0
+    )
+    d = np.minimum(
+        np.minimum(_point_segment_distance(P0, Q0, Q1), _point_segment_distance(P1, Q0, Q1)),
+        np.minimum(_point_segment_distance(Q0, P0, P1), _point_segment_distance(Q1, P0, P1)),
+    )
+    return np.where(cross, 0.0, d)

@@ -1,0 +1,277 @@
+"""MPC sessions: plan once, then a robot sends only its state each tick (issue 4).
+
+A session holds everything the controller needs besides the state: the model, the obstacles,
+the footprint, the A* waypoints to the goal, and the previous solution (warm start) and applied
+command (the first difference of the command-rate cost). ``step(state)``:
+
+1. plans with A* from the state's position if the session was created without ``start``;
+2. drops the waypoints already passed: the reference starts at the path segment nearest to the
+   robot, searched forward from the last one only, so a path that doubles back on itself cannot
+   make the robot skip ahead;
+3. solves the MPC and keeps its commands (shifted one step) as the next warm start and the first
+   command as ``last_command``.
+
+Pure Python + numpy, no fastapi/pydantic, no I/O. Thread-safe: one lock guards the table, and
+each session has its own lock so that two steps of one session never interleave (the warm start
+and last command must follow the order commands are applied in) while different sessions step
+in parallel. Idle sessions are swept lazily on every access, so there is no background thread.
+"""
+
+from __future__ import annotations
+
+import math
+import secrets
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from service.errors import KoopnavError, LimitExceeded, NotFound, PlanningError, SolverError
+from service.geometry import Obstacle
+from service.planning import plan_path
+
+__all__ = ["Session", "SessionConfig", "SessionManager", "StepResult", "run_mpc"]
+
+
+def run_mpc(req: Any) -> Any:
+    """``service.mpc.controller.solve_mpc`` with the error contract of the HTTP API.
+
+    The controller reports infeasibility in ``status`` and bad input as ``KoopnavError``; any
+    other exception is a solver failure and becomes ``SolverError`` (503), never a bare 500.
+    """
+    from service.mpc.controller import solve_mpc  # the controller is optional at import time
+
+    try:
+        return solve_mpc(req)
+    except KoopnavError:
+        raise
+    except Exception as exc:  # a backend blew up: report it as such, leak no internals
+        raise SolverError(f"the {getattr(req, 'solver', 'MPC')} solver failed: "
+                          f"{type(exc).__name__}") from exc
+
+
+@dataclass(frozen=True)
+class SessionConfig:
+    """What a session is created with (already validated by the caller)."""
+
+    model_id: str
+    model: Any  # service.koopman.models DynamicsModel
+    bounds: tuple[float, float, float, float]
+    goal: tuple[float, float]
+    obstacles: tuple[Obstacle, ...] = ()
+    footprint: tuple[Any, ...] = ()  # service.mpc.problem.FootprintCircle; () = its default
+    horizon: int = 4
+    speed: float = 0.4
+    cbf_gamma: float | None = None
+    solver: str = "osqp"
+    margin: float = 0.0
+    #: A* inflation; None = the footprint's circumscribed radius + margin
+    clearance: float | None = None
+    resolution: float = 0.05
+    goal_tolerance: float = 0.2
+    time_budget_s: float | None = None
+
+    def plan_clearance(self) -> float:
+        if self.clearance is not None:
+            return self.clearance
+        circles = self.footprint or _default_footprint()
+        return max(math.hypot(*fc.offset) + fc.radius for fc in circles) + self.margin
+
+
+def _default_footprint() -> tuple[Any, ...]:
+    from service.mpc.problem import FootprintCircle
+
+    return (FootprintCircle((0.0, 0.0), 0.2),)
+
+
+@dataclass
+class Session:
+    id: str
+    config: SessionConfig
+    created: float
+    last_access: float
+    waypoints: np.ndarray | None = None  # (K, 2) world
+    length: float | None = None
+    #: index of the waypoint the current path segment starts at
+    progress: int = 0
+    warm_start: np.ndarray | None = None  # (H, 3)
+    last_command: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    steps: int = 0
+    goal_reached: bool = False
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+
+
+@dataclass(frozen=True)
+class StepResult:
+    result: Any  # service.mpc.problem.MPCResult
+    goal_reached: bool
+    distance_to_goal: float
+    waypoints: np.ndarray
+
+
+class SessionManager:
+    """In-memory sessions, at most ``max_sessions``, dropped after ``idle_s`` without access."""
+
+    def __init__(
+        self,
+        max_sessions: int,
+        idle_s: float,
+        *,
+        max_grid_cells: int = 1_000_000,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.max_sessions = max_sessions
+        self.idle_s = idle_s
+        self.max_grid_cells = max_grid_cells
+        self._clock = clock
+        self._sessions: dict[str, Session] = {}
+        self._lock = threading.Lock()
+
+    # ------------------------------------------------------------ table
+
+    def __len__(self) -> int:
+        with self._lock:
+            self._sweep(self._clock())
+            return len(self._sessions)
+
+    def _sweep(self, now: float) -> None:
+        """Drop idle sessions (caller holds ``self._lock``); a session mid-step is kept."""
+        for sid, s in list(self._sessions.items()):
+            if now - s.last_access > self.idle_s and not s.lock.locked():
+                del self._sessions[sid]
+
+    def _full_error(self, now: float) -> LimitExceeded:
+        soonest = min((s.last_access for s in self._sessions.values()), default=now)
+        wait = max(1, math.ceil(soonest + self.idle_s - now))
+        return LimitExceeded(
+            f"{len(self._sessions)} sessions are open (the cap is {self.max_sessions}); delete "
+            "one or retry after an idle one expires",
+            retry_after=wait,
+        )
+
+    def create(self, config: SessionConfig, start: tuple[float, float] | None = None) -> Session:
+        """A new session; plans now when ``start`` is given (``PlanningError`` -> no session).
+
+        The solver name is checked here too, so a typo fails the create, not the first step.
+        """
+        if config.solver != "ipopt":  # IPOPT is the NLP path, not a registered QP backend
+            from service.mpc.solvers import get_solver
+
+            get_solver(config.solver)  # InvalidInput(field="solver") listing the valid names
+        with self._lock:
+            now = self._clock()
+            self._sweep(now)
+            if len(self._sessions) >= self.max_sessions:
+                raise self._full_error(now)
+        waypoints, length = (None, None) if start is None else self._plan(config, start)
+        with self._lock:  # planning ran unlocked: check the cap again before inserting
+            now = self._clock()
+            self._sweep(now)
+            if len(self._sessions) >= self.max_sessions:
+                raise self._full_error(now)
+            sid = f"ses_{secrets.token_hex(6)}"
+            session = Session(sid, config, created=now, last_access=now,
+                              waypoints=waypoints, length=length)
+            self._sessions[sid] = session
+        return session
+
+    def get(self, session_id: str) -> Session:
+        with self._lock:
+            now = self._clock()
+            self._sweep(now)
+            s = self._sessions.get(session_id)
+            if s is None:
+                raise NotFound(f"no session with id {str(session_id)[:80]!r} (it may have "
+                               "expired)", field="id")
+            s.last_access = now
+            return s
+
+    def delete(self, session_id: str) -> None:
+        with self._lock:
+            self._sweep(self._clock())
+            if self._sessions.pop(session_id, None) is None:
+                raise NotFound(f"no session with id {str(session_id)[:80]!r}", field="id")
+
+    # ------------------------------------------------------------ control
+
+    def _plan(self, config: SessionConfig, start: tuple[float, float]) -> tuple[np.ndarray, float]:
+        return plan_path(config.bounds, config.obstacles, start, config.goal,
+                         config.plan_clearance(), config.resolution,
+                         max_cells=self.max_grid_cells)
+
+    def step(self, session_id: str, state: np.ndarray) -> StepResult:
+        """One control tick from ``state`` (7,: px, py, yaw, vx, vy, wz, phase or nan)."""
+        session = self.get(session_id)
+        state = np.asarray(state, dtype=np.float64)
+        with session.lock:
+            cfg = session.config
+            pos = state[:2]
+            if session.waypoints is None:
+                try:
+                    session.waypoints, session.length = self._plan(cfg, (pos[0], pos[1]))
+                except PlanningError as exc:
+                    # the start is the robot's reported position: blame the state
+                    if exc.field == "start":
+                        raise PlanningError(exc.message.replace("start", "the state", 1),
+                                            field="state") from None
+                    raise
+            wps = session.waypoints
+            session.progress = _advance(wps, session.progress, pos)
+            reference = wps[session.progress:]
+            req = self._request(session, state, reference)
+            result = run_mpc(req)
+            cmds = np.asarray(result.commands, dtype=np.float64)
+            if result.status == "infeasible" or len(cmds) == 0:
+                session.warm_start = None  # a stop command is no guess for the next solve
+            else:
+                session.warm_start = np.vstack([cmds[1:], cmds[-1:]])
+            session.last_command = cmds[0].copy() if len(cmds) else np.zeros(3)
+            session.steps += 1
+            dist = float(np.linalg.norm(pos - np.asarray(cfg.goal)))
+            session.goal_reached = session.goal_reached or dist <= cfg.goal_tolerance
+            session.last_access = self._clock()
+            return StepResult(result, dist <= cfg.goal_tolerance, dist, wps)
+
+    def _request(self, session: Session, state: np.ndarray, reference: np.ndarray) -> Any:
+        from service.mpc.problem import MPCRequest
+
+        cfg = session.config
+        kwargs: dict[str, Any] = {
+            "model": cfg.model,
+            "state": state,
+            "reference": np.asarray(reference, dtype=np.float64),
+            "obstacles": cfg.obstacles,
+            "horizon": cfg.horizon,
+            "speed": cfg.speed,
+            "cbf_gamma": cfg.cbf_gamma,
+            "solver": cfg.solver,
+            "last_command": session.last_command.copy(),
+            "margin": cfg.margin,
+            "time_budget_s": cfg.time_budget_s,
+        }
+        if cfg.footprint:
+            kwargs["footprint"] = cfg.footprint
+        ws = session.warm_start
+        if ws is not None and ws.shape == (cfg.horizon, 3):
+            kwargs["warm_start"] = ws
+        return MPCRequest(**kwargs)
+
+
+def _advance(wps: np.ndarray, progress: int, pos: np.ndarray) -> int:
+    """Index of the first waypoint of the segment nearest to ``pos``, at or after ``progress``.
+
+    Never past the last segment, so the reference always keeps the goal (and >= 2 points).
+    """
+    last = max(0, len(wps) - 2)
+    progress = min(progress, last)
+    if len(wps) < 2:
+        return 0
+    a, b = wps[progress:-1], wps[progress + 1:]
+    ab = b - a
+    t = np.clip(np.sum((pos - a) * ab, axis=1) / np.maximum(np.sum(ab * ab, axis=1), 1e-12),
+                0.0, 1.0)
+    d = np.linalg.norm(a + t[:, None] * ab - pos, axis=1)
+    return progress + int(np.argmin(d))

@@ -1,0 +1,182 @@
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from service.errors import InvalidInput
+from service.geometry import Circle, Segment, signed_distance
+from service.koopman.spec import MODEL_KINDS
+from service.mpc.controller import solve_mpc
+from service.mpc.problem import NO_OBSTACLE_CLEARANCE, STATUSES, FootprintCircle, MPCRequest
+from service.mpc.solvers import SOLVERS
+from tests.service.mpc.models import fitted
+
+WIDE = 1e3  # command box so wide that it never binds
+
+
+@pytest.fixture(scope="module")
+def koopman():
+    return fitted("koopman")
+
+
+def _world_centres(pred: np.ndarray, fp: tuple[FootprintCircle, ...]) -> np.ndarray:
+    off = np.array([f.offset for f in fp])
+    c, s = np.cos(pred[:, 2])[:, None], np.sin(pred[:, 2])[:, None]
+    return pred[:, None, :2] + np.stack([c * off[:, 0] - s * off[:, 1],
+                                         s * off[:, 0] + c * off[:, 1]], axis=-1)
+
+
+@pytest.mark.parametrize("solver", sorted(SOLVERS))
+def test_unconstrained_qp_is_the_least_squares_solution(koopman, solver: str) -> None:
+    H = 6
+    state = np.array([0.0, 0.0, 0.0, 0.2, 0.0, 0.1, 0.3])
+    req = MPCRequest(model=koopman, state=state, reference=np.array([[0.0, 0.0], [3.0, 1.0]]),
+                     horizon=H, solver=solver, u_min=np.full(3, -WIDE), u_max=np.full(3, WIDE),
+                     last_command=np.array([0.1, 0.0, -0.1]), weight_vel=0.5)
+    res = solve_mpc(req)
+    assert res.status == "optimal" and res.iterations == 1
+    # closed form: X = c + G U (affine: read off from rollouts), then linear least squares
+    x0 = np.zeros((1, 8))
+    x0[0, 3:6] = state[3:6]
+    x0[0, 6:] = np.sin(2 * np.pi * 0.3), np.cos(2 * np.pi * 0.3)
+    roll = lambda U: koopman.rollout(x0, U.reshape(1, H, 3))[0, 1:, :6].reshape(-1)  # noqa: E731
+    c = roll(np.zeros(3 * H))
+    G = np.stack([roll(e) - c for e in np.eye(3 * H)], axis=1)
+    ref = np.zeros((H, 6))
+    ref[:, :3] = res.reference  # robot at the origin, heading 0: local = world
+    ref_full = np.zeros((H, 6))
+    ref_full[:, :3] = ref[:, :3]
+    from service.mpc.reference import build_reference
+    ref_full = build_reference(req.reference, np.zeros(2), 0.0, req.speed, koopman.dt, H)[1:]
+    w = np.sqrt(np.tile([10.0, 10.0, 1.0, 0.5, 0.5, 0.5], H))
+    D = np.eye(3 * H) - np.eye(3 * H, k=-3)
+    e = np.zeros(3 * H)
+    e[:3] = req.last_command
+    lhs = np.vstack([w[:, None] * G, D])
+    rhs = np.concatenate([w * (ref_full.reshape(-1) - c), e])
+    U = np.linalg.lstsq(lhs, rhs, rcond=None)[0]
+    np.testing.assert_allclose(res.commands.reshape(-1), U, atol=1e-5)
+
+
+@pytest.mark.parametrize("solver", ["osqp", "ipopt"])
+def test_a_circle_in_the_way_is_avoided_with_bounds_kept(koopman, solver: str) -> None:
+    fp = (FootprintCircle((0.15, 0.0), 0.2), FootprintCircle((-0.15, 0.0), 0.2))
+    yaw = 0.6
+    start = np.array([1.0, 2.0, yaw, 0.3, 0.0, 0.0, 0.1])
+    goal = start[:2] + 3.0 * np.array([np.cos(yaw), np.sin(yaw)])
+    obstacle = Circle(tuple(start[:2] + 0.9 * np.array([np.cos(yaw), np.sin(yaw)])), 0.3)
+    req = MPCRequest(model=koopman, state=start, reference=np.vstack([start[:2], goal]),
+                     obstacles=(obstacle,), footprint=fp, horizon=8, solver=solver,
+                     last_command=np.array([0.3, 0.0, 0.0]), speed=0.6)
+    res = solve_mpc(req)
+    assert res.status == "optimal"
+    assert res.commands.shape == (8, 3) and res.predicted.shape == (8, 3)
+    assert np.all(res.commands >= req.u_min - 1e-9) and np.all(res.commands <= req.u_max + 1e-9)
+    cen = _world_centres(res.predicted, fp)
+    for i, f in enumerate(fp):
+        assert np.all(signed_distance(obstacle, cen[:, i]) >= f.radius - 1e-3)
+    assert res.min_clearance >= -1e-3 and res.violation <= 1e-3
+
+
+def test_cbf_keeps_the_clearance(koopman) -> None:
+    start = np.array([0.0, 0.0, 0.0, 0.3, 0.0, 0.0, 0.1])
+    obstacle = Circle((1.0, 0.0), 0.3)
+    req = MPCRequest(model=koopman, state=start, reference=np.array([[0.0, 0.0], [3.0, 0.0]]),
+                     obstacles=(obstacle,), horizon=8, cbf_gamma=0.5, margin=0.05)
+    res = solve_mpc(req)
+    assert res.status == "optimal"
+    assert np.all(signed_distance(obstacle, res.predicted[:, :2]) >= 0.2 + 0.05 - 1e-3)
+
+
+def test_osqp_and_ipopt_agree_on_a_convex_instance(koopman) -> None:
+    state = np.array([0.5, -0.5, 0.3, 0.1, 0.0, 0.0, 0.7])
+    req = MPCRequest(model=koopman, state=state, reference=np.array([[0.5, -0.5], [3.0, 2.0]]),
+                     horizon=6, speed=0.8, u_max=np.array([0.5, 0.3, 0.8]))
+    a = solve_mpc(req)
+    b = solve_mpc(replace(req, solver="ipopt"))
+    assert a.status == b.status == "optimal"
+    assert np.any(np.isclose(a.commands[:, 0], 0.5))  # the bound binds
+    np.testing.assert_allclose(a.commands, b.commands, atol=1e-3)
+    np.testing.assert_allclose(a.predicted, b.predicted, atol=1e-3)
+
+
+@pytest.mark.parametrize("solver", ["osqp", "ipopt"])
+def test_boxed_in_is_relaxed_or_stopped_never_raised(koopman, solver: str) -> None:
+    d = 0.1  # walls closer than the footprint radius (0.2)
+    walls = (Segment((-d, -d), (d, -d)), Segment((d, -d), (d, d)), Segment((d, d), (-d, d)),
+             Segment((-d, d), (-d, -d)))
+    req = MPCRequest(model=koopman, state=np.array([0, 0, 0, 0, 0, 0, 0.5]),
+                     reference=np.array([[0.0, 0.0], [2.0, 0.0]]), obstacles=walls, horizon=4,
+                     solver=solver)
+    res = solve_mpc(req)
+    assert res.status in ("relaxed", "infeasible")
+    assert res.violation > 0 and res.min_clearance < 0
+    if res.status == "infeasible":
+        assert np.all(res.commands == 0)
+
+
+@pytest.mark.parametrize("kind", MODEL_KINDS)
+def test_every_model_kind_gives_a_plan(kind: str) -> None:
+    model = fitted(kind)
+    solver = "ipopt" if kind == "mlp" else "osqp"
+    req = MPCRequest(model=model, state=np.array([1.0, 1.0, 0.2, 0.2, 0.0, 0.0, 0.3]),
+                     reference=np.array([[1.0, 1.0], [3.0, 1.5]]),
+                     obstacles=(Circle((2.0, 0.4), 0.3),), horizon=4, solver=solver)
+    res = solve_mpc(req)
+    assert res.status in STATUSES and res.iterations >= 1
+    assert res.commands.shape == (4, 3) and np.all(np.isfinite(res.predicted))
+    assert np.all(res.commands >= req.u_min - 1e-9) and np.all(res.commands <= req.u_max + 1e-9)
+    if res.status == "optimal":
+        assert res.min_clearance >= -1e-3
+
+
+def test_mlp_needs_ipopt() -> None:
+    req = MPCRequest(model=fitted("mlp"), state=np.zeros(7) + 0.1,
+                     reference=np.array([[1.0, 0.0]]))
+    with pytest.raises(InvalidInput) as e:
+        solve_mpc(req)
+    assert e.value.field == "solver" and "ipopt" in e.value.message
+
+
+def test_warm_start_does_not_cost_iterations() -> None:
+    model = fitted("se2_koopman")
+    req = MPCRequest(model=model, state=np.array([0.0, 0.0, 0.0, 0.3, 0.0, 0.0, 0.2]),
+                     reference=np.array([[0.0, 0.0], [2.0, 1.0]]),
+                     obstacles=(Circle((0.8, 0.2), 0.25),), horizon=8, max_iterations=10)
+    cold = solve_mpc(req)
+    warm = solve_mpc(replace(req, warm_start=cold.commands))
+    assert warm.status == cold.status == "optimal"
+    assert warm.iterations <= cold.iterations
+    # started from a consistent point, it can only refine it
+    assert warm.cost <= cold.cost + 1e-6
+
+
+def test_no_obstacles_reports_the_documented_clearance(koopman) -> None:
+    res = solve_mpc(MPCRequest(model=koopman, state=np.zeros(7),
+                               reference=np.array([[1.0, 0.0]])))
+    assert res.min_clearance == NO_OBSTACLE_CLEARANCE and res.violation == 0.0
+
+
+def test_a_spent_time_budget_still_answers(koopman) -> None:
+    req = MPCRequest(model=koopman, state=np.zeros(7), reference=np.array([[1.0, 0.0]]),
+                     obstacles=(Circle((0.5, 0.0), 0.1),), time_budget_s=1e-9)
+    res = solve_mpc(req)
+    assert res.status in STATUSES and "time budget" in res.message
+
+
+@pytest.mark.parametrize(("change", "field"), [
+    ({"horizon": 0}, "horizon"),
+    ({"state": np.array([0, 0, 0, 0, 0, 0, np.nan])}, "state.phase"),
+    ({"reference": np.zeros((0, 2))}, "reference"),
+    ({"cbf_gamma": 1.0}, "cbf_gamma"),
+    ({"solver": "gurobi"}, "solver"),
+    ({"footprint": (FootprintCircle((0.0, 0.0), 0.0),)}, "footprint[0].radius"),
+    ({"obstacles": (Circle((0.0, 0.0), -1.0),)}, "obstacles[0].radius"),
+    ({"u_min": np.array([0.1, -0.3, -0.8])}, "u_min"),
+    ({"warm_start": np.full((4, 2), 0.0)}, "warm_start"),
+])
+def test_bad_requests_name_the_field(koopman, change: dict, field: str) -> None:
+    base = MPCRequest(model=koopman, state=np.zeros(7), reference=np.array([[1.0, 0.0]]))
+    with pytest.raises(InvalidInput) as e:
+        solve_mpc(replace(base, **change))
+    assert e.value.field == field

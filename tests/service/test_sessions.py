@@ -1,0 +1,160 @@
+"""SessionManager: planning once, stepping along the path, warm starts, caps and idle expiry.
+
+The model is a real (tiny) Koopman fit on synthetic walking data; the controller is the real
+``service.mpc.controller.solve_mpc``.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+import pytest
+
+from service.errors import LimitExceeded, NotFound, PlanningError
+from service.geometry import Circle
+from service.koopman.fitting import run_fit
+from service.koopman.spec import DatasetSpec, ModelSpec
+from service.mpc.problem import FootprintCircle
+from service.sessions import SessionConfig, SessionManager, _advance
+from tests.helpers import synthetic_trajectory
+
+BOUNDS = (0.0, 0.0, 4.0, 3.0)
+OBSTACLE = Circle((2.0, 1.5), 0.4)
+START = (0.5, 1.5)
+GOAL = (3.5, 1.5)
+
+
+@pytest.fixture(scope="module")
+def model():  # type: ignore[no-untyped-def]
+    trajs = [synthetic_trajectory(s, duration=30.0) for s in (1, 2)]
+    spec = ModelSpec(kind="koopman", poly_degree=2, phase=False)
+    return run_fit(trajs, spec, DatasetSpec(window=8, rollout_horizon=4)).model
+
+
+class Clock:
+    def __init__(self) -> None:
+        self.t = 1000.0
+
+    def __call__(self) -> float:
+        return self.t
+
+
+def _config(model, **kw) -> SessionConfig:  # type: ignore[no-untyped-def]
+    base = {"model_id": "mdl_000000000001", "model": model, "bounds": BOUNDS, "goal": GOAL,
+            "obstacles": (OBSTACLE,), "footprint": (FootprintCircle((0.0, 0.0), 0.2),),
+            "horizon": 6, "resolution": 0.05}
+    return SessionConfig(**{**base, **kw})
+
+
+def _state(x: float, y: float, yaw: float = 0.0) -> np.ndarray:
+    return np.array([x, y, yaw, 0.0, 0.0, 0.0, np.nan])
+
+
+def test_session_drives_to_the_goal_around_the_obstacle(model) -> None:  # type: ignore[no-untyped-def]
+    mgr = SessionManager(4, 60.0)
+    s = mgr.create(_config(model), start=START)
+    assert s.waypoints is not None and len(s.waypoints) >= 3  # a detour around the circle
+    state = _state(*START)
+    dists, clearances, reached = [], [], False
+    for _ in range(40):  # bounded: ~3.5 m at 0.4 m/s is ~18 steps of 0.5 s
+        r = mgr.step(s.id, state)
+        res = r.result
+        assert res.status in ("optimal", "relaxed", "infeasible")
+        assert res.commands.shape == (6, 3) and res.predicted.shape == (6, 3)
+        dists.append(r.distance_to_goal)
+        clearances.append(float(np.linalg.norm(state[:2] - OBSTACLE.center)) - 0.4 - 0.2)
+        if r.goal_reached:
+            reached = True
+            break
+        # the robot does what the model predicted for the first command
+        state = np.array([*res.predicted[0], *res.commands[0], np.nan])
+    assert reached, f"goal not reached; distances {np.round(dists, 2).tolist()}"
+    assert dists[-1] < dists[0] - 2.0
+    assert min(clearances) >= -1e-3  # the footprint never entered the obstacle
+    sess = mgr.get(s.id)
+    assert sess.steps == len(dists) and sess.goal_reached
+    assert sess.warm_start is not None and sess.warm_start.shape == (6, 3)
+    np.testing.assert_allclose(sess.last_command, res.commands[0])
+    assert sess.progress > 0  # passed waypoints were dropped from the reference
+
+
+def test_lazy_planning_from_the_first_state(model) -> None:  # type: ignore[no-untyped-def]
+    mgr = SessionManager(4, 60.0)
+    s = mgr.create(_config(model))
+    assert s.waypoints is None
+    r = mgr.step(s.id, _state(0.6, 1.2))
+    np.testing.assert_allclose(r.waypoints[0], [0.6, 1.2])
+    np.testing.assert_allclose(r.waypoints[-1], GOAL)
+    assert mgr.get(s.id).waypoints is not None
+
+
+def test_lazy_planning_blames_the_state(model) -> None:  # type: ignore[no-untyped-def]
+    mgr = SessionManager(4, 60.0)
+    s = mgr.create(_config(model))
+    with pytest.raises(PlanningError) as err:
+        mgr.step(s.id, _state(2.0, 1.6))  # inside the circle
+    assert err.value.field == "state" and "inside obstacles[0]" in err.value.message
+
+
+def test_create_with_a_blocked_start_makes_no_session(model) -> None:  # type: ignore[no-untyped-def]
+    mgr = SessionManager(4, 60.0)
+    with pytest.raises(PlanningError) as err:
+        mgr.create(_config(model), start=(2.0, 1.5))
+    assert err.value.field == "start" and len(mgr) == 0
+
+
+def test_cap_retry_after_and_idle_expiry(model) -> None:  # type: ignore[no-untyped-def]
+    clock = Clock()
+    mgr = SessionManager(2, 30.0, clock=clock)
+    a = mgr.create(_config(model))
+    clock.t += 10
+    mgr.create(_config(model))
+    with pytest.raises(LimitExceeded) as err:
+        mgr.create(_config(model))
+    assert err.value.retry_after == 20  # the oldest expires 30 s after its last access
+    clock.t += 25  # a idle for 35 s: gone; b idle 25 s: kept
+    with pytest.raises(NotFound):
+        mgr.get(a.id)
+    assert len(mgr) == 1
+    mgr.create(_config(model))  # room again
+
+
+def test_delete(model) -> None:  # type: ignore[no-untyped-def]
+    mgr = SessionManager(2, 30.0)
+    s = mgr.create(_config(model))
+    mgr.delete(s.id)
+    with pytest.raises(NotFound):
+        mgr.get(s.id)
+    with pytest.raises(NotFound):
+        mgr.delete(s.id)
+    with pytest.raises(NotFound):
+        mgr.step("ses_nope", _state(*START))
+
+
+def test_concurrent_steps_of_one_session_are_serialised(model) -> None:  # type: ignore[no-untyped-def]
+    mgr = SessionManager(2, 30.0)
+    s = mgr.create(_config(model), start=START)
+    errors: list[BaseException] = []
+
+    def run() -> None:
+        try:
+            mgr.step(s.id, _state(*START))
+        except BaseException as exc:  # pragma: no cover - reported below
+            errors.append(exc)
+
+    threads = [threading.Thread(target=run) for _ in range(3)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    assert not errors and mgr.get(s.id).steps == 3
+
+
+def test_advance_only_moves_forward() -> None:
+    wps = np.array([[0.0, 0.0], [2.0, 0.0], [2.0, 2.0], [0.0, 2.0]])
+    assert _advance(wps, 0, np.array([0.5, 0.1])) == 0
+    assert _advance(wps, 0, np.array([2.1, 1.0])) == 1
+    # near the start again (the path doubles back), but progress never goes backwards
+    assert _advance(wps, 2, np.array([0.2, 0.1])) == 2
+    assert _advance(wps, 5, np.array([0.0, 2.0])) == 2  # never past the last segment
