@@ -12,6 +12,7 @@ from __future__ import annotations
 import contextlib
 import logging
 import multiprocessing
+import os
 import threading
 import time
 from concurrent.futures import Future, ProcessPoolExecutor
@@ -30,6 +31,21 @@ ACTIVE_STATUSES = frozenset({"queued", "running"})
 INTERRUPTED = "interrupted: the server restarted"
 #: at most one progress write per this many seconds (each write is an fsynced file replace)
 PROGRESS_INTERVAL_S = 0.5
+
+
+def _lower_priority(increment: int) -> None:
+    """Worker initializer: fits yield the CPU to the HTTP process.
+
+    On a small machine a fit saturates a core for seconds to minutes; the planner's requests
+    (MPC steps at 10 Hz) must not queue behind it. Niceness only lowers priority, so this is
+    safe without privileges; it is best-effort where the OS refuses.
+    """
+    with contextlib.suppress(OSError, AttributeError):
+        os.nice(increment)
+    # BLAS threads of a worker would otherwise compete with the server for both cores.
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(1)
 
 
 def error_message(exc: BaseException) -> str:
@@ -146,9 +162,17 @@ def _run_job(store: Store, job_id: str) -> None:
 class JobManager:
     """Owns the worker pool; submits jobs and repairs the records of jobs whose worker died."""
 
-    def __init__(self, store: Store, *, max_workers: int = 1, max_queued_jobs: int = 16) -> None:
+    def __init__(
+        self,
+        store: Store,
+        *,
+        max_workers: int = 1,
+        max_queued_jobs: int = 16,
+        worker_nice: int = 10,
+    ) -> None:
         self.store = store
         self.max_workers = max_workers
+        self.worker_nice = worker_nice
         self.max_queued_jobs = max_queued_jobs
         self._pool: ProcessPoolExecutor | None = None
         self._futures: dict[str, Future[None]] = {}
@@ -183,7 +207,10 @@ class JobManager:
 
     def _new_pool(self) -> ProcessPoolExecutor:
         return ProcessPoolExecutor(
-            max_workers=self.max_workers, mp_context=multiprocessing.get_context("spawn")
+            max_workers=self.max_workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_lower_priority,
+            initargs=(self.worker_nice,),
         )
 
     def recover_interrupted(self) -> list[str]:

@@ -32,6 +32,7 @@ def create_app(settings: Settings | None = None) -> FastAPI:
             store,
             max_workers=settings.max_fit_workers,
             max_queued_jobs=settings.max_queued_jobs,
+            worker_nice=settings.fit_worker_nice,
         )
         jobs.start()  # fails jobs a previous server process left queued or running
         app.state.store = store

@@ -5,12 +5,16 @@ Subcommands:
     assets fetch [--dest DIR] [--base-url [SOURCE=]URL ...] [--force]
     collect --out DIR --trajectories N --duration S --strategy uniform|linear|normal|all
             --seed K --workers W [--assets DIR] [command-range options]
+    fit --server URL --logs DIR --spec JSON|@FILE [--timeout S]
+    bench-predict --server URL --out DIR [--logs DIR | --trajectories N --duration S --seed K
+            --workers W] [--mlp-samples N] [--mlp-epochs E] [--job ID]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import shlex
 import sys
 from collections.abc import Sequence
 
@@ -74,7 +78,96 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--wz", type=_range, default=d.wz, help=f"LO,HI or A (default {d.wz})")
     c.add_argument("--interval", type=float, default=d.interval_s, help="command hold, s")
     c.add_argument("--no-progress", action="store_true")
+
+    f = sub.add_parser("fit", help="upload logs to the service, fit a model, print its id")
+    f.add_argument("--server", required=True, help="service base URL, e.g. http://127.0.0.1:8000")
+    f.add_argument("--logs", required=True, help="directory of .csv/.npz logs")
+    f.add_argument("--spec", default="{}", help="fit body as inline JSON or @FILE (FitBody "
+                   "without logs, e.g. '{\"model\": {\"kind\": \"se2_koopman\"}}')")
+    f.add_argument("--timeout", type=float, default=3600.0, help="max seconds to wait")
+    f.add_argument("--no-progress", action="store_true")
+
+    b = sub.add_parser("bench-predict", help="prediction benchmark (Table I, Fig. 4, Fig. 5)")
+    b.add_argument("--server", required=True, help="service base URL")
+    b.add_argument("--out", required=True, help="report directory")
+    b.add_argument("--logs", help="reuse these logs instead of collecting")
+    b.add_argument("--trajectories", type=int, default=150, help="when collecting")
+    b.add_argument("--duration", type=float, default=150.0, help="when collecting, s")
+    b.add_argument("--seed", type=int, default=0, help="collection seed")
+    b.add_argument("--workers", type=int, default=2)
+    b.add_argument("--mlp-samples", type=int, default=50_000,
+                   help="MLP training-sample cap (sweep base spec max_train_samples)")
+    b.add_argument("--mlp-epochs", type=int, default=None, help="MLP epochs (default 400)")
+    b.add_argument("--window-stride", type=int, default=1)
+    b.add_argument("--job", help="reuse this finished (or running) sweep job: no upload/sweep")
+    b.add_argument("--timeout", type=float, default=7200.0, help="max seconds for the sweep")
+    b.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
+    b.add_argument("--no-progress", action="store_true")
     return p
+
+
+def _spec(text: str) -> dict:
+    """``--spec``: inline JSON or ``@FILE``; must be a JSON object."""
+    from pathlib import Path
+
+    from sim_client.errors import ConfigError
+
+    if text.startswith("@"):
+        try:
+            text = Path(text[1:]).read_text(encoding="utf-8")
+        except OSError as exc:
+            raise ConfigError(f"--spec: cannot read {text[1:]}: {exc}") from exc
+    try:
+        spec = json.loads(text)
+    except ValueError as exc:
+        raise ConfigError(f"--spec is not valid JSON: {exc}") from exc
+    if not isinstance(spec, dict):
+        raise ConfigError("--spec must be a JSON object")
+    return spec
+
+
+def _fit(args: argparse.Namespace) -> int:
+    """Upload every log in --logs, start one fit, wait, print the model id."""
+    from sim_client.client import ServiceClient, find_logs
+
+    spec = _spec(args.spec)
+    files = find_logs(args.logs)
+    with ServiceClient(args.server) as client:
+        ids = client.upload_logs(files, progress=not args.no_progress)
+        body = {**spec, "logs": [*spec.get("logs", []), *ids]}
+        job_id = client.start_fit(body)
+        job = client.wait(job_id, timeout=args.timeout, progress=not args.no_progress)
+        model_id = job["model_id"]
+        m = client.model(model_id).get("metrics") or {}
+    roll = m.get("rollout_rmse_pos") or [None]
+    summary = {k: m.get(k) for k in ("rmse_phys", "rmse_pos", "rmse_vel")}
+    print(f"{model_id}: " + " ".join(f"{k}={v:.4f}" for k, v in summary.items() if v is not None)
+          + (f" rollout_rmse_pos[{len(roll)}]={roll[-1]:.4f}" if roll[-1] is not None else "")
+          + f" ({len(ids)} logs, job {job_id})", file=sys.stderr)
+    print(model_id)
+    return 0
+
+
+def _bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    from pathlib import Path
+
+    from sim_client.bench import BenchConfig, run_bench
+
+    cfg = BenchConfig(
+        server=args.server, out=Path(args.out), logs=Path(args.logs) if args.logs else None,
+        trajectories=args.trajectories, duration_s=args.duration, seed=args.seed,
+        workers=args.workers, mlp_samples=args.mlp_samples, mlp_epochs=args.mlp_epochs,
+        window_stride=args.window_stride, job=args.job, timeout_s=args.timeout,
+        assets=args.assets, progress=not args.no_progress,
+        command=" ".join(["koopnav-sim", *map(shlex.quote, argv)]),
+    )
+    report = run_bench(cfg)
+    bar = report["bar"]
+    print(f"report in {cfg.out / 'report.md'}; structured model bar: "
+          f"{'PASS' if bar['pass'] else 'FAIL'}", file=sys.stderr)
+    print(json.dumps({c["check"]: round(c["value"], 4) for c in bar["checks"]}
+                     | {"pass": bar["pass"]}))
+    return 0
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -93,6 +186,11 @@ def _run(args: argparse.Namespace) -> int:
         )
         print(f"ok: assets in {d}")
         return 0
+
+    if args.cmd == "fit":
+        return _fit(args)
+    if args.cmd == "bench-predict":
+        return _bench(args, args.argv)
 
     from sim_client.collect import CollectConfig, collect
     from sim_client.commands import CommandConfig
@@ -113,7 +211,9 @@ def _run(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point ``koopnav-sim``; errors become one message and exit status 2."""
+    argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    args.argv = argv
     try:
         return _run(args)
     except SimClientError as exc:

@@ -35,6 +35,8 @@ class Settings(BaseSettings):
     max_logs_per_fit: int = Field(default=1000, ge=1, le=100_000)
     #: worker processes running fits; each holds a full dataset in memory
     max_fit_workers: int = Field(default=1, ge=1, le=64)
+    #: niceness added to fit worker processes so they yield the CPU to request handling
+    fit_worker_nice: int = Field(default=10, ge=0, le=19)
     #: queued + running jobs above which new submissions get 429
     max_queued_jobs: int = Field(default=16, ge=1, le=10_000)
     #: how many loaded models the predict endpoint keeps in memory

@@ -98,11 +98,15 @@ def clip_schur(A: np.ndarray, radius: float = 1.0) -> np.ndarray:
     return Z @ T @ Z.T
 
 
-def _schur_with_margin(A: np.ndarray, tol: float) -> tuple[np.ndarray, float]:
-    """Schur-route clipping; see the margin note in :func:`spectral_clip`."""
-    out = A
+def _schur_with_margin(A_s: np.ndarray, s: np.ndarray, tol: float) -> tuple[np.ndarray, float]:
+    """Schur-route clipping of the scaled matrix A_s = S^-1 A S, returned unscaled (S A_s S^-1).
+
+    The margin (see :func:`spectral_clip`) is checked on the unscaled result, whose computed
+    eigenvalues are what every user of the model will see.
+    """
+    out = A_s
     for m in _MARGINS:
-        out = clip_schur(A, 1.0 - m)
+        out = clip_schur(A_s, 1.0 - m) * s[:, None] * (1.0 / s)[None, :]
         if _radius(out) <= 1.0 + tol:
             return out, m
     return out, _MARGINS[-1]
@@ -150,8 +154,7 @@ def spectral_clip(
     s = np.ones(A.shape[0]) if scale is None else np.asarray(scale, dtype=np.float64)
     s = np.where(s > 0, s, 1.0)
     A_s = A * (1.0 / s)[:, None] * s[None, :]
-    As_s, margin = _schur_with_margin(A_s, tol)
-    As = As_s * s[:, None] * (1.0 / s)[None, :]
+    As, margin = _schur_with_margin(A_s, s, tol)
     Ae, cond = clip_eigen(A)
     eigen_valid = bool(np.all(np.isfinite(Ae))) and _radius(Ae) <= 1.0 + tol
     f_schur = float(np.linalg.norm(As - A))
