@@ -236,8 +236,11 @@ def main(argv: list[str] | None = None) -> int:
                 idle = asyncio.run(_run_point("127.0.0.1", port, make_predict(n), duration))
                 fits = []
                 for _ in range(2):
+                    # MLP fits: minutes of sustained CPU, so they outlast the window (the
+                    # statuses after the window are recorded to prove it).
                     r = c.post("/v1/fits", json={"logs": ids, "window_stride": 1,
-                                                 "model": {"kind": "koopman"}})
+                                                 "model": {"kind": "mlp",
+                                                           "max_train_samples": 50_000}})
                     r.raise_for_status()
                     fits.append(r.json()["job_id"])
                 for _ in range(400):  # both running (<= 100 s)
