@@ -170,12 +170,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--session-clients", default="2,5,10,20", help="'' to skip sessions")
     ap.add_argument("--contention-clients", type=int, default=10)
     ap.add_argument("--kind", default="se2_koopman", help="model kind for predict/sessions")
+    ap.add_argument("--solver", default="osqp", help="MPC solver of the sessions")
     args = ap.parse_args(argv)
     duration = min(max(args.duration, 1.0), 120.0)
     counts = [min(int(c), 400) for c in args.clients.split(",") if c]
     session_counts = [min(int(c), 400) for c in args.session_clients.split(",") if c]
 
-    result: dict[str, Any] = {"machine": {"cpus": os.cpu_count()}, "period_s": PERIOD_S}
+    result: dict[str, Any] = {"machine": {"cpus": os.cpu_count()}, "period_s": PERIOD_S,
+                              "kind": args.kind, "solver": args.solver}
     with tempfile.TemporaryDirectory() as tmp:
         proc, base = spawn_server(Path(tmp) / "store", env={"KOOPNAV_MAX_FIT_WORKERS": "2"})
         port = int(base.rsplit(":", 1)[1])
@@ -221,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
                         for _ in range(n):
                             r = c.post("/v1/sessions", json={
                                 "model_id": model_id, "bounds": [0, 0, 10, 10],
-                                "start": [1, 1], "goal": [9, 9]})
+                                "start": [1, 1], "goal": [9, 9], "solver": args.solver})
                             r.raise_for_status()
                             body = json.dumps({"state": STATE}).encode()
                             out.append((f"/v1/sessions/{r.json()['id']}/step", body))
