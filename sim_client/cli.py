@@ -8,6 +8,8 @@ Subcommands:
     fit --server URL --logs DIR --spec JSON|@FILE [--timeout S]
     bench-predict --server URL --out DIR [--logs DIR | --trajectories N --duration S --seed K
             --workers W] [--mlp-samples N] [--mlp-epochs E] [--job ID]
+    navigate --server URL --model ID --scenario NAME|FILE --seed K --out DIR
+            [--footprint paper|g1_measured] [--margin M] [--solver daqp|osqp] [--replan-hz 10]
 """
 
 from __future__ import annotations
@@ -103,6 +105,20 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--timeout", type=float, default=7200.0, help="max seconds for the sweep")
     b.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
     b.add_argument("--no-progress", action="store_true")
+
+    n = sub.add_parser("navigate", help="one closed-loop navigation episode (section VI-D)")
+    n.add_argument("--server", required=True, help="service base URL")
+    n.add_argument("--model", required=True, help="model id (GET /v1/models)")
+    n.add_argument("--scenario", required=True, help="built-in name or scenario JSON file")
+    n.add_argument("--seed", type=int, default=0, help="draws the start/goal and joint noise")
+    n.add_argument("--out", help="directory for summary.json, trajectory.csv, replans.csv")
+    n.add_argument("--footprint", default="paper",
+                   help="paper (the scenario's) or a built-in name, e.g. g1_measured")
+    n.add_argument("--margin", type=float, default=0.0, help="MPC safety margin, m")
+    n.add_argument("--solver", default="daqp", help="MPC QP backend (daqp, osqp, ...)")
+    n.add_argument("--replan-hz", type=float, default=10.0)
+    n.add_argument("--deadline", type=float, default=0.25, help="per-request deadline, s")
+    n.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
     return p
 
 
@@ -170,6 +186,26 @@ def _bench(args: argparse.Namespace, argv: Sequence[str]) -> int:
     return 0
 
 
+def _navigate(args: argparse.Namespace) -> int:
+    """One episode; the summary JSON on stdout, incidents on stderr; exit 0 on success, else 1."""
+    from pathlib import Path
+
+    from sim_client.navigate import NavRun, navigate
+
+    s = navigate(NavRun(
+        server=args.server, model_id=args.model, scenario=args.scenario, seed=args.seed,
+        out=Path(args.out) if args.out else None, footprint=args.footprint, margin=args.margin,
+        solver=args.solver, replan_hz=args.replan_hz, deadline_s=args.deadline,
+        assets=args.assets,
+    ))
+    for inc in s.pop("incident_log"):
+        print(f"koopnav-sim: t={inc['t']:.2f} s {inc['kind']}: {inc['message']} -> "
+              f"{inc['action']}", file=sys.stderr)
+    s.pop("config", None)
+    print(json.dumps(s))
+    return 0 if s["success"] else 1
+
+
 def _run(args: argparse.Namespace) -> int:
     from sim_client import assets
 
@@ -191,6 +227,8 @@ def _run(args: argparse.Namespace) -> int:
         return _fit(args)
     if args.cmd == "bench-predict":
         return _bench(args, args.argv)
+    if args.cmd == "navigate":
+        return _navigate(args)
 
     from sim_client.collect import CollectConfig, collect
     from sim_client.commands import CommandConfig

@@ -81,6 +81,17 @@ FALL_HEIGHT = 0.5  # m: pelvis below this counts as fallen
 #: projected gravity's z component rises above -cos(FALL_TILT).
 FALL_TILT = 1.0
 
+# --- navigation footprint (ours; sim_client.world.measure_footprint, docs/navigation.md) ---------
+#: Circles (dx, dy, r) in the pelvis heading frame covering every collision geom of the robot
+#: while walking straight at 0.5 m/s (extent x -0.19..0.37 m: the fixed arms put the hands
+#: 0.37 m ahead; y +-0.19 m), radius = 0.201 m cover + 0.012 m gait sway of the pelvis.
+#: Measured with ``measure_footprint(k=3, walk_s=4.0)``; a sim test re-measures it.
+G1_MEASURED_FOOTPRINT: tuple[tuple[float, float, float], ...] = (
+    (-0.04, 0.0, 0.213),
+    (0.098, 0.0, 0.213),
+    (0.236, 0.0, 0.213),
+)
+
 assert PHASE_PERIOD_STEPS * SIM_DT == PHASE_PERIOD
 assert len(JOINT_NAMES) == NUM_ACTIONS == KP.size == KD.size == DEFAULT_ANGLES.size
 assert OBS_SLICES["phase"].stop == NUM_OBS

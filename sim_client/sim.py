@@ -111,7 +111,14 @@ def load_model(assets_dir: str | os.PathLike[str] | None = None, pd: PdMode = "e
     import mujoco
 
     path = Path(resolve_dir(assets_dir)) / C.SCENE_XML
-    model = mujoco.MjModel.from_xml_path(str(path))
+    return configure_model(mujoco.MjModel.from_xml_path(str(path)), pd)
+
+
+def configure_model(model, pd: PdMode = "engine"):
+    """Check the actuator order and set the timestep and actuators of a compiled G1 model for
+    ``pd`` (the scene may hold extra geoms, e.g. the walls of ``sim_client.world``)."""
+    import mujoco
+
     if abs(model.opt.timestep - C.SIM_DT) > 1e-12:
         model.opt.timestep = C.SIM_DT
     names = tuple(
@@ -152,6 +159,7 @@ class G1BatchSim:
         pd: PdMode = "engine",
         policy: BatchedPolicy | None = None,
         init_noise: float = 0.0,
+        model=None,
     ) -> None:
         """Args:
         n: number of robots.
@@ -159,12 +167,14 @@ class G1BatchSim:
         pd: "engine" (PD in MuJoCo's actuators) or "python" (torque written every step).
         policy: a preloaded policy (its state is resized to n), else loaded from the assets.
         init_noise: half-width of the uniform noise (rad) on the initial joint angles.
+        model: a G1 ``MjModel`` already set up by :func:`configure_model` for ``pd`` (e.g. a
+            scene with walls); default the assets' ``scene.xml``.
         """
         import mujoco
 
         self._mj = mujoco
         d = resolve_dir(assets_dir)
-        self.model = load_model(d, pd)
+        self.model = model if model is not None else load_model(d, pd)
         self.pd: PdMode = pd
         self.datas = [mujoco.MjData(self.model) for _ in range(n)]
         self.policy = policy or BatchedPolicy.from_file(d / C.POLICY_FILE, n)
