@@ -171,15 +171,19 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--contention-clients", type=int, default=10)
     ap.add_argument("--kind", default="se2_koopman", help="model kind for predict/sessions")
     ap.add_argument("--solver", default="osqp", help="MPC solver of the sessions")
+    ap.add_argument("--worker-nice", type=int, default=10,
+                    help="KOOPNAV_FIT_WORKER_NICE of the server (0: fits compete as equals)")
     args = ap.parse_args(argv)
     duration = min(max(args.duration, 1.0), 120.0)
     counts = [min(int(c), 400) for c in args.clients.split(",") if c]
     session_counts = [min(int(c), 400) for c in args.session_clients.split(",") if c]
 
     result: dict[str, Any] = {"machine": {"cpus": os.cpu_count()}, "period_s": PERIOD_S,
-                              "kind": args.kind, "solver": args.solver}
+                              "kind": args.kind, "solver": args.solver,
+                              "worker_nice": args.worker_nice}
     with tempfile.TemporaryDirectory() as tmp:
-        proc, base = spawn_server(Path(tmp) / "store", env={"KOOPNAV_MAX_FIT_WORKERS": "2"})
+        proc, base = spawn_server(Path(tmp) / "store", env={"KOOPNAV_MAX_FIT_WORKERS": "2",
+                                     "KOOPNAV_FIT_WORKER_NICE": str(args.worker_nice)})
         port = int(base.rsplit(":", 1)[1])
         try:
             with httpx.Client(base_url=base, timeout=60) as c:
