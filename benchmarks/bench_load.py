@@ -171,6 +171,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--contention-clients", type=int, default=10)
     ap.add_argument("--kind", default="se2_koopman", help="model kind for predict/sessions")
     ap.add_argument("--solver", default="osqp", help="MPC solver of the sessions")
+    ap.add_argument("--contention-endpoint", choices=("predict", "sessions"),
+                    default="sessions", help="what is timed while two fits run")
     ap.add_argument("--worker-nice", type=int, default=10,
                     help="KOOPNAV_FIT_WORKER_NICE of the server (0: fits compete as equals)")
     args = ap.parse_args(argv)
@@ -220,26 +222,26 @@ def main(argv: list[str] | None = None) -> int:
                 result["predict"] = _sweep("127.0.0.1", port, make_predict, counts, duration,
                                            "predict")
 
-                has_sessions = "/v1/sessions" in c.get("/openapi.json").json()["paths"]
-                if has_sessions and session_counts:
-                    def make_sessions(n: int) -> list[tuple[str, bytes]]:
-                        out = []
-                        for _ in range(n):
-                            r = c.post("/v1/sessions", json={
-                                "model_id": model_id, "bounds": [0, 0, 10, 10],
-                                "start": [1, 1], "goal": [9, 9], "solver": args.solver})
-                            r.raise_for_status()
-                            body = json.dumps({"state": STATE}).encode()
-                            out.append((f"/v1/sessions/{r.json()['id']}/step", body))
-                        return out
+                def make_sessions(n: int) -> list[tuple[str, bytes]]:
+                    out = []
+                    for _ in range(n):
+                        r = c.post("/v1/sessions", json={
+                            "model_id": model_id, "bounds": [0, 0, 10, 10],
+                            "start": [1, 1], "goal": [9, 9], "solver": args.solver})
+                        r.raise_for_status()
+                        body = json.dumps({"state": STATE}).encode()
+                        out.append((f"/v1/sessions/{r.json()['id']}/step", body))
+                    return out
 
+                if session_counts:
                     result["sessions"] = _sweep("127.0.0.1", port, make_sessions,
                                                 session_counts, duration, "sessions")
                 else:
                     result["sessions"] = None
 
                 n = args.contention_clients
-                idle = asyncio.run(_run_point("127.0.0.1", port, make_predict(n), duration))
+                make = make_sessions if args.contention_endpoint == "sessions" else make_predict
+                idle = asyncio.run(_run_point("127.0.0.1", port, make(n), duration))
                 fits = []
                 for _ in range(2):
                     # MLP fits: minutes of sustained CPU, so they outlast the window (the
@@ -253,17 +255,19 @@ def main(argv: list[str] | None = None) -> int:
                     if all(c.get(f"/v1/jobs/{j}").json()["status"] == "running" for j in fits):
                         break
                     time.sleep(0.25)
-                busy = asyncio.run(_run_point("127.0.0.1", port, make_predict(n), duration))
+                busy = asyncio.run(_run_point("127.0.0.1", port, make(n), duration))
                 states = [c.get(f"/v1/jobs/{j}").json()["status"] for j in fits]
                 ratio = (busy["p99_ms"] / idle["p99_ms"]
                          if busy["p99_ms"] and idle["p99_ms"] else math.nan)
                 result["contention"] = {
-                    "clients": n, "idle": idle, "two_fits_running": busy,
+                    "endpoint": args.contention_endpoint, "clients": n, "idle": idle,
+                    "two_fits_running": busy,
                     "fit_status_after": states, "p99_ratio": ratio,
                     "p50_ratio": (busy["p50_ms"] / idle["p50_ms"]
                                   if busy["p50_ms"] and idle["p50_ms"] else math.nan),
                 }
-                print(f"contention {n} clients: idle p99 {idle['p99_ms']:.1f} ms, with 2 fits "
+                print(f"contention ({args.contention_endpoint}) {n} clients: idle p99 "
+                      f"{idle['p99_ms']:.1f} ms, with 2 fits "
                       f"p99 {busy['p99_ms']:.1f} ms (ratio {ratio:.2f}); fits {states}",
                       flush=True)
         finally:
