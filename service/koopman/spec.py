@@ -34,7 +34,10 @@ class ModelSpec:
     ``phase`` appends the gait clock [sin 2 pi c, cos 2 pi c] to the state (the paper's "PA").
     """
 
-    kind: str = "koopman"
+    #: The default is what the benchmarks chose: on the G1 the SE(2)-structured model predicts
+    #: 12 steps 9x better than the paper's (docs/prediction_benchmark.md); ask for
+    #: ``kind="koopman"`` for the paper's model.
+    kind: str = "se2_koopman"
     poly_degree: int = 3
     cross: bool = True
     trig: bool = True
