@@ -10,6 +10,12 @@ Subcommands:
             --workers W] [--mlp-samples N] [--mlp-epochs E] [--job ID]
     navigate --server URL --model ID --scenario NAME|FILE --seed K --out DIR
             [--footprint paper|g1_measured] [--margin M] [--solver daqp|osqp] [--replan-hz 10]
+    bench-nav --server URL --out DIR [--models K,...] [--model-id KEY=ID ...] [--maps ...]
+            [--pairs-corridor 20] [--pairs-maze 5] [--footprints paper,g1_measured]
+            [--margin M ...] [--logs DIR | --trajectories N --duration S]
+    relay --server URL --model ID --scenario FILE --backend unitree|homie --pose odom|mocap
+            [--dry-run] [--deadline 0.3] [--vx LO,HI ...] (docs/relay.md)
+    demo [--out DIR] [--server URL] [--trajectories 20 --duration 60]
 """
 
 from __future__ import annotations
@@ -119,7 +125,109 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--replan-hz", type=float, default=10.0)
     n.add_argument("--deadline", type=float, default=0.25, help="per-request deadline, s")
     n.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
+    _add_nav_bench_parsers(sub)
+    from sim_client.relay.cli import add_parser as _add_relay_parser
+
+    _add_relay_parser(sub)
     return p
+
+
+def _add_nav_bench_parsers(sub: argparse._SubParsersAction) -> None:
+    """``bench-nav`` (Table II, section VI-D) and ``demo``."""
+    from sim_client.bench_nav import HARD_MAPS, MODELS, PAPER_MAPS
+
+    b = sub.add_parser("bench-nav", help="navigation benchmark (Table II, section VI-D)")
+    b.add_argument("--server", required=True, help="service base URL")
+    b.add_argument("--out", required=True, help="report directory")
+    b.add_argument("--models", type=_csv, default=list(MODELS),
+                   help=f"comma-separated, of {','.join(MODELS)} (default all)")
+    b.add_argument("--model-id", action="append", metavar="KEY=ID", default=[],
+                   help="use this model id for KEY instead of fitting it; repeatable")
+    b.add_argument("--maps", type=_csv, default=[*PAPER_MAPS, *HARD_MAPS],
+                   help="comma-separated scenario names (default: the paper's, then the harder)")
+    b.add_argument("--pairs-corridor", type=int, default=20, help="start/goal pairs per corridor")
+    b.add_argument("--pairs-maze", type=int, default=5, help="start/goal pairs per maze")
+    b.add_argument("--seed", type=int, default=0, help="first pair seed")
+    b.add_argument("--footprints", type=_csv, default=["paper", "g1_measured"])
+    b.add_argument("--margin", type=float, nargs="+", default=[0.0],
+                   help="MPC safety margin(s), m; several values give one table each")
+    b.add_argument("--solver", default="daqp")
+    b.add_argument("--replan-hz", type=float, default=10.0)
+    b.add_argument("--logs", help="fit from these logs instead of collecting")
+    b.add_argument("--trajectories", type=int, default=30, help="when collecting")
+    b.add_argument("--duration", type=float, default=60.0, help="when collecting, s")
+    b.add_argument("--collect-seed", type=int, default=0)
+    b.add_argument("--workers", type=int, default=2)
+    b.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
+    b.add_argument("--no-progress", action="store_true")
+
+
+    d = sub.add_parser("demo", help="end-to-end demo: service, data, fits, corridor and maze")
+    d.add_argument("--out", default="koopnav_demo", help="report directory")
+    d.add_argument("--server", help="service base URL (default: start one on 127.0.0.1)")
+    d.add_argument("--trajectories", type=int, default=20)
+    d.add_argument("--duration", type=float, default=60.0, help="s per trajectory")
+    d.add_argument("--seed", type=int, default=0, help="collection seed")
+    d.add_argument("--episode-seed", type=int, default=0, help="start/goal draw")
+    d.add_argument("--workers", type=int, default=2)
+    d.add_argument("--maps", type=_csv, default=["corridor_70", "maze_90"])
+    d.add_argument("--models", type=_csv, default=["koopman_pa", "se2_koopman"])
+    d.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
+    d.add_argument("--no-progress", action="store_true")
+
+
+def _demo(args: argparse.Namespace) -> int:
+    """``koopnav-sim demo``: the report path on stderr, the episode outcomes on stdout."""
+    from pathlib import Path
+
+    from sim_client.demo import DemoConfig, run_demo
+
+    r = run_demo(DemoConfig(
+        out=Path(args.out), server=args.server, trajectories=args.trajectories,
+        duration_s=args.duration, seed=args.seed, workers=args.workers, maps=tuple(args.maps),
+        models=tuple(args.models), episode_seed=args.episode_seed, assets=args.assets,
+        progress=not args.no_progress,
+    ))
+    print(json.dumps({f"{e['scenario']} {e['model_key']}": e["outcome"] for e in r["episodes"]}))
+    return 0
+
+
+def _csv(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+def _bench_nav(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """Table II: the markdown/JSON/PNGs in --out, the total row per model on stdout."""
+    from pathlib import Path
+
+    from sim_client.bench_nav import BenchNavConfig, run_bench_nav
+    from sim_client.errors import ConfigError
+
+    given = {}
+    for kv in args.model_id:
+        key, sep, mid = kv.partition("=")
+        if not sep or not mid:
+            raise ConfigError(f"--model-id: expected KEY=ID, got {kv!r}")
+        given[key] = mid
+    if args.pairs_corridor < 0 or args.pairs_maze < 0:
+        raise ConfigError("--pairs-corridor / --pairs-maze must be >= 0")
+    cfg = BenchNavConfig(
+        server=args.server, out=Path(args.out), models=tuple(args.models), model_ids=given,
+        maps=tuple(args.maps), pairs_corridor=args.pairs_corridor, pairs_maze=args.pairs_maze,
+        seed0=args.seed, footprints=tuple(args.footprints), margins=tuple(args.margin),
+        solver=args.solver, replan_hz=args.replan_hz,
+        logs=Path(args.logs) if args.logs else None, trajectories=args.trajectories,
+        duration_s=args.duration, collect_seed=args.collect_seed, workers=args.workers,
+        assets=args.assets, progress=not args.no_progress,
+        command=" ".join(["koopnav-sim", *map(shlex.quote, argv)]),
+    )
+    report = run_bench_nav(cfg)
+    print(f"report in {cfg.out / 'table2.md'}", file=sys.stderr)
+    print(json.dumps({f"{t['footprint']} m{t['margin']:g}": {
+        r["model"]: {k: r["total"].get(k) for k in ("n", "success", "collision_free",
+                                                    "mean_violation", "max_violation")}
+        for r in t["rows"]} for t in report["tables"]}))
+    return 0
 
 
 def _spec(text: str) -> dict:
@@ -229,6 +337,14 @@ def _run(args: argparse.Namespace) -> int:
         return _bench(args, args.argv)
     if args.cmd == "navigate":
         return _navigate(args)
+    if args.cmd == "relay":
+        from sim_client.relay.cli import run as _relay
+
+        return _relay(args)
+    if args.cmd == "bench-nav":
+        return _bench_nav(args, args.argv)
+    if args.cmd == "demo":
+        return _demo(args)
 
     from sim_client.collect import CollectConfig, collect
     from sim_client.commands import CommandConfig

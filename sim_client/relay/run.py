@@ -1,0 +1,127 @@
+"""``koopnav-sim relay``: the shared navigation loop in wall-clock time against a real robot.
+
+Wiring only: build the pose source and the backend, wrap them in a :class:`Watchdog`, run
+:func:`sim_client.navigate.run_episode` and stop the robot in ``finally`` whatever happened.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from typing import Any
+
+from sim_client.navigate import NavConfig, SessionClient, run_episode
+from sim_client.relay.base import Backend, PoseSource, RelayError
+from sim_client.relay.watchdog import DryRunBackend, Limits, Watchdog, sigterm_as_interrupt
+from sim_client.scenarios import load
+
+log = logging.getLogger("koopnav.relay")
+
+
+@dataclass
+class RelayRun:
+    """Inputs of one relay episode (the CLI flags)."""
+
+    server: str
+    model_id: str
+    scenario: str
+    backend: str = "unitree"  # unitree | homie
+    pose: str = "odom"  # odom | mocap
+    dry_run: bool = False
+    deadline_s: float = 0.3
+    request_deadline_s: float = 0.25
+    replan_hz: float = 10.0
+    limits: Limits = field(default_factory=Limits)
+    goal: tuple[float, float] | None = None
+    seed: int = 0
+    solver: str = "daqp"
+    margin: float = 0.0
+    domain: int = 0
+    interface: str | None = None
+    peers: list[str] | None = None
+    set_fsm: int | None = None
+    lcm_url: str = "udpm://239.255.76.67:7667?ttl=255"
+    height: float = 0.74
+    mocap_system: str = "vicon"
+    mocap_host: str = ""
+    mocap_body: str = "g1"
+
+
+def _domain(run: RelayRun) -> Any:
+    from sim_client.relay.unitree import DdsDomain, dds_config
+
+    config = dds_config(run.interface, run.peers) if (run.interface or run.peers) else None
+    return DdsDomain(run.domain, config)
+
+
+def relay(run: RelayRun) -> dict[str, Any]:
+    """One episode on the robot; returns the summary (outcome, incidents, sent commands)."""
+    sc = load(run.scenario)
+    goal = run.goal if run.goal is not None else sc.sample(run.seed)[1]
+    cfg = NavConfig(model_id=run.model_id, solver=run.solver, margin=run.margin,
+                    replan_hz=run.replan_hz, deadline_s=run.request_deadline_s)
+    with ExitStack() as stack:
+        domain = _domain(run) if "unitree" in (run.backend,) or run.pose == "odom" else None
+        source: PoseSource
+        if run.pose == "odom":
+            from sim_client.relay.odom import UnitreeOdometry
+
+            source = UnitreeOdometry(domain)
+        elif run.pose == "mocap":
+            from sim_client.relay.mocap import MocapSource
+
+            source = MocapSource(run.mocap_system, run.mocap_host, run.mocap_body)
+        else:
+            raise RelayError(f"unknown pose source {run.pose!r} (odom | mocap)")
+        stack.callback(source.close)
+        backend: Backend
+        if run.dry_run:
+            backend = DryRunBackend(sys.stdout)
+        elif run.backend == "unitree":
+            from sim_client.relay.unitree import UnitreeLoco
+
+            loco = UnitreeLoco(domain)
+            stack.callback(loco.close)
+            if run.set_fsm is not None:
+                loco.set_fsm(run.set_fsm)
+            log.info("loco FSM id %d", loco.get_fsm())
+            backend = loco
+        elif run.backend == "homie":
+            from sim_client.relay.homie import HomieBackend
+
+            backend = HomieBackend(run.lcm_url, height=run.height)
+            stack.callback(backend.close)
+        else:
+            raise RelayError(f"unknown backend {run.backend!r} (unitree | homie)")
+        wd = Watchdog(source, backend, run.limits, run.deadline_s)
+        client = SessionClient(run.server)
+        stack.callback(client.close)
+        outcome = "interrupted"
+        ep = None
+        try:
+            with sigterm_as_interrupt():
+                ep = run_episode(sc, cfg, client, wd, wd, goal)
+                outcome = ep.summary["outcome"]
+        except KeyboardInterrupt as exc:
+            wd.close(f"interrupted ({exc or 'SIGINT'})")
+            raise
+        except BaseException as exc:
+            wd.close(f"exception: {exc!r}")
+            raise
+        finally:
+            wd.close(f"episode ended: {outcome}")
+    return {"outcome": outcome, "goal": [round(v, 3) for v in goal],
+            "t_end": ep.summary["t_end"] if ep else None, "commands_sent": len(wd.sent),
+            "replans": len(ep.replans) if ep else 0,
+            "incident_log": sorted([*_stamped(ep.incidents if ep else [], wd.wall0),
+                                    *wd.incidents], key=lambda i: i["t"])}
+
+
+def _stamped(incidents: list[dict[str, Any]], wall0: float) -> list[dict[str, Any]]:
+    """The loop's incidents (relay time ``t`` only) with a wall-clock timestamp added."""
+    from datetime import UTC, datetime
+
+    return [{"time": datetime.fromtimestamp(wall0 + i["t"], UTC).isoformat(
+        timespec="milliseconds"), **i} for i in incidents]

@@ -1,0 +1,101 @@
+"""``koopnav-sim bench-nav`` (Table II, paper section VI-D) and ``koopnav-sim demo``.
+
+The aggregation is tested on made-up episodes (no simulator). The smoke tests (marked ``sim``)
+start ``python -m service`` on 127.0.0.1 through :func:`sim_client.demo.local_service` and run
+the smallest settings: one corridor pair with the data-free Integrator fitted from a synthetic
+log, and the demo on a tiny collected dataset with one map. They check the outputs exist and
+are consistent, not the models' quality (that is docs/navigation.md's measured tables).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from sim_client.bench_nav import aggregate, markdown, tables
+
+
+def _ep(model: str, scenario: str, success: bool, contacts: int = 0, viol: float = 0.0,
+        fp: str = "paper", margin: float = 0.0) -> dict:
+    return {"model_key": model, "scenario": scenario, "success": success,
+            "collision_free_success": success and contacts == 0, "contacts": contacts,
+            "mean_violation": viol / 10, "max_violation": viol, "fell": False,
+            "outcome": "goal_reached" if success else "stuck", "solve_ms_p50": 3.0,
+            "footprint_arg": fp, "margin": margin}
+
+
+def test_table2_aggregates_per_map_paper_harder_and_total() -> None:
+    eps = [_ep("integrator", "corridor_70", True), _ep("integrator", "corridor_70", False),
+           _ep("integrator", "corridor_46", True, contacts=3, viol=0.02),
+           _ep("se2_koopman", "corridor_70", True), _ep("se2_koopman", "corridor_46", True),
+           _ep("integrator", "corridor_70", True, fp="g1_measured", margin=0.03)]
+    t = tables(eps)
+    assert [(x["footprint"], x["margin"]) for x in t] == [("paper", 0.0), ("g1_measured", 0.03)]
+    rows = {r["model"]: r for r in t[0]["rows"]}
+    integ = rows["integrator"]
+    assert integ["maps"]["corridor_70"]["success"] == 0.5
+    assert integ["paper_maps"]["n"] == 2 and integ["harder_maps"]["n"] == 1
+    assert integ["total"]["success"] == pytest.approx(2 / 3)
+    assert integ["total"]["collision_free"] == pytest.approx(1 / 3)
+    assert integ["total"]["contact_ticks"] == 3 and integ["total"]["max_violation"] == 0.02
+    assert integ["total"]["outcomes"] == {"goal_reached": 2, "stuck": 1}
+    assert rows["se2_koopman"]["total"]["success"] == 1.0
+    assert aggregate([]) == {"n": 0}
+    md = markdown({"command": "koopnav-sim bench-nav ...", "pairs": {"corridor_70": 2},
+                   "model_ids": {"integrator": "mdl_x"}, "tables": t, "wall_s": 1.0})
+    assert "| Integrator | 50% (50%)" in md and "margin 0.03 m" in md
+
+
+def _synthetic_logs(d: Path) -> Path:
+    """Two logs (the fit's validation split needs 2), enough for the ``integrator`` kind (it
+    needs logs to exist, not their content)."""
+    d.mkdir()
+    rows = ["t,px,py,yaw,vx,vy,wz,cmd_vx,cmd_vy,cmd_wz,phase"]
+    rows += [f"{0.02 * i:.2f},{0.006 * i:.4f},0,0,0.3,0,0,0.3,0,0,{(i % 40) / 40:.3f}"
+             for i in range(500)]
+    for name in ("syn0.csv", "syn1.csv"):
+        (d / name).write_text("\n".join(rows) + "\n")
+    return d
+
+
+@pytest.mark.sim
+def test_bench_nav_smoke_one_pair_integrator(assets_dir: Path, tmp_path: Path,
+                                            capsys: pytest.CaptureFixture[str]) -> None:
+    from sim_client.cli import main
+    from sim_client.demo import local_service
+
+    logs = _synthetic_logs(tmp_path / "logs")
+    out = tmp_path / "bench"
+    with local_service(tmp_path / "store") as url:
+        rc = main(["bench-nav", "--server", url, "--out", str(out), "--models", "integrator",
+                   "--maps", "corridor_70", "--pairs-corridor", "1", "--footprints", "paper",
+                   "--logs", str(logs), "--assets", str(assets_dir), "--no-progress"])
+    assert rc == 0
+    total = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert total["paper m0"]["integrator"]["n"] == 1
+    report = json.loads((out / "table2.json").read_text())
+    (ep,) = report["episodes"]
+    assert ep["scenario"] == "corridor_70" and ep["model_key"] == "integrator"
+    assert (out / "table2.md").read_text().count("| Integrator |") == 1
+    assert (out / "paths_paper_m0_corridor_70.png").stat().st_size > 1000
+    ep_dir = out / "episodes" / "paper_m0" / "corridor_70" / "seed0_integrator"
+    assert (ep_dir / "trajectory.csv").is_file() and (ep_dir / "summary.json").is_file()
+
+
+@pytest.mark.sim
+def test_demo_smoke_tiny(assets_dir: Path, tmp_path: Path) -> None:
+    """The demo starts its own service, collects, fits both models, runs one corridor."""
+    from sim_client.demo import DemoConfig, run_demo
+
+    out = tmp_path / "demo"
+    r = run_demo(DemoConfig(out=out, trajectories=4, duration_s=12.0, workers=1,
+                            maps=("corridor_70",), assets=str(assets_dir), progress=False))
+    assert len(r["episodes"]) == 2 and {e["model_key"] for e in r["episodes"]} == \
+        {"koopman_pa", "se2_koopman"}
+    for png in ("eigenvalues.png", "prediction.png", "path_corridor_70.png"):
+        assert (out / png).stat().st_size > 1000, png
+    md = (out / "demo.md").read_text()
+    assert "![eigenvalues](eigenvalues.png)" in md and "| corridor_70 | Koopman PA |" in md
+    assert r["clipping"]["Koopman PA"]["spectral_radius_after"] <= 1.0 + 1e-6
