@@ -81,24 +81,50 @@ def plan_path(
             field="resolution",
         )
 
-    blocked = _occupancy(obstacles, (xmin, ymin, xmax, ymax), c, res, nx, ny)
     origin = np.array([xmin, ymin])
-    s_cell = _entry_cell(p_start, "start", blocked, origin, res, obstacles, c)
-    g_cell = _entry_cell(p_goal, "goal", blocked, origin, res, obstacles, c)
-
-    cells = _astar(blocked, s_cell, g_cell)
-    if cells is None:
-        raise PlanningError(
-            f"no collision-free path from start to goal with clearance {c:g} m at resolution "
-            f"{res:g} m: the goal is not reachable from the start (closed off by obstacles or "
-            "passages narrower than twice the clearance)",
-            field="goal",
-        )
+    # A passage narrower than the grid can hide between cell centres (a 46 cm gap with 0.213 m
+    # clearance leaves a 3.4 cm free band). When the grid finds no path, the grid is refined
+    # (halving the resolution) while it stays small; only then is there really no path.
+    r = res
+    while True:
+        mx = max(1, math.ceil((xmax - xmin) / r - 1e-9))
+        my = max(1, math.ceil((ymax - ymin) / r - 1e-9))
+        blocked = _occupancy(obstacles, (xmin, ymin, xmax, ymax), c, r, mx, my)
+        try:
+            s_cell = _entry_cell(p_start, "start", blocked, origin, r, obstacles, c)
+            g_cell = _entry_cell(p_goal, "goal", blocked, origin, r, obstacles, c)
+            cells = _astar(blocked, s_cell, g_cell)
+        except PlanningError:
+            cells = None
+            if not _can_refine(r, res, (xmin, ymin, xmax, ymax), max_cells):
+                raise
+        if cells is not None:
+            break
+        if not _can_refine(r, res, (xmin, ymin, xmax, ymax), max_cells):
+            raise PlanningError(
+                f"no collision-free path from start to goal with clearance {c:g} m (grid refined "
+                f"from {res:g} m to {r:g} m): the goal is not reachable from the start (closed "
+                "off by obstacles or passages narrower than twice the clearance)",
+                field="goal",
+            )
+        r /= 2.0
+    res = r
     centres = origin + (np.asarray(cells, dtype=np.float64)[:, ::-1] + 0.5) * res  # (ix, iy)
     pts = np.vstack([p_start, _turning_points(centres), p_goal])
     waypoints = _shorten(pts, obstacles, c)
     length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1)))
     return waypoints, length
+
+
+#: refinement stops at resolution / 2**MAX_REFINE or when the grid would exceed this many cells
+MAX_REFINE = 3
+REFINE_MAX_CELLS = 250_000
+
+
+def _can_refine(r: float, res: float, bounds: Sequence[float], max_cells: int) -> bool:
+    finer = r / 2.0
+    cells = math.ceil((bounds[2] - bounds[0]) / finer) * math.ceil((bounds[3] - bounds[1]) / finer)
+    return finer >= res / 2**MAX_REFINE and cells <= min(max_cells, REFINE_MAX_CELLS)
 
 
 # ---------------------------------------------------------------- argument checks

@@ -127,3 +127,12 @@ def test_large_map_completes() -> None:
     wps, length = plan_path((0, 0, 20, 20), obstacles, (0.3, 0.3), (19.7, 19.7), 0.25, 0.05)
     assert length >= np.hypot(19.4, 19.4) - 1e-9
     assert polyline_min_distance(obstacles, wps, step=0.01) >= 0.25 - 0.025
+
+
+def test_a_passage_narrower_than_the_grid_is_found_by_refining() -> None:
+    # A 46 cm gap with 0.213 m clearance leaves a 3.4 cm free band: no 5 cm cell centre lies in
+    # it at the requested resolution, so the planner must refine the grid to find the path.
+    # Gap y in [1.217, 1.677]: free band [1.430, 1.464] holds no cell centre (x.x25 / x.x75).
+    walls = [Box((2.0, 0.6085), (0.4, 1.217)), Box((2.0, 2.3385), (0.4, 1.323))]
+    waypoints, _ = plan_path((0, 0, 4, 3), walls, (0.5, 1.447), (3.5, 1.447), 0.213, 0.05)
+    assert polyline_min_distance(walls, waypoints) >= 0.213 - 0.05 / 8
