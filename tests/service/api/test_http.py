@@ -8,26 +8,13 @@ from __future__ import annotations
 
 import io
 import json
-from collections.abc import Iterator
 from typing import Any
 
 import httpx
 import numpy as np
 import pytest
 
-from tests.helpers import csv_bytes, npz_bytes, running_server, synthetic_trajectory, wait_job
-
-
-@pytest.fixture(scope="module")
-def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    with running_server(tmp_path_factory.mktemp("store")) as base:
-        yield base
-
-
-@pytest.fixture(scope="module")
-def client(server: str) -> Iterator[httpx.Client]:
-    with httpx.Client(base_url=server, timeout=30) as c:
-        yield c
+from tests.helpers import csv_bytes, npz_bytes, synthetic_trajectory, wait_job
 
 
 def _upload(client: httpx.Client, name: str, data: bytes) -> dict[str, Any]:
