@@ -29,7 +29,7 @@ from collections.abc import Sequence
 from sim_client.errors import SimClientError
 
 
-def _range(text: str) -> tuple[float, float]:
+def parse_range(text: str) -> tuple[float, float]:
     """``LO,HI`` or a single ``A`` meaning ``-A,A``."""
     parts = [float(p) for p in text.split(",")]
     if len(parts) == 1:
@@ -81,9 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--workers", type=int, default=1)
     c.add_argument("--batch-size", type=int, default=8, help="robots per batched simulator")
     c.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
-    c.add_argument("--vx", type=_range, default=d.vx, help=f"LO,HI or A (default {d.vx})")
-    c.add_argument("--vy", type=_range, default=d.vy, help=f"LO,HI or A (default {d.vy})")
-    c.add_argument("--wz", type=_range, default=d.wz, help=f"LO,HI or A (default {d.wz})")
+    c.add_argument("--vx", type=parse_range, default=d.vx, help=f"LO,HI or A (default {d.vx})")
+    c.add_argument("--vy", type=parse_range, default=d.vy, help=f"LO,HI or A (default {d.vy})")
+    c.add_argument("--wz", type=parse_range, default=d.wz, help=f"LO,HI or A (default {d.wz})")
     c.add_argument("--interval", type=float, default=d.interval_s, help="command hold, s")
     c.add_argument("--no-progress", action="store_true")
 

@@ -10,17 +10,10 @@ import sys
 from typing import Any
 
 
-def _pair(text: str) -> tuple[float, float]:
-    parts = [float(p) for p in text.split(",")]
-    if len(parts) == 1:
-        return (-abs(parts[0]), abs(parts[0]))
-    if len(parts) != 2:
-        raise argparse.ArgumentTypeError(f"expected LO,HI or A, got {text!r}")
-    return (parts[0], parts[1])
-
-
 def add_parser(sub: Any) -> None:
     """Register ``koopnav-sim relay``."""
+    # Lazy: sim_client.cli imports this module while building its parser.
+    from sim_client.cli import parse_range
     from sim_client.relay.watchdog import Limits
 
     d = Limits()
@@ -37,9 +30,9 @@ def add_parser(sub: Any) -> None:
                    help="stop when the plan or the pose is older than this, s")
     r.add_argument("--request-deadline", type=float, default=0.25, help="HTTP timeout, s")
     r.add_argument("--replan-hz", type=float, default=10.0)
-    r.add_argument("--vx", type=_pair, default=d.vx, help=f"clamp LO,HI (default {d.vx})")
-    r.add_argument("--vy", type=_pair, default=d.vy, help=f"clamp LO,HI (default {d.vy})")
-    r.add_argument("--wz", type=_pair, default=d.wz, help=f"clamp LO,HI (default {d.wz})")
+    r.add_argument("--vx", type=parse_range, default=d.vx, help=f"clamp LO,HI (default {d.vx})")
+    r.add_argument("--vy", type=parse_range, default=d.vy, help=f"clamp LO,HI (default {d.vy})")
+    r.add_argument("--wz", type=parse_range, default=d.wz, help=f"clamp LO,HI (default {d.wz})")
     r.add_argument("--goal", type=lambda s: tuple(map(float, s.split(","))),
                    help="X,Y goal (default: drawn from the scenario with --seed)")
     r.add_argument("--seed", type=int, default=0)

@@ -9,10 +9,7 @@ from __future__ import annotations
 
 import copy
 import json
-import os
-import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator
 from pathlib import Path
@@ -22,6 +19,7 @@ import numpy as np
 import pytest
 
 from sim_client import scenarios as S
+from tests.helpers import spawn_server, stop_server
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -136,46 +134,12 @@ def test_measured_footprint_matches_the_constant(assets_dir: Path) -> None:
 # --- episodes against a live service -----------------------------------------------------------
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+def _start_server(store: Path) -> tuple[subprocess.Popen[bytes], str]:
+    return spawn_server(store, {"OMP_NUM_THREADS": "1"})
 
 
-def _start_server(store: Path) -> tuple[subprocess.Popen, str]:
-    port = _free_port()
-    log = (store / "server.log").open("wb")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "service", "--host", "127.0.0.1", "--port", str(port),
-         "--store", str(store)],
-        cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
-    log.close()
-    url = f"http://127.0.0.1:{port}"
-    deadline = time.monotonic() + 30
-    while True:
-        if proc.poll() is not None:
-            pytest.fail(f"service exited: {(store / 'server.log').read_text()[-2000:]}")
-        try:
-            if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                return proc, url
-        except httpx.HTTPError:
-            pass
-        if time.monotonic() > deadline:
-            proc.kill()
-            pytest.fail("service did not come up in 30 s")
-        time.sleep(0.2)
-
-
-def _stop(proc: subprocess.Popen) -> None:
-    if proc.poll() is None:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-            proc.wait(5)
+def _stop(proc: subprocess.Popen[bytes]) -> None:
+    stop_server(proc)
 
 
 def _integrator_model(url: str, tmp: Path) -> str:

@@ -7,63 +7,23 @@ the tests go through real HTTP exactly as a deployment would; every wait is boun
 from __future__ import annotations
 
 import json
-import os
-import socket
-import subprocess
-import sys
-import time
 from collections.abc import Iterator
 from pathlib import Path
 
-import httpx
 import pytest
 
 from sim_client.cli import main
 from sim_client.client import ServiceClient, ServiceError, ServiceUnavailable
+from tests.helpers import free_port, running_server
 
 REPO = Path(__file__).resolve().parents[2]
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
-    """Base URL of a freshly started service; stopped (by its pid) after the module."""
-    port = _free_port()
-    store = tmp_path_factory.mktemp("store")
-    log = (store / "server.log").open("wb")
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "service", "--host", "127.0.0.1", "--port", str(port),
-         "--store", str(store)],
-        cwd=REPO, stdout=log, stderr=subprocess.STDOUT,
-        env={**os.environ, "OMP_NUM_THREADS": "1"},
-    )
-    url = f"http://127.0.0.1:{port}"
-    try:
-        deadline = time.monotonic() + 30
-        while True:
-            if proc.poll() is not None:
-                pytest.fail(f"service exited: {(store / 'server.log').read_text()[-2000:]}")
-            try:
-                if httpx.get(url + "/healthz", timeout=1).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-            if time.monotonic() > deadline:
-                pytest.fail("service did not come up in 30 s")
-            time.sleep(0.2)
+    """Base URL of a freshly started service, stopped after the module."""
+    with running_server(tmp_path_factory.mktemp("store"), {"OMP_NUM_THREADS": "1"}) as url:
         yield url
-    finally:
-        proc.terminate()
-        try:
-            proc.wait(10)
-        except subprocess.TimeoutExpired:
-            proc.kill()
-        log.close()
 
 
 # --- client error mapping (no simulator needed) ----------------------------------------------
@@ -93,7 +53,7 @@ def test_other_errors_are_mapped(server: str) -> None:
         with pytest.raises(ServiceError) as ei:
             c.start_fit({"logs": [], "model": {"poly_degree": 7}})
         assert ei.value.status == 422 and "poly_degree" in (ei.value.field or "")
-    with ServiceClient(f"http://127.0.0.1:{_free_port()}", timeout=2) as c, pytest.raises(
+    with ServiceClient(f"http://127.0.0.1:{free_port()}", timeout=2) as c, pytest.raises(
         ServiceUnavailable, match="cannot reach"
     ):
         c.health()
