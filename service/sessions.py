@@ -1,15 +1,20 @@
 """MPC sessions: plan once, then a robot sends only its state each tick (issue 4).
 
 A session holds everything the controller needs besides the state: the model, the obstacles,
-the footprint, the A* waypoints to the goal, and the previous solution (warm start) and applied
-command (the first difference of the command-rate cost). ``step(state)``:
+the footprint, the waypoints to the goal (from A*, or a ``path`` given by the client, e.g. the
+square and circle of the tracking benchmark, paper Fig. 6), and the previous solution (warm
+start) and applied command (the first difference of the command-rate cost). ``step(state)``:
 
-1. plans with A* from the state's position if the session was created without ``start``;
+1. plans with A* from the state's position if the session has neither ``start`` nor ``path``;
 2. drops the waypoints already passed: the reference starts at the path segment nearest to the
-   robot, searched forward from the last one only, so a path that doubles back on itself cannot
-   make the robot skip ahead;
-3. solves the MPC and keeps its commands (shifted one step) as the next warm start and the first
-   command as ``last_command``.
+   robot, searched forward from the last one only and within a look-ahead window (the arc
+   length the horizon can cover plus ``LOOKAHEAD_M``), so a path that doubles back on itself or
+   passes the same place again (three laps of a loop) cannot make the robot skip ahead;
+3. solves the MPC on the window and keeps its commands (shifted one step) as the next warm
+   start and the first command as ``last_command``.
+
+The goal is reached within ``goal_tolerance`` of the path's end *on its last segment*: a closed
+loop ends where it starts, and must be driven round first.
 
 Pure Python + numpy, no fastapi/pydantic, no I/O. Thread-safe: one lock guards the table, and
 each session has its own lock so that two steps of one session never interleave (the warm start
@@ -35,6 +40,9 @@ from service.planning import plan_path
 
 __all__ = ["Session", "SessionConfig", "SessionManager", "StepResult", "run_mpc"]
 
+#: arc length (m) of path kept beyond what the horizon can cover at the nominal speed
+LOOKAHEAD_M = 1.0
+
 
 def run_mpc(req: Any) -> Any:
     """``service.mpc.controller.solve_mpc`` with the error contract of the HTTP API.
@@ -59,7 +67,8 @@ class SessionConfig:
 
     model_id: str
     model: Any  # service.koopman.models DynamicsModel
-    bounds: tuple[float, float, float, float]
+    #: None only with ``path`` (nothing to plan)
+    bounds: tuple[float, float, float, float] | None
     goal: tuple[float, float]
     obstacles: tuple[Obstacle, ...] = ()
     footprint: tuple[Any, ...] = ()  # service.mpc.problem.FootprintCircle; () = its default
@@ -73,6 +82,8 @@ class SessionConfig:
     resolution: float = 0.05
     goal_tolerance: float = 0.2
     time_budget_s: float | None = None
+    #: waypoints given by the client (K >= 2, world): followed as they are, no A*
+    path: tuple[tuple[float, float], ...] | None = None
 
     def plan_clearance(self) -> float:
         if self.clearance is not None:
@@ -95,6 +106,8 @@ class Session:
     last_access: float
     waypoints: np.ndarray | None = None  # (K, 2) world
     length: float | None = None
+    #: cumulative arc length (K,) at the waypoints
+    arc: np.ndarray | None = None
     #: index of the waypoint the current path segment starts at
     progress: int = 0
     warm_start: np.ndarray | None = None  # (H, 3)
@@ -110,6 +123,8 @@ class StepResult:
     goal_reached: bool
     distance_to_goal: float
     waypoints: np.ndarray
+    #: arc length (m) from the robot's nearest point on the path to the path's end
+    path_remaining: float
 
 
 class SessionManager:
@@ -166,7 +181,13 @@ class SessionManager:
             self._sweep(now)
             if len(self._sessions) >= self.max_sessions:
                 raise self._full_error(now)
-        waypoints, length = (None, None) if start is None else self._plan(config, start)
+        if config.path is not None:
+            waypoints = np.asarray(config.path, dtype=np.float64).reshape(-1, 2)
+            length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1)))
+        elif start is not None:
+            waypoints, length = self._plan(config, start)
+        else:
+            waypoints, length = None, None
         with self._lock:  # planning ran unlocked: check the cap again before inserting
             now = self._clock()
             self._sweep(now)
@@ -174,7 +195,8 @@ class SessionManager:
                 raise self._full_error(now)
             sid = f"ses_{secrets.token_hex(6)}"
             session = Session(sid, config, created=now, last_access=now,
-                              waypoints=waypoints, length=length)
+                              waypoints=waypoints, length=length,
+                              arc=None if waypoints is None else _arc(waypoints))
             self._sessions[sid] = session
         return session
 
@@ -198,6 +220,7 @@ class SessionManager:
     # ------------------------------------------------------------ control
 
     def _plan(self, config: SessionConfig, start: tuple[float, float]) -> tuple[np.ndarray, float]:
+        assert config.bounds is not None  # the API requires bounds unless a path is given
         return plan_path(config.bounds, config.obstacles, start, config.goal,
                          config.plan_clearance(), config.resolution,
                          max_cells=self.max_grid_cells)
@@ -218,9 +241,14 @@ class SessionManager:
                         raise PlanningError(exc.message.replace("start", "the state", 1),
                                             field="state") from None
                     raise
-            wps = session.waypoints
-            session.progress = _advance(wps, session.progress, pos)
-            reference = wps[session.progress:]
+                session.arc = _arc(session.waypoints)
+            wps, arc = session.waypoints, session.arc
+            assert arc is not None
+            reach = cfg.speed * float(cfg.model.dt) * (cfg.horizon + 1) + LOOKAHEAD_M
+            end = _window_end(arc, session.progress, reach)
+            session.progress = _advance(wps[:end], session.progress, pos)
+            end = _window_end(arc, session.progress, reach)
+            reference = wps[session.progress:end]
             req = self._request(session, state, reference)
             result = run_mpc(req)
             cmds = np.asarray(result.commands, dtype=np.float64)
@@ -231,9 +259,13 @@ class SessionManager:
             session.last_command = cmds[0].copy() if len(cmds) else np.zeros(3)
             session.steps += 1
             dist = float(np.linalg.norm(pos - np.asarray(cfg.goal)))
-            session.goal_reached = session.goal_reached or dist <= cfg.goal_tolerance
+            on_last = session.progress >= len(wps) - 2
+            remaining = float(arc[-1] - arc[session.progress]
+                              - _along(wps[session.progress:session.progress + 2], pos))
+            reached = dist <= cfg.goal_tolerance and (cfg.path is None or on_last)
+            session.goal_reached = session.goal_reached or reached
             session.last_access = self._clock()
-            return StepResult(result, dist <= cfg.goal_tolerance, dist, wps)
+            return StepResult(result, reached, dist, wps, max(0.0, remaining))
 
     def _request(self, session: Session, state: np.ndarray, reference: np.ndarray) -> Any:
         from service.mpc.problem import MPCRequest
@@ -258,6 +290,29 @@ class SessionManager:
         if ws is not None and ws.shape == (cfg.horizon, 3):
             kwargs["warm_start"] = ws
         return MPCRequest(**kwargs)
+
+
+def _arc(wps: np.ndarray) -> np.ndarray:
+    """Cumulative arc length (K,) at the vertices of the polyline ``wps`` (K, 2)."""
+    return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(wps, axis=0), axis=1))])
+
+
+def _window_end(arc: np.ndarray, start: int, reach: float) -> int:
+    """Slice end of the waypoints within ``reach`` of arc length after vertex ``start``, plus
+    the first one beyond it (so the window always holds >= 2 points when the path does)."""
+    beyond = int(np.searchsorted(arc, arc[start] + reach, side="right"))
+    return min(len(arc), max(beyond + 1, start + 2))
+
+
+def _along(seg: np.ndarray, pos: np.ndarray) -> float:
+    """Arc length of ``pos``'s projection onto the segment ``seg`` (2, 2) from its start."""
+    if len(seg) < 2:
+        return 0.0
+    d = seg[1] - seg[0]
+    n2 = float(d @ d)
+    if n2 <= 1e-24:
+        return 0.0
+    return float(np.clip((pos - seg[0]) @ d / n2, 0.0, 1.0)) * math.sqrt(n2)
 
 
 def _advance(wps: np.ndarray, progress: int, pos: np.ndarray) -> int:

@@ -48,6 +48,20 @@ MODELS: dict[str, tuple[str, dict[str, Any]]] = {
     "se2_koopman": ("SE2-Koopman PA", {"kind": "se2_koopman", "phase": True, "poly_degree": 3,
                                        "cross": True, "trig": True}),
 }
+# The paper's models fitted on one-step windows (``window`` 2: every transition in the frame of
+# its own first state) instead of the service's default 16-state windows in the frame of the
+# first one. A linear model cannot rotate body velocity by the heading; over a 16-state window
+# the heading turns, and the fit averages the rotation away (Linear NP then predicts a fifth of
+# the true travel). Fitted on one step from heading 0, which is where every MPC solve starts
+# (the robot-local frame), it gets the first step right (docs/navigation.md measures both).
+MODELS.update({f"{k}_w2": (f"{MODELS[k][0]} (w=2)", MODELS[k][1])
+               for k in ("linear_np", "linear_pa", "koopman_pa")})
+#: Table II's rows and the structured model (the ``_w2`` variants are asked for by name)
+DEFAULT_MODELS: tuple[str, ...] = ("integrator", "linear_np", "linear_pa", "koopman_pa",
+                                   "se2_koopman")
+#: extra fields of the ``POST /v1/fits`` body per model key
+FIT_OPTIONS: dict[str, dict[str, Any]] = {
+    f"{k}_w2": {"window": 2} for k in ("linear_np", "linear_pa", "koopman_pa")}
 PAPER_MAPS: tuple[str, ...] = ("corridor_70", "corridor_55", "maze_90")
 HARD_MAPS: tuple[str, ...] = ("corridor_46", "corridor_offset", "corridor_L")
 # Paper Table II, total row (section VI-D): success rate, mean and max violation (m).
@@ -64,7 +78,7 @@ class BenchNavConfig:
 
     server: str
     out: Path
-    models: tuple[str, ...] = tuple(MODELS)
+    models: tuple[str, ...] = DEFAULT_MODELS
     model_ids: dict[str, str] = field(default_factory=dict)
     maps: tuple[str, ...] = PAPER_MAPS + HARD_MAPS
     pairs_corridor: int = 20
@@ -82,6 +96,10 @@ class BenchNavConfig:
     assets: str | None = None
     progress: bool = True
     command: str | None = None
+    #: episodes run at once (processes); the service's solver time is on the same machine
+    jobs: int = 1
+    #: re-run episodes whose results are already in ``out`` (default: reuse them)
+    fresh: bool = False
 
     def pairs(self, scenario: str) -> int:
         """Pairs per map: the paper's 20 per corridor, 5 per maze (the maze episodes are 5x
@@ -93,39 +111,100 @@ def _log(msg: str) -> None:
     print(f"bench-nav: {msg}", file=sys.stderr, flush=True)
 
 
+def fit_body(key: str, log_ids: list[str],
+             registry: dict[str, tuple[str, dict[str, Any]]] | None = None) -> dict[str, Any]:
+    """The ``POST /v1/fits`` body for model ``key``: its spec plus :data:`FIT_OPTIONS`."""
+    spec = (MODELS if registry is None else registry)[key][1]
+    return {"logs": list(log_ids), "model": dict(spec), **FIT_OPTIONS.get(key, {})}
+
+
 def fit_models(server: str, keys: tuple[str, ...], logs_dir: Path | None,
                given: dict[str, str] | None = None, progress: bool = True,
-               timeout_s: float = 1800.0) -> dict[str, str]:
+               timeout_s: float = 1800.0, cache: Path | None = None,
+               registry: dict[str, tuple[str, dict[str, Any]]] | None = None,
+               log: Any = None) -> dict[str, str]:
     """Key -> model id: the ``given`` ids, the rest fitted (``POST /v1/fits``) from the logs.
 
     The logs are uploaded once; each model is one fit job (the service's defaults for window,
-    dt = 0.5 s and the validation split, as in the prediction benchmark).
+    dt = 0.5 s and the validation split, as in the prediction benchmark). ``cache`` (a JSON
+    file) remembers what was fitted: a model fitted before with the same spec from the same
+    logs directory, and still on the server, is reused, so a resumed benchmark meets the same
+    model ids (and its finished episodes stay valid). ``registry``: key -> (label, fit body
+    ``model``), default :data:`MODELS`.
     """
-    from sim_client.client import ServiceClient, find_logs
+    from sim_client.client import ServiceClient, ServiceError, find_logs
 
+    registry = MODELS if registry is None else registry
+    log = log or _log
     given = dict(given or {})
+    known: dict[str, Any] = {}
+    if cache is not None and cache.is_file():
+        try:
+            known = json.loads(cache.read_text())
+        except ValueError:
+            known = {}
     todo = [k for k in keys if k not in given]
     if not todo:
         return {k: given[k] for k in keys}
     with ServiceClient(server, timeout=300.0) as client:
         client.health()
-        if logs_dir is None:
-            raise ConfigError("bench-nav: models to fit but no dataset")
-        files = find_logs(logs_dir)
-        _log(f"uploading {len(files)} logs")
-        log_ids = client.upload_logs(files, progress=progress)
+        for key in list(todo):
+            k = known.get(key) or {}
+            if (k.get("spec") == registry[key][1] and k.get("logs") == str(logs_dir)
+                    and k.get("options", {}) == FIT_OPTIONS.get(key, {})):
+                try:
+                    client.model(k["model_id"])
+                except ServiceError:
+                    continue  # gone from the server: fit again
+                given[key] = k["model_id"]
+                todo.remove(key)
+                log(f"reusing {registry[key][0]}: {given[key]} (from {cache})")
+        if todo:
+            if logs_dir is None:
+                raise ConfigError("bench: models to fit but no dataset")
+            files = find_logs(logs_dir)
+            log(f"uploading {len(files)} logs")
+            log_ids = client.upload_logs(files, progress=progress)
         for key in todo:
-            label, spec = MODELS[key]
-            job = client.start_fit({"logs": log_ids, "model": spec})
+            label, spec = registry[key]
+            job = client.start_fit(fit_body(key, log_ids, registry))
             done = client.wait(job, timeout=timeout_s, progress=progress)
             given[key] = done["model_id"]
-            _log(f"fitted {label}: {given[key]}")
+            log(f"fitted {label}: {given[key]}")
+            known[key] = {"model_id": given[key], "spec": spec, "logs": str(logs_dir),
+                          "options": FIT_OPTIONS.get(key, {})}
+            if cache is not None:
+                cache.write_text(json.dumps(known, indent=1) + "\n")
     return {k: given[k] for k in keys}
 
 
 def _episode_dir(cfg: BenchNavConfig, fp: str, margin: float, sc: str, seed: int, key: str
                  ) -> Path:
     return cfg.out / "episodes" / f"{fp}_m{margin:g}" / sc / f"seed{seed}_{key}"
+
+
+def _with(sc: Any, footprint: str) -> Any:
+    """The scenario with ``--footprints`` entry ``footprint`` ("paper": its own)."""
+    return sc if footprint == "paper" else sc.with_footprint(footprint)
+
+
+def _finished(run: Any) -> dict[str, Any] | None:
+    """The summary of an episode already run with the same settings, or None.
+
+    A long benchmark killed half way resumes where it stopped: an episode's ``summary.json``
+    is written last (after its ``trajectory.csv``), so its presence means the episode is whole.
+    """
+    f = Path(str(run.out)) / "summary.json"
+    try:
+        s = json.loads(f.read_text())
+    except (OSError, ValueError):
+        return None
+    same = (s.get("model_id") == run.model_id and s.get("seed") == run.seed
+            and s.get("margin") == run.margin and s.get("solver") == run.solver
+            and (s.get("config") or {}).get("replan_hz") == run.replan_hz
+            and s.get("sample_clearance") == run.sample_clearance
+            and (Path(str(run.out)) / "trajectory.csv").exists())
+    return s if same else None
 
 
 def episode_path(out: Path) -> np.ndarray:
@@ -273,7 +352,7 @@ def plot_paths(scenario: str, footprint: str, episodes: list[dict[str, Any]], pa
 def run_bench_nav(cfg: BenchNavConfig) -> dict[str, Any]:
     """Fit (or take) the models, run every episode, write ``table2.{json,md}`` and the PNGs."""
     from sim_client.navigate import NavRun, navigate
-    from sim_client.scenarios import load
+    from sim_client.scenarios import half_width, load
 
     bad = [k for k in cfg.models if k not in MODELS and k not in cfg.model_ids]
     if bad:
@@ -291,25 +370,52 @@ def run_bench_nav(cfg: BenchNavConfig) -> dict[str, Any]:
             server=cfg.server, out=cfg.out, logs=cfg.logs, trajectories=cfg.trajectories,
             duration_s=cfg.duration_s, seed=cfg.collect_seed, workers=cfg.workers,
             assets=cfg.assets, progress=cfg.progress))
-    ids = fit_models(cfg.server, cfg.models, logs_dir, cfg.model_ids, cfg.progress)
-    episodes: list[dict[str, Any]] = []
+    ids = fit_models(cfg.server, cfg.models, logs_dir, cfg.model_ids, cfg.progress,
+                     cache=cfg.out / "models.json")
     plan = [(fp, mg, sc, cfg.seed0 + i, key) for fp in cfg.footprints for mg in cfg.margins
             for sc in cfg.maps for i in range(cfg.pairs(sc)) for key in cfg.models]
-    _log(f"{len(plan)} episodes")
-    for n, (fp, mg, sc, seed, key) in enumerate(plan, 1):
-        d = _episode_dir(cfg, fp, mg, sc, seed, key)
-        s = navigate(NavRun(server=cfg.server, model_id=ids[key], scenario=sc, seed=seed,
-                            out=d, footprint=fp, margin=mg, solver=cfg.solver,
-                            replan_hz=cfg.replan_hz, assets=cfg.assets))
+    # Every footprint meets the same start/goal pairs: drawn clear of the widest one.
+    clearance = {m: max(half_width(_with(load(m), fp).footprint) for fp in cfg.footprints)
+                 for m in cfg.maps}
+    runs = [NavRun(server=cfg.server, model_id=ids[key], scenario=sc, seed=seed,
+                   out=_episode_dir(cfg, fp, mg, sc, seed, key), footprint=fp, margin=mg,
+                   solver=cfg.solver, replan_hz=cfg.replan_hz, assets=cfg.assets,
+                   sample_clearance=clearance[sc]) for fp, mg, sc, seed, key in plan]
+    reused = [None if cfg.fresh else _finished(r) for r in runs]
+    _log(f"{len(plan)} episodes ({sum(s is not None for s in reused)} already done in "
+         f"{cfg.out / 'episodes'}, reused), {cfg.jobs} at a time")
+    results: list[dict[str, Any] | None] = list(reused)
+    todo = [i for i, s in enumerate(reused) if s is None]
+
+    def done(i: int, s: dict[str, Any], n: int) -> None:
+        fp, mg, sc, seed, key = plan[i]
+        results[i] = s
+        # One line per episode even without progress bars: a long run must show it is alive.
+        _log(f"[{n}/{len(todo)}] {fp} m{mg:g} {sc} seed {seed} {key}: {s['outcome']} "
+             f"t={s['time_s']:.1f} s viol {s['max_violation']:.3f} contacts {s['contacts']}"
+             f" ({time.perf_counter() - t0:.0f} s)")
+
+    if cfg.jobs <= 1:
+        for n, i in enumerate(todo, 1):
+            done(i, navigate(runs[i]), n)
+    else:
+        import multiprocessing as mp
+        from concurrent.futures import ProcessPoolExecutor, as_completed
+
+        # spawn: MuJoCo and the policy are built per episode; nothing is forked mid-state
+        with ProcessPoolExecutor(cfg.jobs, mp_context=mp.get_context("spawn")) as pool:
+            futs = {pool.submit(navigate, runs[i]): i for i in todo}
+            for n, f in enumerate(as_completed(futs), 1):
+                done(futs[f], f.result(), n)
+    episodes: list[dict[str, Any]] = []
+    for (fp, _mg, _sc, _seed, key), r, s in zip(plan, runs, results, strict=True):
+        assert s is not None
+        s = dict(s)
         s.pop("incident_log", None)
         s.pop("config", None)
         s.update({"model_key": key, "footprint_arg": fp,
-                  "path": episode_path(d).round(3).tolist()})
+                  "path": episode_path(Path(str(r.out))).round(3).tolist()})
         episodes.append(s)
-        # One line per episode even without progress bars: a long run must show it is alive.
-        _log(f"[{n}/{len(plan)}] {fp} m{mg:g} {sc} seed {seed} {key}: {s['outcome']} "
-             f"t={s['time_s']:.1f} s viol {s['max_violation']:.3f} contacts {s['contacts']}"
-             f" ({time.perf_counter() - t0:.0f} s)")
     report = {
         "server": cfg.server,
         "command": cfg.command,

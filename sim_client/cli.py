@@ -12,7 +12,10 @@ Subcommands:
             [--footprint paper|g1_measured] [--margin M] [--solver daqp|osqp] [--replan-hz 10]
     bench-nav --server URL --out DIR [--models K,...] [--model-id KEY=ID ...] [--maps ...]
             [--pairs-corridor 20] [--pairs-maze 5] [--footprints paper,g1_measured]
-            [--margin M ...] [--logs DIR | --trajectories N --duration S]
+            [--margin M ...] [--logs DIR | --trajectories N --duration S] [--jobs N] [--fresh]
+    track --server URL --model ID --shape square|circle [--size M] [--laps 3] [--solver S]
+    bench-track --server URL --out DIR [--models KEY[@SOLVER],...] [--shapes square,circle]
+            [--laps 3] [--logs DIR | --trajectories N --duration S] (paper Fig. 6)
     relay --server URL --model ID --scenario FILE --backend unitree|homie --pose odom|mocap
             [--dry-run] [--deadline 0.3] [--vx LO,HI ...] (docs/relay.md)
     demo [--out DIR] [--server URL] [--trajectories 20 --duration 60]
@@ -126,6 +129,7 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--deadline", type=float, default=0.25, help="per-request deadline, s")
     n.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
     _add_nav_bench_parsers(sub)
+    _add_tracking_parsers(sub)
     from sim_client.relay.cli import add_parser as _add_relay_parser
 
     _add_relay_parser(sub)
@@ -134,13 +138,14 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _add_nav_bench_parsers(sub: argparse._SubParsersAction) -> None:
     """``bench-nav`` (Table II, section VI-D) and ``demo``."""
-    from sim_client.bench_nav import HARD_MAPS, MODELS, PAPER_MAPS
+    from sim_client.bench_nav import DEFAULT_MODELS, HARD_MAPS, MODELS, PAPER_MAPS
 
     b = sub.add_parser("bench-nav", help="navigation benchmark (Table II, section VI-D)")
     b.add_argument("--server", required=True, help="service base URL")
     b.add_argument("--out", required=True, help="report directory")
-    b.add_argument("--models", type=_csv, default=list(MODELS),
-                   help=f"comma-separated, of {','.join(MODELS)} (default all)")
+    b.add_argument("--models", type=_csv, default=list(DEFAULT_MODELS),
+                   help=f"comma-separated, of {','.join(MODELS)} (default "
+                   f"{','.join(DEFAULT_MODELS)})")
     b.add_argument("--model-id", action="append", metavar="KEY=ID", default=[],
                    help="use this model id for KEY instead of fitting it; repeatable")
     b.add_argument("--maps", type=_csv, default=[*PAPER_MAPS, *HARD_MAPS],
@@ -159,8 +164,11 @@ def _add_nav_bench_parsers(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--collect-seed", type=int, default=0)
     b.add_argument("--workers", type=int, default=2)
     b.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
+    b.add_argument("--jobs", type=int, default=1,
+                   help="episodes at once (processes; default 1)")
+    b.add_argument("--fresh", action="store_true",
+                   help="re-run episodes already in --out (default: reuse them, i.e. resume)")
     b.add_argument("--no-progress", action="store_true")
-
 
     d = sub.add_parser("demo", help="end-to-end demo: service, data, fits, corridor and maze")
     d.add_argument("--out", default="koopnav_demo", help="report directory")
@@ -174,6 +182,102 @@ def _add_nav_bench_parsers(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--models", type=_csv, default=["koopman_pa", "se2_koopman"])
     d.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
     d.add_argument("--no-progress", action="store_true")
+
+
+def _add_tracking_parsers(sub: argparse._SubParsersAction) -> None:
+    """``track`` (one episode) and ``bench-track`` (paper Fig. 6)."""
+    from sim_client.tracking import DEFAULT_RUNS, SHAPES
+
+    def common(p: argparse.ArgumentParser) -> None:
+        p.add_argument("--server", required=True, help="service base URL")
+        p.add_argument("--laps", type=int, default=3)
+        p.add_argument("--speed", type=float, default=0.4, help="nominal speed, m/s")
+        p.add_argument("--horizon", type=int, default=8, help="MPC steps of 0.5 s")
+        p.add_argument("--replan-hz", type=float, default=5.0)
+        p.add_argument("--deadline", type=float, default=0.25,
+                       help="per-request deadline, s (QP solvers)")
+        p.add_argument("--seed", type=int, default=0, help="initial joint noise")
+        p.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
+
+    t = sub.add_parser("track", help="follow a square or circle loop (one episode)")
+    common(t)
+    t.add_argument("--model", required=True, help="model id")
+    t.add_argument("--shape", choices=SHAPES, default="square")
+    t.add_argument("--size", type=float, help="square side / circle radius, m")
+    t.add_argument("--solver", default="daqp", help="daqp, osqp, ... or ipopt")
+    t.add_argument("--out", help="write summary.json, trajectory.csv, replans.csv here")
+
+    b = sub.add_parser("bench-track", help="path tracking benchmark (Fig. 6, section VI-C)")
+    common(b)
+    b.add_argument("--out", required=True, help="report directory")
+    b.add_argument("--models", type=_csv, default=list(DEFAULT_RUNS),
+                   help="comma-separated KEY[@SOLVER] (default: " + ",".join(DEFAULT_RUNS)
+                   + "; the MLP needs ipopt)")
+    b.add_argument("--model-id", action="append", metavar="KEY=ID", default=[],
+                   help="use this model id for KEY instead of fitting it; repeatable")
+    b.add_argument("--shapes", type=_csv, default=list(SHAPES))
+    b.add_argument("--solver", default="daqp", help="QP solver for KEY without @SOLVER")
+    b.add_argument("--nlp-deadline", type=float, default=30.0,
+                   help="per-request deadline for ipopt runs, s (in simulation the physics "
+                   "waits)")
+    b.add_argument("--logs", help="fit from these logs instead of collecting")
+    b.add_argument("--trajectories", type=int, default=30, help="when collecting")
+    b.add_argument("--duration", type=float, default=60.0, help="when collecting, s")
+    b.add_argument("--workers", type=int, default=2)
+    b.add_argument("--fresh", action="store_true", help="re-run episodes already in --out")
+    b.add_argument("--no-progress", action="store_true")
+
+
+def _track(args: argparse.Namespace) -> int:
+    """One tracking episode: the summary JSON on stdout; exit 0 when every lap was driven."""
+    from pathlib import Path
+
+    from sim_client.tracking import TrackRun, track
+
+    s = track(TrackRun(
+        server=args.server, model_id=args.model, shape=args.shape, size=args.size,
+        laps=args.laps, speed=args.speed, horizon=args.horizon, solver=args.solver,
+        replan_hz=args.replan_hz, deadline_s=args.deadline, seed=args.seed,
+        out=Path(args.out) if args.out else None, assets=args.assets))
+    print(json.dumps(s))
+    return 0 if s["success"] else 1
+
+
+def _bench_track(args: argparse.Namespace, argv: Sequence[str]) -> int:
+    """Fig. 6: tracking.md/json and the PNGs in --out; per run the mean distance on stdout."""
+    from pathlib import Path
+
+    from sim_client.tracking import BenchTrackConfig, parse_runs, run_bench_track
+
+    cfg = BenchTrackConfig(
+        server=args.server, out=Path(args.out),
+        runs=tuple(parse_runs(args.models, args.solver)),
+        model_ids=_model_ids(args.model_id), shapes=tuple(args.shapes), laps=args.laps,
+        speed=args.speed, horizon=args.horizon, replan_hz=args.replan_hz,
+        deadline_s=args.deadline, nlp_deadline_s=args.nlp_deadline, seed=args.seed,
+        logs=Path(args.logs) if args.logs else None, trajectories=args.trajectories,
+        duration_s=args.duration, workers=args.workers, assets=args.assets,
+        progress=not args.no_progress, fresh=args.fresh,
+        command=" ".join(["koopnav-sim", *map(shlex.quote, argv)]))
+    report = run_bench_track(cfg)
+    print(f"report in {cfg.out / 'tracking.md'}", file=sys.stderr)
+    print(json.dumps({f"{e['shape']} {e['label']}": {
+        k: e[k] for k in ("outcome", "laps", "mean_distance")} | {
+        "solve_ms_mean": e["solve_ms"]["mean"]} for e in report["episodes"]}))
+    return 0
+
+
+def _model_ids(items: list[str]) -> dict[str, str]:
+    """``KEY=ID`` flags -> dict; :class:`ConfigError` on a malformed one."""
+    from sim_client.errors import ConfigError
+
+    given = {}
+    for kv in items:
+        key, sep, mid = kv.partition("=")
+        if not sep or not mid:
+            raise ConfigError(f"--model-id: expected KEY=ID, got {kv!r}")
+        given[key] = mid
+    return given
 
 
 def _demo(args: argparse.Namespace) -> int:
@@ -203,14 +307,11 @@ def _bench_nav(args: argparse.Namespace, argv: Sequence[str]) -> int:
     from sim_client.bench_nav import BenchNavConfig, run_bench_nav
     from sim_client.errors import ConfigError
 
-    given = {}
-    for kv in args.model_id:
-        key, sep, mid = kv.partition("=")
-        if not sep or not mid:
-            raise ConfigError(f"--model-id: expected KEY=ID, got {kv!r}")
-        given[key] = mid
+    given = _model_ids(args.model_id)
     if args.pairs_corridor < 0 or args.pairs_maze < 0:
         raise ConfigError("--pairs-corridor / --pairs-maze must be >= 0")
+    if args.jobs < 1:
+        raise ConfigError("--jobs must be >= 1")
     cfg = BenchNavConfig(
         server=args.server, out=Path(args.out), models=tuple(args.models), model_ids=given,
         maps=tuple(args.maps), pairs_corridor=args.pairs_corridor, pairs_maze=args.pairs_maze,
@@ -218,7 +319,7 @@ def _bench_nav(args: argparse.Namespace, argv: Sequence[str]) -> int:
         solver=args.solver, replan_hz=args.replan_hz,
         logs=Path(args.logs) if args.logs else None, trajectories=args.trajectories,
         duration_s=args.duration, collect_seed=args.collect_seed, workers=args.workers,
-        assets=args.assets, progress=not args.no_progress,
+        assets=args.assets, progress=not args.no_progress, jobs=args.jobs, fresh=args.fresh,
         command=" ".join(["koopnav-sim", *map(shlex.quote, argv)]),
     )
     report = run_bench_nav(cfg)
@@ -345,6 +446,10 @@ def _run(args: argparse.Namespace) -> int:
         return _bench_nav(args, args.argv)
     if args.cmd == "demo":
         return _demo(args)
+    if args.cmd == "track":
+        return _track(args)
+    if args.cmd == "bench-track":
+        return _bench_track(args, args.argv)
 
     from sim_client.collect import CollectConfig, collect
     from sim_client.commands import CommandConfig

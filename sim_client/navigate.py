@@ -50,7 +50,7 @@ import numpy as np
 
 from sim_client import g1_constants as C
 from sim_client.client import ServiceError, ServiceUnavailable
-from sim_client.scenarios import Scenario, load, violation_depth
+from sim_client.scenarios import Scenario, half_width, load, violation_depth
 
 ZERO = (0.0, 0.0, 0.0)
 
@@ -231,19 +231,26 @@ def session_body(sc: Scenario, cfg: NavConfig, start: tuple[float, float],
     # close the 70 cm corridors to the planner), and without the margin: the path is only a
     # reference, the MPC enforces the margin, and a margin on the path would close the 46 cm
     # corridor to the planner (0.23 m clearance in a 0.23 m half-gap).
-    half_width = max(abs(c["offset"][1]) + c["radius"] for c in sc.footprint)
     return {
         "model_id": cfg.model_id, "bounds": list(sc.bounds), "obstacles": sc.obstacles,
         "goal": list(goal), "footprint": sc.footprint, "horizon": sc.horizon,
         "solver": cfg.solver, "cbf_gamma": cfg.cbf_gamma, "speed": sc.speed,
-        "start": list(start), "clearance": half_width, "margin": cfg.margin,
+        "start": list(start), "clearance": half_width(sc.footprint), "margin": cfg.margin,
         "goal_tolerance": sc.goal_tolerance,
     }
 
 
 def run_episode(sc: Scenario, cfg: NavConfig, client: SessionClient, source: StateSource,
-                sink: CommandSink, goal: tuple[float, float]) -> Episode:
-    """Drive the robot to ``goal`` through the service (see the module docstring)."""
+                sink: CommandSink, goal: tuple[float, float],
+                body: dict[str, Any] | None = None) -> Episode:
+    """Drive the robot to ``goal`` through the service (see the module docstring).
+
+    ``body``: the session to open instead of :func:`session_body`'s. With a ``path`` in it
+    (path tracking) the goal is the service's ``goal_reached`` (the path's end on its last
+    segment: a closed loop ends where it starts), not the distance to ``goal``.
+    """
+    given_path = body is not None and body.get("path") is not None
+    service_goal = False
     period = 1.0 / cfg.replan_hz
     incidents: list[dict[str, Any]] = []
     replans: list[dict[str, Any]] = []
@@ -268,7 +275,9 @@ def run_episode(sc: Scenario, cfg: NavConfig, client: SessionClient, source: Sta
         if s.fallen:
             outcome = "fell"
             break
-        if math.hypot(s.px - goal[0], s.py - goal[1]) <= sc.goal_tolerance:
+        arrived = service_goal if given_path else \
+            math.hypot(s.px - goal[0], s.py - goal[1]) <= sc.goal_tolerance
+        if arrived:
             outcome = "goal_reached"
             break
         if s.t >= sc.time_limit_s - 1e-9:
@@ -284,7 +293,8 @@ def run_episode(sc: Scenario, cfg: NavConfig, client: SessionClient, source: Sta
         if s.t + 1e-9 >= next_try:
             try:
                 if session is None:
-                    session = client.create(session_body(sc, cfg, (s.px, s.py), goal))
+                    session = client.create(
+                        body if body is not None else session_body(sc, cfg, (s.px, s.py), goal))
                     first_step = True
                 t0 = time.perf_counter()
                 deadline = max(cfg.deadline_s, cfg.first_deadline_s) if first_step \
@@ -295,7 +305,9 @@ def run_episode(sc: Scenario, cfg: NavConfig, client: SessionClient, source: Sta
                 last_ok = s.t
                 replans.append({"t": round(s.t, 3), "status": resp["status"],
                                 "solve_ms": resp.get("solve_ms"), "rtt_ms": rtt,
-                                "min_clearance": resp.get("min_clearance")})
+                                "min_clearance": resp.get("min_clearance"),
+                                "path_remaining": resp.get("path_remaining")})
+                service_goal = bool(resp.get("goal_reached"))
                 if resp["status"] == "optimal" and resp.get("commands"):
                     cmd = tuple(map(float, resp["commands"][0]))  # type: ignore[assignment]
                     backoff = cfg.backoff_s[0]
@@ -365,16 +377,21 @@ def summarize(sc: Scenario, ep: Episode, rows: list[dict[str, float]]) -> dict[s
 
 def write_outputs(out: Path, summary: dict[str, Any], ep: Episode,
                   rows: list[dict[str, float]]) -> None:
-    """``summary.json`` (summary + incidents), ``trajectory.csv`` (50 Hz), ``replans.csv``."""
+    """``summary.json`` (summary + incidents), ``trajectory.csv`` (50 Hz), ``replans.csv``.
+
+    The summary is written last and atomically (temp + rename): its presence marks a complete
+    episode, which ``bench-nav`` relies on to resume.
+    """
     out.mkdir(parents=True, exist_ok=True)
-    (out / "summary.json").write_text(json.dumps({**summary, "incident_log": ep.incidents},
-                                                 indent=1) + "\n")
     for name, table in (("trajectory.csv", rows), ("replans.csv", ep.replans)):
         with (out / name).open("w", newline="") as fh:
             if table:
                 w = csv.DictWriter(fh, fieldnames=list(table[0]))
                 w.writeheader()
                 w.writerows(table)
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps({**summary, "incident_log": ep.incidents}, indent=1) + "\n")
+    os.replace(tmp, out / "summary.json")
 
 
 @dataclass
@@ -392,6 +409,8 @@ class NavRun:
     replan_hz: float = 10.0
     deadline_s: float = 0.25
     assets: str | None = None
+    #: draw start/goal this far from the walls (None: the footprint's half width)
+    sample_clearance: float | None = None
 
 
 def navigate(run: NavRun) -> dict[str, Any]:
@@ -399,7 +418,7 @@ def navigate(run: NavRun) -> dict[str, Any]:
     sc = load(run.scenario)
     if run.footprint != "paper":
         sc = sc.with_footprint(run.footprint)
-    start, goal = sc.sample(run.seed)
+    start, goal = sc.sample(run.seed, run.sample_clearance)
     cfg = NavConfig(model_id=run.model_id, solver=run.solver, margin=run.margin,
                     replan_hz=run.replan_hz, deadline_s=run.deadline_s)
     robot = SimRobot(sc, start, run.seed, run.assets)
@@ -412,6 +431,7 @@ def navigate(run: NavRun) -> dict[str, Any]:
     summary.update({"seed": run.seed, "start": [round(v, 3) for v in start],
                     "goal": [round(v, 3) for v in goal], "margin": run.margin,
                     "solver": run.solver, "model_id": run.model_id,
+                    "sample_clearance": run.sample_clearance,
                     "config": {k: v for k, v in asdict(cfg).items() if k != "model_id"}})
     if run.out is not None:
         write_outputs(Path(run.out), summary, ep, robot.rows)

@@ -149,6 +149,15 @@ def violation_depth(footprint: list[dict[str, Any]], obstacles: list[dict[str, A
     return float(max(0.0, float(np.max(radii - sd))))
 
 
+def half_width(footprint: list[dict[str, Any]]) -> float:
+    """``max(|offset_y| + radius)``: half the width of the footprint across its heading.
+
+    The A* clearance of a session (docs/navigation.md): the robot walks along the path's
+    heading, so its width, not its circumscribed disc, decides what it fits through.
+    """
+    return max(abs(float(c["offset"][1])) + float(c["radius"]) for c in footprint)
+
+
 def circumscribed_radius(footprint: list[dict[str, Any]]) -> float:
     """``max(|offset| + radius)``: the disc about the pelvis that holds the whole footprint."""
     return max(math.hypot(*c["offset"]) + float(c["radius"]) for c in footprint)
@@ -181,20 +190,41 @@ class Scenario:
         fp, name = resolve_footprint(name_or_circles)
         return Scenario(**{**self.__dict__, "footprint": fp, "footprint_name": name})
 
-    def sample(self, seed: int) -> tuple[tuple[float, float, float], tuple[float, float]]:
+    def sample(self, seed: int, clearance: float | None = None
+               ) -> tuple[tuple[float, float, float], tuple[float, float]]:
         """Start pose (x, y, yaw) and goal (x, y) drawn with ``seed`` (reproducible).
 
         Regions are sampled uniformly; point sets uniformly among the points, the goal never
         equal to the start point. The start heading is drawn from ``start.yaw`` (default 0).
+        A start or goal closer than ``clearance`` (default: this footprint's :func:`half_width`,
+        the A* clearance of a session) to an obstacle is drawn again, so the planner never
+        rejects a drawn pair; a benchmark passes the widest footprint it compares so that every
+        footprint meets the same pairs. :class:`ScenarioError` if 1000 draws find none.
         """
+        need = half_width(self.footprint) if clearance is None else float(clearance)
         rng = np.random.default_rng(np.random.SeedSequence(seed))
-        sx, sy = _draw(self.start, rng)
+
+        def clear(p: tuple[float, float]) -> bool:
+            return not self.obstacles or float(
+                min_signed_distance(np.array([p]), self.obstacles)[0]) >= need
+
+        # Bounded: 1000 draws; the validation keeps every set away from the walls by the
+        # scenario footprint's circumscribed radius, so this only loops for a wider footprint.
+        for _ in range(1000):
+            sx, sy = _draw(self.start, rng)
+            if clear((sx, sy)):
+                break
+        else:
+            raise ScenarioError(f"{self.name}: no start {need:.3f} m from every wall")
         lo, hi = self.start.get("yaw", [0.0, 0.0])
         yaw = float(rng.uniform(lo, hi)) if hi > lo else float(lo)
-        for _ in range(100):  # bounded: a point set has at least 2 points, see validate
+        for _ in range(1000):
             gx, gy = _draw(self.goal, rng)
-            if math.hypot(gx - sx, gy - sy) > 2 * self.goal_tolerance:
+            if math.hypot(gx - sx, gy - sy) > 2 * self.goal_tolerance and clear((gx, gy)):
                 break
+        else:
+            raise ScenarioError(f"{self.name}: no goal {need:.3f} m from every wall and "
+                                f"{2 * self.goal_tolerance:.2f} m from the start")
         return (sx, sy, yaw), (gx, gy)
 
 

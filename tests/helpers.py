@@ -219,3 +219,15 @@ def polyline_min_distance(obstacles: list[Obstacle], waypoints: np.ndarray,
         n = max(2, int(np.ceil(np.linalg.norm(b - a) / step)) + 1)
         pts.append(a + (b - a) * np.linspace(0.0, 1.0, n)[:, None])
     return float(np.min(min_signed_distance(obstacles, np.vstack(pts))))
+
+
+def integrator_logs(d: Path) -> Path:
+    """Two logs (the fit's validation split needs 2), enough for the ``integrator`` kind (it
+    needs logs to exist, not their content)."""
+    d.mkdir()
+    rows = ["t,px,py,yaw,vx,vy,wz,cmd_vx,cmd_vy,cmd_wz,phase"]
+    rows += [f"{0.02 * i:.2f},{0.006 * i:.4f},0,0,0.3,0,0,0.3,0,0,{(i % 40) / 40:.3f}"
+             for i in range(500)]
+    for name in ("syn0.csv", "syn1.csv"):
+        (d / name).write_text("\n".join(rows) + "\n")
+    return d

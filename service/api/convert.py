@@ -68,11 +68,12 @@ def check_horizon(horizon: int, settings: Settings) -> None:
                            field="horizon")
 
 
-def check_reference(points: Sequence[Sequence[float]], settings: Settings) -> np.ndarray:
+def check_reference(points: Sequence[Sequence[float]], settings: Settings,
+                    field: str = "reference") -> np.ndarray:
     if len(points) > settings.max_reference_points:
         raise InvalidInput(
-            f"{len(points)} reference points exceed the cap of {settings.max_reference_points}",
-            field="reference",
+            f"{len(points)} {field} points exceed the cap of {settings.max_reference_points}",
+            field=field,
         )
     return np.asarray(points, dtype=np.float64).reshape(-1, 2)
 

@@ -351,12 +351,21 @@ class MPCOut(BaseModel):
 
 
 class SessionBody(_ControllerFields):
-    bounds: Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)] = Field(
-        description="[xmin, ymin, xmax, ymax] (m) of the planning map"
+    bounds: Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)] | None = Field(
+        default=None,
+        description="[xmin, ymin, xmax, ymax] (m) of the planning map; required unless `path`"
     )
-    goal: Point
+    goal: Point | None = Field(
+        default=None, description="where to go (A* plans to it); required unless `path`"
+    )
     start: Point | None = Field(
         default=None, description="plan from here now; omitted: plan from the first state"
+    )
+    path: list[Point] | None = Field(
+        default=None, min_length=2, max_length=_MAX_ITEMS,
+        description="follow these world-frame waypoints instead of planning (e.g. a closed "
+        "loop driven several times); the goal is the last point, reached on the last segment. "
+        "Excludes `goal` and `start`",
     )
     clearance: FiniteFloat | None = Field(
         default=None, ge=0,
@@ -376,6 +385,8 @@ class SessionPublic(BaseModel):
     id: str
     model_id: str
     goal: list[float]
+    #: true when the client gave the waypoints (``path``), false when A* planned them
+    given_path: bool = False
     waypoints: list[list[float]] | None = None
     steps: int
     goal_reached: bool
@@ -394,3 +405,6 @@ class StepOut(MPCOut):
     goal_reached: bool
     distance_to_goal: float
     waypoints: list[list[float]]
+    path_remaining: float = Field(
+        description="arc length (m) from the robot's nearest point on the path to its end"
+    )

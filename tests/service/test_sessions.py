@@ -158,3 +158,47 @@ def test_advance_only_moves_forward() -> None:
     # near the start again (the path doubles back), but progress never goes backwards
     assert _advance(wps, 2, np.array([0.2, 0.1])) == 2
     assert _advance(wps, 5, np.array([0.0, 2.0])) == 2  # never past the last segment
+
+
+def _square(side: float, laps: int, origin: tuple[float, float] = (0.0, 0.0)) -> np.ndarray:
+    """A closed square loop (counter-clockwise from ``origin``), ``laps`` times."""
+    corners = np.array([[0, 0], [side, 0], [side, side], [0, side]], float) + origin
+    return np.vstack([np.tile(corners, (laps, 1)), corners[:1]])
+
+
+def test_path_session_drives_every_lap_of_a_closed_loop(model) -> None:  # type: ignore[no-untyped-def]
+    """A given path is followed as it is: the goal (= the start of a closed loop) is reached only
+    after the last lap, and progress never skips to a later lap at the shared corners."""
+    path = _square(1.5, 2)
+    cfg = _config(model, bounds=None, obstacles=(), path=tuple(map(tuple, path)),
+                  goal=tuple(path[-1]), horizon=4)
+    mgr = SessionManager(4, 60.0)
+    s = mgr.create(cfg)
+    np.testing.assert_array_equal(s.waypoints, path)
+    state = _state(0.0, 0.0)
+    remaining, progress, reached = [], [], False
+    for _ in range(120):  # bounded: 12 m at 0.4 m/s is 60 steps of 0.5 s
+        r = mgr.step(s.id, state)
+        remaining.append(r.path_remaining)
+        progress.append(mgr.get(s.id).progress)
+        if r.goal_reached:
+            reached = True
+            break
+        res = r.result
+        state = np.array([*res.predicted[0], *res.commands[0], np.nan])
+    assert remaining[0] == pytest.approx(12.0, abs=0.05)  # at the start, not at the goal
+    assert reached, f"not reached; remaining {np.round(remaining, 1).tolist()}"
+    assert len(remaining) >= 25  # the whole 12 m was driven (at most ~0.3 m per step)
+    assert np.all(np.diff(progress) >= 0) and progress[-1] == len(path) - 2
+    # a later lap's identical segments were never picked ahead of the current lap
+    assert np.all(np.diff(progress) <= 1)
+    assert np.all(np.diff(remaining) < 0.05)  # remaining path only shrinks (small jitter)
+
+
+def test_window_end_keeps_two_points_and_the_reach() -> None:
+    from service.sessions import _arc, _window_end
+
+    arc = _arc(_square(1.0, 3))  # vertices every 1 m, 12 m
+    assert _window_end(arc, 0, 2.5) == 4  # vertices 0..2 within 2.5 m, plus the next one
+    assert _window_end(arc, 11, 2.5) == 13  # the end of the path
+    assert _window_end(arc, 5, 0.0) == 7  # at least one segment

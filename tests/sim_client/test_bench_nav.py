@@ -15,6 +15,7 @@ from pathlib import Path
 import pytest
 
 from sim_client.bench_nav import aggregate, markdown, tables
+from tests.helpers import integrator_logs
 
 
 def _ep(model: str, scenario: str, success: bool, contacts: int = 0, viol: float = 0.0,
@@ -48,32 +49,32 @@ def test_table2_aggregates_per_map_paper_harder_and_total() -> None:
     assert "| Integrator | 50% (50%)" in md and "margin 0.03 m" in md
 
 
-def _synthetic_logs(d: Path) -> Path:
-    """Two logs (the fit's validation split needs 2), enough for the ``integrator`` kind (it
-    needs logs to exist, not their content)."""
-    d.mkdir()
-    rows = ["t,px,py,yaw,vx,vy,wz,cmd_vx,cmd_vy,cmd_wz,phase"]
-    rows += [f"{0.02 * i:.2f},{0.006 * i:.4f},0,0,0.3,0,0,0.3,0,0,{(i % 40) / 40:.3f}"
-             for i in range(500)]
-    for name in ("syn0.csv", "syn1.csv"):
-        (d / name).write_text("\n".join(rows) + "\n")
-    return d
-
-
 @pytest.mark.sim
 def test_bench_nav_smoke_one_pair_integrator(assets_dir: Path, tmp_path: Path,
                                             capsys: pytest.CaptureFixture[str]) -> None:
     from sim_client.cli import main
     from sim_client.demo import local_service
 
-    logs = _synthetic_logs(tmp_path / "logs")
+    logs = integrator_logs(tmp_path / "logs")
     out = tmp_path / "bench"
+    argv = ["bench-nav", "--out", str(out), "--models", "integrator", "--maps", "corridor_70",
+            "--pairs-corridor", "1", "--footprints", "paper", "--logs", str(logs),
+            "--assets", str(assets_dir), "--no-progress"]
     with local_service(tmp_path / "store") as url:
-        rc = main(["bench-nav", "--server", url, "--out", str(out), "--models", "integrator",
-                   "--maps", "corridor_70", "--pairs-corridor", "1", "--footprints", "paper",
-                   "--logs", str(logs), "--assets", str(assets_dir), "--no-progress"])
+        rc = main([*argv, "--server", url])
+        first = capsys.readouterr()
+        assert rc == 0, first.err
+        summary = out / "episodes" / "paper_m0" / "corridor_70" / "seed0_integrator" / \
+            "summary.json"
+        stamp = summary.stat().st_mtime_ns
+        # Run again: the model (models.json) and the finished episode are reused, not redone.
+        assert main([*argv, "--server", url]) == 0
+        again = capsys.readouterr()
     assert rc == 0
-    total = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert "reusing Integrator" in again.err and "1 already done" in again.err
+    assert summary.stat().st_mtime_ns == stamp
+    assert again.out == first.out
+    total = json.loads(first.out.strip().splitlines()[-1])
     assert total["paper m0"]["integrator"]["n"] == 1
     report = json.loads((out / "table2.json").read_text())
     (ep,) = report["episodes"]
@@ -99,3 +100,13 @@ def test_demo_smoke_tiny(assets_dir: Path, tmp_path: Path) -> None:
     md = (out / "demo.md").read_text()
     assert "![eigenvalues](eigenvalues.png)" in md and "| corridor_70 | Koopman PA |" in md
     assert r["clipping"]["Koopman PA"]["spectral_radius_after"] <= 1.0 + 1e-6
+
+
+def test_fit_body_adds_the_one_step_window_for_the_w2_variants() -> None:
+    from sim_client.bench_nav import MODELS, fit_body
+
+    assert fit_body("koopman_pa", ["log_a"]) == {"logs": ["log_a"],
+                                                  "model": MODELS["koopman_pa"][1]}
+    w2 = fit_body("koopman_pa_w2", ["log_a"])
+    assert w2["window"] == 2 and w2["model"] == MODELS["koopman_pa"][1]
+    assert MODELS["linear_np_w2"][0] == "Linear NP (w=2)"

@@ -40,6 +40,19 @@ def test_every_builtin_loads_and_samples_inside_its_sets() -> None:
     assert S.load("corridor_70").sample(5) == S.load("corridor_70").sample(5)
 
 
+def test_sample_keeps_the_clearance_asked_for() -> None:
+    """A benchmark draws pairs clear of its widest footprint, so the planner never rejects one
+    (corridor_L seed 0 used to draw a goal 0.205 m from a wall, under g1_measured's 0.213 m)."""
+    sc = S.load("corridor_L")
+    need = S.half_width(sc.with_footprint("g1_measured").footprint)
+    assert need == pytest.approx(0.213, abs=1e-3)
+    for seed in range(40):
+        (sx, sy, _), (gx, gy) = sc.sample(seed, need)
+        assert S.min_signed_distance([[sx, sy], [gx, gy]], sc.obstacles).min() >= need
+    with pytest.raises(S.ScenarioError, match="no start 5.000 m from every wall"):
+        sc.sample(0, 5.0)
+
+
 def _base() -> dict:
     return copy.deepcopy(S.load("corridor_70").raw)
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+import numpy as np
 from fastapi import APIRouter, Response, status
 
 from service.api import convert
@@ -16,6 +17,7 @@ from service.api.schemas import (
     StepBody,
     StepOut,
 )
+from service.errors import InvalidInput
 from service.sessions import Session, SessionConfig
 
 router = APIRouter(prefix="/v1/sessions", tags=["sessions"])
@@ -30,6 +32,7 @@ def _public(s: Session, idle_s: float) -> SessionPublic:
     wps = None if s.waypoints is None else s.waypoints.tolist()
     return SessionPublic(
         id=s.id, model_id=s.config.model_id, goal=list(s.config.goal), waypoints=wps,
+        given_path=s.config.path is not None,
         steps=s.steps, goal_reached=s.goal_reached, last_command=s.last_command.tolist(),
         idle_timeout_s=idle_s,
     )
@@ -48,13 +51,35 @@ def create_session(
     sessions: SessionsDep,
     settings: SettingsDep,
 ) -> SessionCreated:
-    """Open a session; plans with A* now from ``start``, or from the first stepped state."""
+    """Open a session; plans with A* now from ``start``, or from the first stepped state, or
+    follows the client's ``path`` (no planning)."""
     convert.check_horizon(body.horizon, settings)
+    path = None
+    if body.path is not None:
+        for name in ("goal", "start"):
+            if getattr(body, name) is not None:
+                raise InvalidInput(f"give either `path` or `{name}`: with a path the goal is "
+                                   "its last point and the robot starts where it is",
+                                   field=name)
+        wps = convert.check_reference(body.path, settings, field="path")
+        if float(np.sum(np.linalg.norm(np.diff(wps, axis=0), axis=1))) <= 1e-9:
+            raise InvalidInput("path has zero length", field="path")
+        path = tuple((float(x), float(y)) for x, y in wps)
+        goal = path[-1]
+    else:
+        for name in ("bounds", "goal"):
+            if getattr(body, name) is None:
+                raise InvalidInput(f"{name} is required unless a `path` is given", field=name)
+        assert body.goal is not None
+        goal = (body.goal[0], body.goal[1])
+    bounds = None if body.bounds is None else (
+        body.bounds[0], body.bounds[1], body.bounds[2], body.bounds[3])
     config = SessionConfig(
         model_id=body.model_id,
         model=convert.load_model(store, cache, body.model_id),
-        bounds=(body.bounds[0], body.bounds[1], body.bounds[2], body.bounds[3]),
-        goal=(body.goal[0], body.goal[1]),
+        bounds=bounds,
+        goal=goal,
+        path=path,
         obstacles=convert.obstacles(body.obstacles, settings),
         footprint=convert.footprint(body.footprint, settings),
         horizon=body.horizon,
@@ -81,6 +106,7 @@ def step_session(session_id: str, body: StepBody, sessions: SessionsDep) -> Step
         "goal_reached": r.goal_reached,
         "distance_to_goal": r.distance_to_goal,
         "waypoints": r.waypoints.tolist(),
+        "path_remaining": r.path_remaining,
     })
 
 

@@ -275,3 +275,48 @@ def test_session_cap_is_429(client: httpx.Client, model_id: str) -> None:
     r = client.post("/v1/sessions", json=_session_body(model_id))  # room again
     assert r.status_code == 201
     assert client.delete(f"/v1/sessions/{r.json()['id']}").status_code == 204
+
+
+def test_session_follows_a_given_path(client: httpx.Client, model_id: str) -> None:
+    """``path`` instead of ``bounds``/``goal``/``start``: no planning, the waypoints as given,
+    ``path_remaining`` counts down, and the closed loop is not 'reached' at its start."""
+    loop = [[0, 0], [1.5, 0], [1.5, 1.5], [0, 1.5], [0, 0]]
+    body = {"model_id": model_id, "path": loop, "horizon": 4, "speed": 0.4, "solver": "osqp"}
+    r = client.post("/v1/sessions", json=body)
+    assert r.status_code == 201, r.text
+    sid = r.json()["id"]
+    try:
+        assert r.json()["waypoints"] == loop
+        info = client.get(f"/v1/sessions/{sid}").json()
+        assert info["given_path"] is True and info["goal"] == [0, 0]
+        state, remaining = dict(STATE0), []
+        for _ in range(60):  # bounded: 6 m at 0.4 m/s is ~30 steps
+            out = client.post(f"/v1/sessions/{sid}/step", json={"state": state}).json()
+            remaining.append(out["path_remaining"])
+            if out["goal_reached"]:
+                break
+            (x, y, yaw), (vx, vy, wz) = out["predicted"][0], out["commands"][0]
+            state = {"px": x, "py": y, "yaw": yaw, "vx": vx, "vy": vy, "wz": wz,
+                     "phase": (state["phase"] + 0.5 / 0.8) % 1.0}
+        assert remaining[0] == pytest.approx(6.0, abs=0.01)
+        assert out["goal_reached"] and len(remaining) >= 12, remaining
+    finally:
+        client.delete(f"/v1/sessions/{sid}")
+
+
+def test_session_path_bad_requests(client: httpx.Client, model_id: str) -> None:
+    loop = [[0, 0], [1, 0], [1, 1]]
+    base = {"model_id": model_id}
+    cases = [
+        ({**base, "path": loop, "goal": [1, 1]}, "goal"),
+        ({**base, "path": loop, "start": [0, 0]}, "start"),
+        ({**base, "path": [[0, 0]]}, "path"),
+        ({**base, "path": [[1, 1], [1, 1]]}, "path"),
+        ({**base, "path": [[0, 0], [1, "x"]]}, "path[1][1]"),
+        ({**base, "goal": [1, 1]}, "bounds"),
+        ({**base, "bounds": [0, 0, 4, 3]}, "goal"),
+    ]
+    for body, field in cases:
+        r = client.post("/v1/sessions", json=body)
+        assert r.status_code == 422, (body, r.text)
+        assert _detail(r)["field"] == field, (body, _detail(r))
