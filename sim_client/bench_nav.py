@@ -14,7 +14,12 @@ ids (``--model-id KEY=ID``):
 * ``integrator``: the data-free baseline;
 * ``linear_np`` / ``linear_pa``: phi(x) = x without / with the gait clock (section V-D);
 * ``koopman_pa``: the paper's Koopman model, Poly3+Cross+Trig, phase augmented (section V-C);
-* ``se2_koopman``: the SE(2)-structured model (docs/models.md), the service's default.
+* ``se2_koopman``: the SE(2)-structured model (docs/models.md), the service's default;
+* ``linear_np_w2`` / ``linear_pa_w2`` / ``koopman_pa_w2`` (asked for by name): the paper's
+  models fitted on one-step windows (:data:`FIT_OPTIONS`).
+
+A run resumes: fitted model ids are kept in ``OUT/models.json`` and finished episodes (their
+``summary.json``, written last) are reused when their settings match; ``--fresh`` re-runs all.
 
 Outputs in ``OUT``: ``table2.json`` (every episode's summary and the aggregates),
 ``table2.md`` (one Table II per footprint x margin, per map and in total, with collision-free
@@ -109,6 +114,18 @@ class BenchNavConfig:
 
 def _log(msg: str) -> None:
     print(f"bench-nav: {msg}", file=sys.stderr, flush=True)
+
+
+def dataset_for(cfg: Any) -> Path:
+    """The logs to fit from: ``cfg.logs``, or a dataset collected into ``cfg.out/dataset``
+    (reused when its config matches; :func:`sim_client.bench.dataset_dir`). ``cfg`` is a
+    benchmark config with the collection fields (``trajectories``, ``duration_s``, ...)."""
+    from sim_client.bench import BenchConfig, dataset_dir
+
+    return dataset_dir(BenchConfig(
+        server=cfg.server, out=cfg.out, logs=cfg.logs, trajectories=cfg.trajectories,
+        duration_s=cfg.duration_s, seed=cfg.collect_seed, workers=cfg.workers,
+        assets=cfg.assets, progress=cfg.progress))
 
 
 def fit_body(key: str, log_ids: list[str],
@@ -362,14 +379,7 @@ def run_bench_nav(cfg: BenchNavConfig) -> dict[str, Any]:
     cfg.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     need_data = any(k not in cfg.model_ids for k in cfg.models)
-    logs_dir = None
-    if need_data:
-        from sim_client.bench import BenchConfig, dataset_dir
-
-        logs_dir = dataset_dir(BenchConfig(
-            server=cfg.server, out=cfg.out, logs=cfg.logs, trajectories=cfg.trajectories,
-            duration_s=cfg.duration_s, seed=cfg.collect_seed, workers=cfg.workers,
-            assets=cfg.assets, progress=cfg.progress))
+    logs_dir = dataset_for(cfg) if need_data else None
     ids = fit_models(cfg.server, cfg.models, logs_dir, cfg.model_ids, cfg.progress,
                      cache=cfg.out / "models.json")
     plan = [(fp, mg, sc, cfg.seed0 + i, key) for fp in cfg.footprints for mg in cfg.margins

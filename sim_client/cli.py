@@ -128,6 +128,9 @@ def build_parser() -> argparse.ArgumentParser:
     n.add_argument("--replan-hz", type=float, default=10.0)
     n.add_argument("--deadline", type=float, default=0.25, help="per-request deadline, s")
     n.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
+    n.add_argument("--latency", action="store_true",
+                   help="latency-faithful: the robot walks on the old command while the "
+                   "service computes (default: the physics waits)")
     _add_nav_bench_parsers(sub)
     _add_tracking_parsers(sub)
     from sim_client.relay.cli import add_parser as _add_relay_parser
@@ -198,6 +201,9 @@ def _add_tracking_parsers(sub: argparse._SubParsersAction) -> None:
                        help="per-request deadline, s (QP solvers)")
         p.add_argument("--seed", type=int, default=0, help="initial joint noise")
         p.add_argument("--assets", help="assets dir (default: $KOOPNAV_G1_ASSETS, then cache)")
+        p.add_argument("--latency", action="store_true",
+                       help="latency-faithful: the robot walks on the old command while the "
+                       "service computes (default: the physics waits)")
 
     t = sub.add_parser("track", help="follow a square or circle loop (one episode)")
     common(t)
@@ -238,7 +244,7 @@ def _track(args: argparse.Namespace) -> int:
         server=args.server, model_id=args.model, shape=args.shape, size=args.size,
         laps=args.laps, speed=args.speed, horizon=args.horizon, solver=args.solver,
         replan_hz=args.replan_hz, deadline_s=args.deadline, seed=args.seed,
-        out=Path(args.out) if args.out else None, assets=args.assets))
+        out=Path(args.out) if args.out else None, assets=args.assets, latency=args.latency))
     print(json.dumps(s))
     return 0 if s["success"] else 1
 
@@ -257,7 +263,7 @@ def _bench_track(args: argparse.Namespace, argv: Sequence[str]) -> int:
         deadline_s=args.deadline, nlp_deadline_s=args.nlp_deadline, seed=args.seed,
         logs=Path(args.logs) if args.logs else None, trajectories=args.trajectories,
         duration_s=args.duration, workers=args.workers, assets=args.assets,
-        progress=not args.no_progress, fresh=args.fresh,
+        progress=not args.no_progress, fresh=args.fresh, latency=args.latency,
         command=" ".join(["koopnav-sim", *map(shlex.quote, argv)]))
     report = run_bench_track(cfg)
     print(f"report in {cfg.out / 'tracking.md'}", file=sys.stderr)
@@ -405,7 +411,7 @@ def _navigate(args: argparse.Namespace) -> int:
         server=args.server, model_id=args.model, scenario=args.scenario, seed=args.seed,
         out=Path(args.out) if args.out else None, footprint=args.footprint, margin=args.margin,
         solver=args.solver, replan_hz=args.replan_hz, deadline_s=args.deadline,
-        assets=args.assets,
+        assets=args.assets, latency=args.latency,
     ))
     for inc in s.pop("incident_log"):
         print(f"koopnav-sim: t={inc['t']:.2f} s {inc['kind']}: {inc['message']} -> "

@@ -12,7 +12,11 @@ The loop (:func:`run_episode`) only sees two small interfaces, so a relay to the
 Every replanning period (``1 / replan_hz``, default 0.1 s, while the model's step is 0.5 s) it
 reads the state, POSTs it to ``/v1/sessions/{id}/step`` and holds the first returned command
 until the next replan (receding horizon, section IV-B). Time is the robot's: in simulation the
-physics waits for the answer, so a slow answer costs wall time, not simulated time.
+physics waits for the answer, so a slow answer costs wall time, not simulated time. With
+``latency`` (``--latency``) the simulation is latency-faithful instead: the robot walks on the
+previous command for as long as each answer took (its wall-clock round trip, in whole 20 ms
+ticks), then the new command holds for the rest of the period; an answer slower than the period
+is followed at once by the next request. That is what a real robot would see of a slow solver.
 
 Client-side safety (the robot must never keep walking on a stale plan):
 
@@ -42,6 +46,7 @@ import json
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Protocol
@@ -212,6 +217,9 @@ class NavConfig:
     stuck_s: float = 5.0
     stuck_dist: float = 0.1
     cbf_gamma: float | None = None
+    #: latency-faithful simulation: the robot keeps walking on the previous command for as
+    #: long as each answer took (wall time), instead of the physics waiting for it
+    latency: bool = False
 
 
 @dataclass
@@ -242,12 +250,14 @@ def session_body(sc: Scenario, cfg: NavConfig, start: tuple[float, float],
 
 def run_episode(sc: Scenario, cfg: NavConfig, client: SessionClient, source: StateSource,
                 sink: CommandSink, goal: tuple[float, float],
-                body: dict[str, Any] | None = None) -> Episode:
+                body: dict[str, Any] | None = None,
+                clock: Callable[[], float] = time.perf_counter) -> Episode:
     """Drive the robot to ``goal`` through the service (see the module docstring).
 
     ``body``: the session to open instead of :func:`session_body`'s. With a ``path`` in it
     (path tracking) the goal is the service's ``goal_reached`` (the path's end on its last
-    segment: a closed loop ends where it starts), not the distance to ``goal``.
+    segment: a closed loop ends where it starts), not the distance to ``goal``. ``clock``
+    (wall seconds) times each round trip.
     """
     given_path = body is not None and body.get("path") is not None
     service_goal = False
@@ -290,17 +300,25 @@ def run_episode(sc: Scenario, cfg: NavConfig, client: SessionClient, source: Sta
             outcome = "service_unavailable"
             incident(s.t, "give_up", f"no usable answer for {s.t - last_ok:.1f} s; stopping")
             break
+        spent = 0.0  # robot time already simulated in this pass (latency mode)
         if s.t + 1e-9 >= next_try:
+            held = cmd
             try:
                 if session is None:
                     session = client.create(
                         body if body is not None else session_body(sc, cfg, (s.px, s.py), goal))
                     first_step = True
-                t0 = time.perf_counter()
+                t0 = clock()
                 deadline = max(cfg.deadline_s, cfg.first_deadline_s) if first_step \
                     else cfg.deadline_s
                 resp = client.step(session, s.as_service_state(), deadline)
-                rtt = (time.perf_counter() - t0) * 1e3
+                rtt = (clock() - t0) * 1e3
+                if cfg.latency and not first_step:
+                    # A real robot walks on while the service computes: the old command stays
+                    # in force for the round trip (the first answer is awaited standing).
+                    spent = round(rtt / 1e3 / C.POLICY_DT) * C.POLICY_DT  # whole ticks
+                    if spent > 0:
+                        sink.apply(held, spent)
                 first_step = False
                 last_ok = s.t
                 replans.append({"t": round(s.t, 3), "status": resp["status"],
@@ -335,7 +353,8 @@ def run_episode(sc: Scenario, cfg: NavConfig, client: SessionClient, source: Sta
                     break
                 next_try = s.t + backoff
                 backoff = min(2 * backoff, cfg.backoff_s[1])
-        sink.apply(cmd, period)
+        if period - spent > 1e-9:
+            sink.apply(cmd, period - spent)
     if session is not None:
         client.delete(session)
     final = source.read()
@@ -411,6 +430,7 @@ class NavRun:
     assets: str | None = None
     #: draw start/goal this far from the walls (None: the footprint's half width)
     sample_clearance: float | None = None
+    latency: bool = False
 
 
 def navigate(run: NavRun) -> dict[str, Any]:
@@ -420,7 +440,7 @@ def navigate(run: NavRun) -> dict[str, Any]:
         sc = sc.with_footprint(run.footprint)
     start, goal = sc.sample(run.seed, run.sample_clearance)
     cfg = NavConfig(model_id=run.model_id, solver=run.solver, margin=run.margin,
-                    replan_hz=run.replan_hz, deadline_s=run.deadline_s)
+                    replan_hz=run.replan_hz, deadline_s=run.deadline_s, latency=run.latency)
     robot = SimRobot(sc, start, run.seed, run.assets)
     client = SessionClient(run.server)
     try:

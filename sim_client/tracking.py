@@ -21,6 +21,10 @@ Metrics (Fig. 6 b, c), from the 50 Hz trajectory and the service's answers:
 * solver time per step: the service's ``solve_ms`` of each answer (mean, p50, p99, max);
 * ``laps``: laps driven, from the service's ``path_remaining`` at the last answer.
 
+By default the physics waits for every answer; ``latency=True`` (``--latency``) makes the robot
+walk on the previous command while the service computes (:mod:`sim_client.navigate`), which is
+what separates a 2 ms QP from a 1.7 s NLP on a real robot.
+
 Nothing here imports ``service``.
 """
 
@@ -96,6 +100,9 @@ class TrackRun:
     seed: int = 0
     out: Path | None = None
     assets: str | None = None
+    #: latency-faithful simulation (:mod:`sim_client.navigate`): the robot walks on the old
+    #: command while the service computes
+    latency: bool = False
 
     def side(self) -> float:
         return DEFAULT_SIZE[self.shape] if self.size is None else float(self.size)
@@ -157,7 +164,7 @@ def track(run: TrackRun) -> dict[str, Any]:
     sc = _scenario(run, loop)
     cfg = NavConfig(model_id=run.model_id, solver=run.solver, replan_hz=run.replan_hz,
                     deadline_s=run.deadline_s,
-                    first_deadline_s=max(1.0, run.deadline_s))
+                    first_deadline_s=max(1.0, run.deadline_s), latency=run.latency)
     body = {"model_id": run.model_id, "path": path.round(6).tolist(), "footprint": sc.footprint,
             "horizon": run.horizon, "speed": run.speed, "solver": run.solver,
             "goal_tolerance": sc.goal_tolerance}
@@ -272,6 +279,7 @@ class BenchTrackConfig:
     progress: bool = True
     fresh: bool = False
     command: str | None = None
+    latency: bool = False
 
 
 def _label(key: str, solver: str) -> str:
@@ -294,7 +302,7 @@ def run_bench_track(cfg: BenchTrackConfig) -> dict[str, Any]:
     import sys
     import time
 
-    from sim_client.bench_nav import fit_models
+    from sim_client.bench_nav import dataset_for, fit_models
 
     def log(msg: str) -> None:
         print(f"bench-track: {msg}", file=sys.stderr, flush=True)
@@ -305,14 +313,7 @@ def run_bench_track(cfg: BenchTrackConfig) -> dict[str, Any]:
     t0 = time.perf_counter()
     keys = tuple(dict.fromkeys(k for k, _ in cfg.runs))
     given = dict(cfg.model_ids or {})
-    logs_dir = None
-    if any(k not in given for k in keys):
-        from sim_client.bench import BenchConfig, dataset_dir
-
-        logs_dir = dataset_dir(BenchConfig(
-            server=cfg.server, out=cfg.out, logs=cfg.logs, trajectories=cfg.trajectories,
-            duration_s=cfg.duration_s, seed=cfg.collect_seed, workers=cfg.workers,
-            assets=cfg.assets, progress=cfg.progress))
+    logs_dir = dataset_for(cfg) if any(k not in given for k in keys) else None
     ids = fit_models(cfg.server, keys, logs_dir, given, cfg.progress,
                      cache=cfg.out / "models.json", registry=_registry(), log=log)
     episodes = []
@@ -323,7 +324,7 @@ def run_bench_track(cfg: BenchTrackConfig) -> dict[str, Any]:
             horizon=cfg.horizon, solver=solver, replan_hz=cfg.replan_hz,
             deadline_s=cfg.nlp_deadline_s if solver == "ipopt" else cfg.deadline_s,
             seed=cfg.seed, out=cfg.out / "episodes" / f"{shape}_{key}_{solver}",
-            assets=cfg.assets)
+            assets=cfg.assets, latency=cfg.latency)
         s = None if cfg.fresh else _finished(run)
         reused = s is not None
         if s is None:
@@ -373,8 +374,11 @@ def tracking_markdown(report: dict[str, Any]) -> str:
         f"{cfg['laps']} laps of each loop (square side {DEFAULT_SIZE['square']:g} m, circle "
         f"radius {DEFAULT_SIZE['circle']:g} m unless changed), nominal speed {cfg['speed']} m/s, "
         f"horizon {cfg['horizon']} x 0.5 s, replanning at {cfg['replan_hz']:g} Hz (robot time; "
-        "in simulation the physics waits for each answer). Distance: pelvis to the reference "
-        "loop at 50 Hz. Solve: the service's solve time per MPC step.", "",
+        + ("latency-faithful: the robot walks on the old command while each answer is "
+           "computed" if cfg.get("latency") else
+           "in simulation the physics waits for each answer")
+        + "). Distance: pelvis to the reference loop at 50 Hz. Solve: the service's solve "
+        "time per MPC step.", "",
         "Paper (Fig. 6): Koopman 0.050 m (square), 0.048 m (circle), 13.8 % / 35.7 % better "
         "than the second best (Linear NP); MLP (NLP) > 1.2 s per step, > 25x Koopman.", "",
         "| shape | model (solver) | outcome | laps | mean / p95 / max distance (m) | solve ms "

@@ -49,7 +49,7 @@ def test_sample_keeps_the_clearance_asked_for() -> None:
     for seed in range(40):
         (sx, sy, _), (gx, gy) = sc.sample(seed, need)
         assert S.min_signed_distance([[sx, sy], [gx, gy]], sc.obstacles).min() >= need
-    with pytest.raises(S.ScenarioError, match="no start 5.000 m from every wall"):
+    with pytest.raises(S.ScenarioError, match=r"no start 5\.000 m from every wall"):
         sc.sample(0, 5.0)
 
 
@@ -310,3 +310,49 @@ def test_loop_stands_on_relaxed_and_stops_on_rejection() -> None:
     ep = run_episode(sc, NavConfig(model_id="m"), _FakeClient(lambda s: err), robot, robot,
                      (3.0, 1.5))
     assert ep.summary["outcome"] == "rejected" and "no_path" in ep.incidents[0]["message"]
+
+
+class _Timed(_Point):
+    """A _Point that also records how long each command was held."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.held: list[tuple[tuple[float, float, float], float]] = []
+
+    def apply(self, command, duration_s: float) -> None:
+        self.held.append((command, duration_s))
+        super().apply(command, duration_s)
+
+
+@pytest.mark.parametrize("solve_s", [0.06, 0.3])  # whole 20 ms ticks
+def test_latency_mode_keeps_the_old_command_while_the_service_computes(solve_s: float) -> None:
+    """--latency: each answer's round trip is simulated on the previous command; an answer
+    slower than the period is followed by the next request at once (no extra hold)."""
+    from sim_client.navigate import NavConfig, run_episode
+
+    sc = S.load("corridor_70")
+    n = {"calls": 0}
+    wall = [0.0]  # a fake wall clock: each answer takes exactly solve_s
+
+    def answers(state):
+        n["calls"] += 1
+        wall[0] += solve_s
+        return {"status": "optimal", "commands": [[0.1 * n["calls"], 0.0, 0.0]], "solve_ms": 1.0}
+
+    robot = _Timed()
+    cfg = NavConfig(model_id="m", replan_hz=5.0, latency=True, deadline_s=5.0)
+    ep = run_episode(sc, cfg, _FakeClient(answers), robot, robot, (1.5, 1.5),
+                     clock=lambda: wall[0])
+    assert ep.summary["outcome"] == "goal_reached"
+    held = robot.held
+    assert held[0] == ((0.1, 0.0, 0.0), pytest.approx(0.2))  # the first answer is awaited
+    if solve_s < 0.2:
+        # each later pass: (previous command, the round trip), then (new, rest of the period)
+        pairs = list(zip(held[1::2], held[2::2], strict=False))
+        assert len(pairs) >= 3
+        for (old, late), (new, rest) in pairs:
+            assert old[0] < new[0] and late == pytest.approx(solve_s) and late + rest == \
+                pytest.approx(0.2), held
+    else:  # every later pass is one round trip on the previous command, nothing more
+        assert len(held) == n["calls"] >= 3
+        assert all(d == pytest.approx(solve_s) for _, d in held[1:]), held
