@@ -13,8 +13,8 @@ start) and applied command (the first difference of the command-rate cost). ``st
 3. solves the MPC on the window and keeps its commands (shifted one step) as the next warm
    start and the first command as ``last_command``.
 
-The goal is reached within ``goal_tolerance`` of the path's end *on its last segment*: a closed
-loop ends where it starts, and must be driven round first.
+The goal is reached within ``goal_tolerance`` of it; for a client's ``path``, only on the path's
+last segment: a closed loop ends where it starts, and must be driven round first.
 
 Pure Python + numpy, no fastapi/pydantic, no I/O. Thread-safe: one lock guards the table, and
 each session has its own lock so that two steps of one session never interleave (the warm start
@@ -181,13 +181,15 @@ class SessionManager:
             self._sweep(now)
             if len(self._sessions) >= self.max_sessions:
                 raise self._full_error(now)
+        waypoints: np.ndarray | None = None
+        length: float | None = None
         if config.path is not None:
             waypoints = np.asarray(config.path, dtype=np.float64).reshape(-1, 2)
-            length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1)))
         elif start is not None:
             waypoints, length = self._plan(config, start)
-        else:
-            waypoints, length = None, None
+        arc = None if waypoints is None else _arc(waypoints)
+        if arc is not None and length is None:
+            length = float(arc[-1])
         with self._lock:  # planning ran unlocked: check the cap again before inserting
             now = self._clock()
             self._sweep(now)
@@ -195,8 +197,7 @@ class SessionManager:
                 raise self._full_error(now)
             sid = f"ses_{secrets.token_hex(6)}"
             session = Session(sid, config, created=now, last_access=now,
-                              waypoints=waypoints, length=length,
-                              arc=None if waypoints is None else _arc(waypoints))
+                              waypoints=waypoints, length=length, arc=arc)
             self._sessions[sid] = session
         return session
 

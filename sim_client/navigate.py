@@ -17,6 +17,7 @@ physics waits for the answer, so a slow answer costs wall time, not simulated ti
 previous command for as long as each answer took (its wall-clock round trip, in whole 20 ms
 ticks), then the new command holds for the rest of the period; an answer slower than the period
 is followed at once by the next request. That is what a real robot would see of a slow solver.
+(A request that fails still stops the robot at once in this mode, as in the default one.)
 
 Client-side safety (the robot must never keep walking on a stale plan):
 

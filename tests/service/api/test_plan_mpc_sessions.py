@@ -192,6 +192,13 @@ def _session_body(model_id: str, **kw: Any) -> dict[str, Any]:
     return {**body, **kw}
 
 
+def _as_predicted(out: dict[str, Any], state: dict[str, Any]) -> dict[str, Any]:
+    """The next state when the robot does what the model predicted for the first command."""
+    (x, y, yaw), (vx, vy, wz) = out["predicted"][0], out["commands"][0]
+    return {"px": x, "py": y, "yaw": yaw, "vx": vx, "vy": vy, "wz": wz,
+            "phase": (state["phase"] + 0.5 / 0.8) % 1.0}
+
+
 def test_session_flow(client: httpx.Client, model_id: str) -> None:
     r = client.post("/v1/sessions", json=_session_body(model_id))
     assert r.status_code == 201, r.text
@@ -208,9 +215,7 @@ def test_session_flow(client: httpx.Client, model_id: str) -> None:
         dists.append(out["distance_to_goal"])
         if out["goal_reached"]:
             break
-        (x, y, yaw), (vx, vy, wz) = out["predicted"][0], out["commands"][0]
-        state = {"px": x, "py": y, "yaw": yaw, "vx": vx, "vy": vy, "wz": wz,
-                 "phase": (state["phase"] + 0.5 / 0.8) % 1.0}
+        state = _as_predicted(out, state)
     assert out["goal_reached"] or dists[-1] < dists[0] - 2.0, dists
     info = client.get(f"/v1/sessions/{sid}").json()
     assert info["steps"] == len(dists) and info["model_id"] == model_id
@@ -295,9 +300,7 @@ def test_session_follows_a_given_path(client: httpx.Client, model_id: str) -> No
             remaining.append(out["path_remaining"])
             if out["goal_reached"]:
                 break
-            (x, y, yaw), (vx, vy, wz) = out["predicted"][0], out["commands"][0]
-            state = {"px": x, "py": y, "yaw": yaw, "vx": vx, "vy": vy, "wz": wz,
-                     "phase": (state["phase"] + 0.5 / 0.8) % 1.0}
+            state = _as_predicted(out, state)
         assert remaining[0] == pytest.approx(6.0, abs=0.01)
         assert out["goal_reached"] and len(remaining) >= 12, remaining
     finally:
