@@ -68,13 +68,6 @@ class Conflict(KoopnavError):
     code = "conflict"
 
 
-class PayloadTooLarge(KoopnavError):
-    """An upload or a request exceeds a configured size limit (HTTP 413)."""
-
-    status_code = 413
-    code = "payload_too_large"
-
-
 class LimitExceeded(KoopnavError):
     """A configured cap (jobs, sessions, lift dimension...) is reached (HTTP 429)."""
 

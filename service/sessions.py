@@ -1,4 +1,4 @@
-"""MPC sessions: plan once, then a robot sends only its state each tick (issue 4).
+"""MPC sessions: plan once, then a robot sends only its state each tick.
 
 A session holds everything the controller needs besides the state: the model, the obstacles,
 the footprint, the waypoints to the goal (from A*, or a ``path`` given by the client, e.g. the

@@ -45,14 +45,14 @@ class Settings(BaseSettings):
     #: the dictionary's Gram matrices grow with its square. The paper's largest is 72.
     max_lift_dim: int = Field(default=128, ge=4, le=4096)
 
-    # ---- auth (issue 6; docs/security.md)
+    # ---- auth (docs/security.md)
     #: bearer tokens, any of which is accepted; empty = auth off. From ``KOOPNAV_TOKEN``, several
     #: separated by commas (NoDecode: the env value is split here, not parsed as JSON).
     tokens: Annotated[tuple[str, ...], NoDecode] = Field(
         default=(), validation_alias=AliasChoices("KOOPNAV_TOKEN", "tokens")
     )
 
-    # ---- MPC, planning and sessions (issue 4): caps so one request cannot take the server down
+    # ---- MPC, planning and sessions: caps so one request cannot take the server down
     #: longest MPC horizon (steps) a request may ask for
     max_horizon: int = Field(default=50, ge=1, le=1000)
     #: most obstacles in one MPC, plan or session request

@@ -6,7 +6,7 @@ everything below the routes only sees these.
 
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from typing import Any, Literal
 
 from service.errors import InvalidInput
@@ -128,15 +128,6 @@ class DatasetSpec:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
-
-
-@dataclass(frozen=True)
-class FitRequest:
-    """A fit or sweep job as persisted in the store."""
-
-    logs: tuple[str, ...]
-    model: ModelSpec = field(default_factory=ModelSpec)
-    dataset: DatasetSpec = field(default_factory=DatasetSpec)
 
 
 #: command entries counted into the lifted dimension, as Table I does

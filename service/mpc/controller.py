@@ -267,7 +267,6 @@ class StepOutcome:
     found: bool
     status: str
     U: np.ndarray | None = None
-    model_error: float = 0.0  # |true - linearised| prediction, positions (m)
     solve_s: float = 0.0
 
 

@@ -1,4 +1,4 @@
-"""A* waypoints on an occupancy grid inflated by a clearance (issue 4, ``POST /v1/plan``).
+"""A* waypoints on an occupancy grid inflated by a clearance (``POST /v1/plan``).
 
 1. Grid: square cells of side ``resolution`` over ``bounds``; a cell is blocked when the signed
    distance (``service.geometry``) from its centre to some obstacle is below ``clearance``, or

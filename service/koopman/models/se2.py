@@ -1,6 +1,6 @@
 """SE(2)-structured Koopman model: heading-independent lifting, exact planar kinematics.
 
-Beyond the paper (see issue 2 / docs/models.md). The paper's dictionary has no cos(yaw) * v
+Beyond the paper (see docs/models.md). The paper's dictionary has no cos(yaw) * v
 terms, so no linear map in its lifted space can rotate body-frame velocity into the window
 frame. Here only the heading-independent part of the state is lifted,
 

@@ -15,15 +15,21 @@ sparsity pattern is unchanged). Backends never leak their package's exceptions: 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
+from numpy.typing import NDArray
 
 from service.errors import InvalidInput
 from service.mpc.qp import QP, Solution
 
-SolveFn = Callable[..., Solution]
+
+class SolveFn(Protocol):
+    """The one signature every backend's ``solve`` has (see the module docstring)."""
+
+    def __call__(self, qp: QP, warm: NDArray[np.float64] | None, time_limit: float | None,
+                 *, workspace: dict[str, Any] | None = None) -> Solution: ...
+
 
 #: backend name -> module under service.mpc.solvers (imported lazily at first use of SOLVERS)
 _BACKENDS: dict[str, str] = {
@@ -65,11 +71,4 @@ def get_solver(name: str) -> SolveFn:
         ) from None
 
 
-def solve_qp(name: str, qp: QP, warm: np.ndarray | None = None,
-             time_limit: float | None = None, workspace: dict[str, Any] | None = None
-             ) -> Solution:
-    """Solve ``qp`` with the backend ``name``."""
-    return get_solver(name)(qp, warm, time_limit, workspace=workspace)
-
-
-__all__ = ["SOLVERS", "SolveFn", "available", "get_solver", "solve_qp"]
+__all__ = ["SOLVERS", "SolveFn", "available", "get_solver"]
