@@ -1,8 +1,20 @@
 """On-disk store of logs, models and jobs: atomic writes, sha256 checksums, restart-safe.
 
-Pure Python + numpy (no web framework): both the HTTP process and the fit worker processes use it.
+Pure Python + numpy, no web framework and nothing of the service: plain data in and out (dicts
+of arrays, JSON-able dicts, bytes) and its own errors (:mod:`models_store.errors`). Both the
+HTTP process and the fit worker processes use it.
 """
 
-from models_store.store import Listing, Store, new_id, validate_id
+from models_store.errors import CorruptObject, ObjectNotFound, StoreError
+from models_store.store import Arrays, Listing, Store, new_id, validate_id
 
-__all__ = ["Listing", "Store", "new_id", "validate_id"]
+__all__ = [
+    "Arrays",
+    "CorruptObject",
+    "Listing",
+    "ObjectNotFound",
+    "Store",
+    "StoreError",
+    "new_id",
+    "validate_id",
+]

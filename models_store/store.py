@@ -6,6 +6,9 @@ the JSON sidecar holding the payload checksums is written *last*: an object exis
 sidecar exists and every payload matches the checksum recorded there. A crash mid-write thus
 leaves at most an orphan payload (removed by :meth:`Store.cleanup`), never a half object.
 
+The store knows nothing of the service: it takes and returns plain data (dicts of numpy arrays,
+JSON-able dicts, bytes) and raises only :mod:`models_store.errors`.
+
 Models keep their (possibly large) ``A`` and ``B`` matrices in ``<id>.matrices.json`` so that the
 sidecar, read by listings, stays small.
 """
@@ -30,9 +33,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
-from service.errors import CorruptData, NotFound
-from service.koopman.trajectory import Trajectory
+from models_store.errors import CorruptObject, ObjectNotFound
+
+Arrays = dict[str, NDArray[Any]]
 
 ID_RE = re.compile(r"^(log|mdl|job)_[0-9a-f]{12}$")
 _PREFIX = {"logs": "log", "models": "mdl", "jobs": "job"}
@@ -48,7 +53,7 @@ def new_id(prefix: str) -> str:
 
 
 def validate_id(kind: str, item_id: object) -> str:
-    """Return ``item_id`` if it is a well-formed id of ``kind``; else raise NotFound.
+    """Return ``item_id`` if it is a well-formed id of ``kind``; else raise ObjectNotFound.
 
     Runs before any path is built, so ``../x`` and friends never reach the filesystem.
     """
@@ -58,7 +63,7 @@ def validate_id(kind: str, item_id: object) -> str:
         or not ID_RE.match(item_id)
         or not item_id.startswith(_PREFIX[kind] + "_")
     ):
-        raise NotFound(f"no {noun} with id {str(item_id)[:80]!r}", field="id")
+        raise ObjectNotFound(f"no {noun} with id {str(item_id)[:80]!r}")
     return item_id
 
 
@@ -121,9 +126,9 @@ def _dumps(obj: Any) -> bytes:
     return json.dumps(jsonable(obj), allow_nan=False, sort_keys=True).encode("utf-8")
 
 
-def _npz_bytes(arrays: dict[str, np.ndarray]) -> bytes:
+def _npz_bytes(arrays: Arrays) -> bytes:
     buf = io.BytesIO()
-    clean: dict[str, np.ndarray] = {}
+    clean: Arrays = {}
     for k, v in arrays.items():
         arr = np.asarray(v)
         if arr.dtype.kind == "O":
@@ -165,14 +170,14 @@ class Store:
         try:
             raw = meta_path.read_bytes()
         except FileNotFoundError:
-            raise NotFound(f"no {_NOUN[kind]} with id {item_id!r}", field="id") from None
+            raise ObjectNotFound(f"no {_NOUN[kind]} with id {item_id!r}") from None
         try:
             meta = json.loads(raw)
             if not isinstance(meta, dict) or meta.get("id") != item_id:
                 raise ValueError("sidecar does not describe this id")
         except ValueError as exc:
-            raise CorruptData(
-                f"{_NOUN[kind]} {item_id} is corrupt: unreadable metadata ({exc})", field="id"
+            raise CorruptObject(
+                f"{_NOUN[kind]} {item_id} is corrupt: unreadable metadata ({exc})"
             ) from None
         return meta
 
@@ -182,12 +187,12 @@ class Store:
         try:
             data = path.read_bytes()
         except FileNotFoundError:
-            raise CorruptData(
-                f"{_NOUN[kind]} {item_id} is corrupt: {name} is missing", field="id"
+            raise CorruptObject(
+                f"{_NOUN[kind]} {item_id} is corrupt: {name} is missing"
             ) from None
         if expected is None or _sha256(data) != expected:
-            raise CorruptData(
-                f"{_NOUN[kind]} {item_id} is corrupt: checksum mismatch in {name}", field="id"
+            raise CorruptObject(
+                f"{_NOUN[kind]} {item_id} is corrupt: checksum mismatch in {name}"
             )
         st = path.stat()
         with self._lock:
@@ -199,8 +204,8 @@ class Store:
         try:
             st = path.stat()
         except FileNotFoundError:
-            raise CorruptData(
-                f"{_NOUN[kind]} {item_id} is corrupt: {name} is missing", field="id"
+            raise CorruptObject(
+                f"{_NOUN[kind]} {item_id} is corrupt: {name} is missing"
             ) from None
         with self._lock:
             if self._verified.get(path) == (st.st_mtime_ns, st.st_size):
@@ -210,7 +215,7 @@ class Store:
     def _payloads(self, kind: str, item_id: str, meta: dict[str, Any]) -> dict[str, str | None]:
         checks = meta.get("checksums")
         if not isinstance(checks, dict) or not checks:
-            raise CorruptData(f"{_NOUN[kind]} {item_id} is corrupt: no checksums", field="id")
+            raise CorruptObject(f"{_NOUN[kind]} {item_id} is corrupt: no checksums")
         return {str(k): v for k, v in checks.items()}
 
     def _get_meta(self, kind: str, item_id: str, *, verify: bool = True) -> dict[str, Any]:
@@ -242,7 +247,7 @@ class Store:
             meta = json.loads(meta_path.read_bytes())
             names = list((meta.get("checksums") or {}).keys())
         except FileNotFoundError:
-            raise NotFound(f"no {_NOUN[kind]} with id {item_id!r}", field="id") from None
+            raise ObjectNotFound(f"no {_NOUN[kind]} with id {item_id!r}") from None
         except ValueError:
             names = []
         # Sidecar first: the object disappears atomically, payloads are then just orphans.
@@ -254,6 +259,23 @@ class Store:
             with contextlib.suppress(FileNotFoundError):
                 (self.root / kind / name).unlink()
 
+    def _npz_payload(self, kind: str, item_id: str) -> bytes:
+        """The checked bytes of ``<id>.npz``."""
+        meta = self._read_sidecar(kind, item_id)
+        name = f"{item_id}.npz"
+        checks = self._payloads(kind, item_id, meta)
+        return self._read_payload(kind, item_id, name, checks.get(name))
+
+    def _load_arrays(self, kind: str, item_id: str) -> Arrays:
+        data = self._npz_payload(kind, item_id)
+        try:
+            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
+                return {k: npz[k] for k in npz.files}
+        except Exception:
+            raise CorruptObject(
+                f"{_NOUN[kind]} {item_id} is corrupt: undecodable arrays"
+            ) from None
+
     def _list(self, kind: str, *, verify: bool = True) -> Listing:
         out = Listing()
         for path in (self.root / kind).glob("*.json"):
@@ -262,9 +284,9 @@ class Store:
                 continue  # e.g. <id>.matrices.json
             try:
                 out.items.append(self._get_meta(kind, item_id, verify=verify))
-            except NotFound:
+            except ObjectNotFound:
                 continue  # deleted while listing
-            except CorruptData as exc:
+            except CorruptObject as exc:
                 out.corrupt.append({"id": item_id, "error": exc.message})
         out.items.sort(key=lambda m: (str(m.get("created_at", "")), m["id"]))
         out.corrupt.sort(key=lambda c: c["id"])
@@ -291,31 +313,18 @@ class Store:
 
     # ------------------------------------------------------------------ logs
 
-    def put_log(self, traj: Trajectory, filename: str | None) -> dict[str, Any]:
-        """Store a validated trajectory; returns its metadata (with the new id)."""
+    def put_log(self, columns: Arrays, meta: dict[str, Any]) -> dict[str, Any]:
+        """Store a log's column arrays as NPZ with ``meta`` as its sidecar; returns the sidecar
+        (with the new id, ``created_at`` and the checksums)."""
         item_id = new_id("log")
-        meta = {
-            "samples": traj.samples,
-            "rate_hz": traj.rate_hz,
-            "duration_s": traj.duration_s,
-            "has_phase": traj.has_phase,
-            "filename": filename,
-        }
-        return self._put("logs", item_id, {f"{item_id}.npz": _npz_bytes(traj.to_arrays())}, meta)
+        return self._put("logs", item_id, {f"{item_id}.npz": _npz_bytes(columns)}, meta)
 
     def get_log_meta(self, log_id: str) -> dict[str, Any]:
         return self._get_meta("logs", log_id)
 
-    def load_log(self, log_id: str) -> Trajectory:
-        meta = self._read_sidecar("logs", log_id)
-        name = f"{log_id}.npz"
-        checks = self._payloads("logs", log_id, meta)
-        data = self._read_payload("logs", log_id, name, checks.get(name))
-        try:
-            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-                return Trajectory.from_arrays({k: npz[k] for k in npz.files})
-        except Exception:
-            raise CorruptData(f"log {log_id} is corrupt: undecodable arrays", field="id") from None
+    def load_log_arrays(self, log_id: str) -> Arrays:
+        """The verified column arrays of a log (as given to :meth:`put_log`)."""
+        return self._load_arrays("logs", log_id)
 
     def list_logs(self) -> Listing:
         return self._list("logs")
@@ -325,7 +334,7 @@ class Store:
 
     # ------------------------------------------------------------------ models
 
-    def put_model(self, arrays: dict[str, np.ndarray], meta: dict[str, Any]) -> dict[str, Any]:
+    def put_model(self, arrays: Arrays, meta: dict[str, Any]) -> dict[str, Any]:
         """Store an immutable model: ``arrays`` as NPZ, ``meta`` as its sidecar.
 
         ``meta["A"]`` and ``meta["B"]`` (if present) go to ``<id>.matrices.json``; the returned
@@ -343,25 +352,13 @@ class Store:
     def get_model_meta(self, model_id: str) -> dict[str, Any]:
         return self._get_meta("models", model_id)
 
-    def load_model_arrays(self, model_id: str) -> dict[str, np.ndarray]:
-        meta = self._read_sidecar("models", model_id)
-        name = f"{model_id}.npz"
-        checks = self._payloads("models", model_id, meta)
-        data = self._read_payload("models", model_id, name, checks.get(name))
-        try:
-            with np.load(io.BytesIO(data), allow_pickle=False) as npz:
-                return {k: npz[k] for k in npz.files}
-        except Exception:
-            raise CorruptData(
-                f"model {model_id} is corrupt: undecodable arrays", field="id"
-            ) from None
+    def load_model_arrays(self, model_id: str) -> Arrays:
+        """The verified arrays of a model (as given to :meth:`put_model`)."""
+        return self._load_arrays("models", model_id)
 
     def model_npz_bytes(self, model_id: str) -> bytes:
         """The verified NPZ file of a model, for download."""
-        meta = self._read_sidecar("models", model_id)
-        name = f"{model_id}.npz"
-        checks = self._payloads("models", model_id, meta)
-        return self._read_payload("models", model_id, name, checks.get(name))
+        return self._npz_payload("models", model_id)
 
     def load_model_matrices(self, model_id: str) -> dict[str, Any]:
         """``{"A": [[...]] | None, "B": [[...]] | None}`` of a model."""
@@ -418,11 +415,11 @@ class Store:
         try:
             record = json.loads(path.read_bytes())
         except FileNotFoundError:
-            raise NotFound(f"no job with id {job_id!r}", field="id") from None
+            raise ObjectNotFound(f"no job with id {job_id!r}") from None
         except ValueError:
-            raise CorruptData(f"job {job_id} is corrupt: unreadable record", field="id") from None
+            raise CorruptObject(f"job {job_id} is corrupt: unreadable record") from None
         if not isinstance(record, dict) or record.get("id") != job_id:
-            raise CorruptData(f"job {job_id} is corrupt: unreadable record", field="id")
+            raise CorruptObject(f"job {job_id} is corrupt: unreadable record")
         return record
 
     def update_job(self, job_id: str, *, force: bool = False, **fields: Any) -> dict[str, Any]:
@@ -449,9 +446,9 @@ class Store:
                 continue
             try:
                 out.items.append(self.get_job(job_id))
-            except NotFound:
+            except ObjectNotFound:
                 continue
-            except CorruptData as exc:
+            except CorruptObject as exc:
                 out.corrupt.append({"id": job_id, "error": exc.message})
         out.items.sort(key=lambda m: (str(m.get("created_at", "")), m["id"]))
         return out

@@ -20,10 +20,10 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
 from typing import Any
 
-from models_store import Store
+from models_store import ObjectNotFound, Store, StoreError
 from service.errors import InvalidInput, KoopnavError, LimitExceeded, NotFound
 from service.koopman.spec import DatasetSpec, ModelSpec, lift_dim
-from service.logs import ingest_logs
+from service.logs import ingest_logs, load_trajectory
 
 log = logging.getLogger("koopnav.jobs")
 
@@ -49,8 +49,9 @@ def _lower_priority(increment: int) -> None:
 
 
 def error_message(exc: BaseException) -> str:
-    """The text a failed job reports: our own messages verbatim, anything else labelled."""
-    if isinstance(exc, KoopnavError):
+    """The text a failed job reports: our own messages (and the store's) verbatim, anything
+    else labelled."""
+    if isinstance(exc, KoopnavError | StoreError):
         return exc.message
     return f"internal error: {type(exc).__name__}: {exc}"
 
@@ -90,7 +91,7 @@ def run_job(store_root: str, job_id: str) -> None:
     try:
         _run_job(store, job_id)
     except Exception as exc:  # any failure belongs to this job, not to the pool
-        if not isinstance(exc, KoopnavError):
+        if not isinstance(exc, KoopnavError | StoreError):
             log.exception("job %s failed", job_id)
         store.update_job(job_id, status="failed", error=error_message(exc), message="failed")
 
@@ -105,7 +106,7 @@ def _run_job(store: Store, job_id: str) -> None:
     request = record["request"]
     store.update_job(job_id, status="running", message="loading logs", progress=0.0)
     log_ids: list[str] = list(request["logs"])
-    trajs = [store.load_log(i) for i in log_ids]
+    trajs = [load_trajectory(store, i) for i in log_ids]
     dataset = DatasetSpec(**request.get("dataset", {}))
 
     last = 0.0
@@ -376,7 +377,7 @@ def build_request(
         seen[log_id] = i
         try:
             store.get_log_meta(log_id)
-        except NotFound:
+        except ObjectNotFound:
             raise NotFound(
                 f"logs[{i}]: no log with id {log_id[:80]!r}", field=f"logs[{i}]"
             ) from None

@@ -19,7 +19,8 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from service.errors import LogFormatError
+from models_store import Arrays
+from service.errors import CorruptData, LogFormatError
 from service.koopman.trajectory import OPTIONAL_COLUMNS, REQUIRED_COLUMNS, Trajectory
 
 #: a sample interval may differ from the median interval by this fraction before the rate is
@@ -284,7 +285,7 @@ def ingest_logs(
     stored: list[dict[str, Any]] = []
     try:
         for traj, (_, filename) in zip(trajs, uploads, strict=True):
-            stored.append(store.put_log(traj, filename))
+            stored.append(store_log(store, traj, filename))
     except BaseException:
         for meta in stored:  # a disk error midway must not leave half of the batch
             with contextlib.suppress(Exception):
@@ -294,8 +295,39 @@ def ingest_logs(
 
 
 class LogSink(Protocol):
-    """What :func:`ingest_logs` needs from the store."""
+    """What :func:`ingest_logs` needs from the store (``models_store.Store``)."""
 
-    def put_log(self, traj: Trajectory, filename: str | None) -> dict[str, Any]: ...
+    def put_log(self, columns: Arrays, meta: dict[str, Any]) -> dict[str, Any]: ...
 
     def delete_log(self, log_id: str) -> None: ...
+
+
+class LogSource(Protocol):
+    """What :func:`load_trajectory` needs from the store (``models_store.Store``)."""
+
+    def load_log_arrays(self, log_id: str) -> Arrays: ...
+
+
+def log_meta(traj: Trajectory, filename: str | None) -> dict[str, Any]:
+    """The sidecar of a stored log (what ``GET /v1/logs/{id}`` shows, besides the id)."""
+    return {
+        "samples": traj.samples,
+        "rate_hz": traj.rate_hz,
+        "duration_s": traj.duration_s,
+        "has_phase": traj.has_phase,
+        "filename": filename,
+    }
+
+
+def store_log(store: LogSink, traj: Trajectory, filename: str | None) -> dict[str, Any]:
+    """Store a validated trajectory as its column arrays; returns its metadata (with the id)."""
+    return store.put_log(traj.to_arrays(), log_meta(traj, filename))
+
+
+def load_trajectory(store: LogSource, log_id: str) -> Trajectory:
+    """The stored log ``log_id`` as a :class:`Trajectory` (the store checks the checksum)."""
+    columns = store.load_log_arrays(log_id)
+    try:
+        return Trajectory.from_arrays(columns)
+    except (KeyError, ValueError, TypeError):
+        raise CorruptData(f"log {log_id} is corrupt: undecodable arrays", field="id") from None

@@ -12,7 +12,7 @@ from typing import Any
 
 import numpy as np
 
-from models_store import Store
+from models_store import ObjectNotFound, Store
 from service.api.model_cache import ModelCache
 from service.api.schemas import (
     BoxObstacle,
@@ -87,7 +87,7 @@ def load_model(store: Store, cache: ModelCache, model_id: str) -> Any:
     """The model for ``model_id``; a 404 names ``model_id`` (the store's own error says ``id``)."""
     try:
         return cache.get(store, model_id)
-    except NotFound as exc:
+    except ObjectNotFound as exc:
         raise NotFound(exc.message, field="model_id") from None
 
 

@@ -1,8 +1,10 @@
 """The one place where errors become HTTP responses.
 
 Every error body is ``{"detail": {"code", "message", "field"}}``: ``KoopnavError`` subclasses
-carry their own status code; request validation names the field path (``model.poly_degree``);
-anything unexpected is logged and answered with a generic 500 that leaks nothing.
+carry their own status code; the store's own errors (``models_store.errors``) are mapped here
+(:data:`STORE_ERRORS`), the store knowing nothing of HTTP; request validation names the field
+path (``model.poly_degree``); anything unexpected is logged and answered with a generic 500
+that leaks nothing.
 """
 
 from __future__ import annotations
@@ -16,6 +18,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
+from models_store import CorruptObject, ObjectNotFound, StoreError
 from service.api.schemas import OBSTACLE_TYPES
 from service.errors import KoopnavError, LimitExceeded
 
@@ -26,6 +29,13 @@ _LOCATIONS = frozenset({"body", "query", "path", "header", "cookie"})
 #: tags pydantic inserts after a list index for a discriminated union member
 #: (``obstacles, 3, "circle", "radius"``); no list-item model has a field of these names
 _UNION_TAGS = frozenset(OBSTACLE_TYPES)
+
+
+#: store error -> (HTTP status, code); the same codes as the service's NotFound / CorruptData
+STORE_ERRORS: dict[type[StoreError], tuple[int, str]] = {
+    ObjectNotFound: (404, "not_found"),
+    CorruptObject: (500, "corrupt_data"),
+}
 
 
 def error_body(code: str, message: str, field: str | None = None) -> dict[str, Any]:
@@ -60,6 +70,16 @@ async def koopnav_error_handler(request: Request, exc: Exception) -> JSONRespons
     return JSONResponse(
         error_body(exc.code, exc.message, exc.field), status_code=exc.status_code, headers=headers
     )
+
+
+async def store_error_handler(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, StoreError)
+    status, code = next(
+        (v for cls, v in STORE_ERRORS.items() if isinstance(exc, cls)), (500, "store_error")
+    )
+    if status >= 500:
+        log.error("%s %s -> %s: %s", request.method, request.url.path, code, exc.message)
+    return JSONResponse(error_body(code, exc.message, exc.field), status_code=status)
 
 
 async def validation_error_handler(request: Request, exc: Exception) -> JSONResponse:
@@ -99,6 +119,7 @@ async def unhandled_error_handler(request: Request, exc: Exception) -> JSONRespo
 
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(KoopnavError, koopnav_error_handler)
+    app.add_exception_handler(StoreError, store_error_handler)
     app.add_exception_handler(RequestValidationError, validation_error_handler)
     app.add_exception_handler(StarletteHTTPException, http_error_handler)
     app.add_exception_handler(Exception, unhandled_error_handler)

@@ -9,9 +9,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from models_store import Store
+from models_store import CorruptObject, ObjectNotFound, Store
 from models_store.store import write_atomic
-from service.errors import CorruptData, NotFound
+from service.koopman.trajectory import Trajectory
+from service.logs import load_trajectory, log_meta, store_log
 from tests.helpers import synthetic_trajectory
 
 
@@ -28,10 +29,10 @@ def _model(store: Store, label: str = "m") -> dict:
 
 def test_log_round_trip_and_meta(store: Store) -> None:
     traj = synthetic_trajectory(1, duration=5.0)
-    meta = store.put_log(traj, "a.csv")
+    meta = store.put_log(traj.to_arrays(), log_meta(traj, "a.csv"))  # plain data in ...
     assert meta["id"].startswith("log_") and meta["samples"] == traj.samples
     assert meta["has_phase"] is True and meta["filename"] == "a.csv"
-    back = store.load_log(meta["id"])
+    back = Trajectory.from_arrays(store.load_log_arrays(meta["id"]))  # ... and out
     np.testing.assert_array_equal(back.state, traj.state)
     np.testing.assert_array_equal(back.phase, traj.phase)
     assert store.get_log_meta(meta["id"]) == meta
@@ -97,7 +98,7 @@ def test_crash_before_sidecar_leaves_no_object(
 
     monkeypatch.setattr(mod, "write_atomic", crash_on_sidecar)
     with pytest.raises(OSError):
-        store.put_log(synthetic_trajectory(2, duration=2.0), "x.csv")
+        store_log(store, synthetic_trajectory(2, duration=2.0), "x.csv")
     monkeypatch.setattr(mod, "write_atomic", real)
     assert store.list_logs().items == [] and store.list_logs().corrupt == []
     assert store.cleanup() == 1
@@ -105,8 +106,8 @@ def test_crash_before_sidecar_leaves_no_object(
 
 
 def test_corruption_detected_for_that_item_only(store: Store) -> None:
-    good = store.put_log(synthetic_trajectory(1, duration=2.0), "good.csv")
-    bad = store.put_log(synthetic_trajectory(2, duration=2.0), "bad.csv")
+    good = store_log(store, synthetic_trajectory(1, duration=2.0), "good.csv")
+    bad = store_log(store, synthetic_trajectory(2, duration=2.0), "bad.csv")
     m_good, m_bad = _model(store, "good"), _model(store, "bad")
     store.list_logs()  # warm the verification cache: corruption must still be seen
     for kind, item in (("logs", bad), ("models", m_bad)):
@@ -115,11 +116,11 @@ def test_corruption_detected_for_that_item_only(store: Store) -> None:
         data[len(data) // 2] ^= 0xFF
         path.write_bytes(bytes(data))
         os.utime(path, ns=(1, 1))  # even with an odd mtime the size/mtime key changes
-    with pytest.raises(CorruptData):
-        store.load_log(bad["id"])
-    with pytest.raises(CorruptData):
+    with pytest.raises(CorruptObject):
+        store.load_log_arrays(bad["id"])
+    with pytest.raises(CorruptObject):
         store.load_model_arrays(m_bad["id"])
-    assert store.load_log(good["id"]).samples == good["samples"]
+    assert load_trajectory(store, good["id"]).samples == good["samples"]
     logs = store.list_logs()
     assert [m["id"] for m in logs.items] == [good["id"]]
     assert [c["id"] for c in logs.corrupt] == [bad["id"]]
@@ -132,9 +133,9 @@ def test_corrupt_sidecar_and_matrices(store: Store) -> None:
     a, b = _model(store, "a"), _model(store, "b")
     (store.root / "models" / f"{a['id']}.json").write_text("{not json")
     (store.root / "models" / f"{b['id']}.matrices.json").write_text('{"A": [[0]]}')
-    with pytest.raises(CorruptData):
+    with pytest.raises(CorruptObject):
         store.get_model_meta(a["id"])
-    with pytest.raises(CorruptData):
+    with pytest.raises(CorruptObject):
         store.load_model_matrices(b["id"])
     assert {c["id"] for c in store.list_models().corrupt} == {a["id"], b["id"]}
 
@@ -144,33 +145,33 @@ def test_corrupt_sidecar_and_matrices(store: Store) -> None:
     ["../x", "log_../../etc", "log_0123456789ab/../x", "LOG_0123456789AB", "log_123", "", "/etc"],
 )
 def test_path_like_ids_refused(store: Store, bad_id: str) -> None:
-    for fn in (store.get_log_meta, store.load_log, store.delete_log):
-        with pytest.raises(NotFound):
+    for fn in (store.get_log_meta, store.load_log_arrays, store.delete_log):
+        with pytest.raises(ObjectNotFound):
             fn(bad_id)
-    with pytest.raises(NotFound):
+    with pytest.raises(ObjectNotFound):
         store.get_model_meta(bad_id)
-    with pytest.raises(NotFound):
+    with pytest.raises(ObjectNotFound):
         store.get_job(bad_id)
 
 
 def test_wrong_prefix_refused(store: Store) -> None:
-    meta = store.put_log(synthetic_trajectory(1, duration=2.0), None)
-    with pytest.raises(NotFound):
+    meta = store_log(store, synthetic_trajectory(1, duration=2.0), None)
+    with pytest.raises(ObjectNotFound):
         store.get_model_meta(meta["id"])  # a log id is not a model id
-    with pytest.raises(NotFound):
+    with pytest.raises(ObjectNotFound):
         store.get_log_meta("log_000000000000")
 
 
 def test_delete(store: Store) -> None:
-    log = store.put_log(synthetic_trajectory(1, duration=2.0), None)
+    log = store_log(store, synthetic_trajectory(1, duration=2.0), None)
     mdl = _model(store)
     store.delete_log(log["id"])
     store.delete_model(mdl["id"])
     for kind in ("logs", "models"):
         assert list((store.root / kind).iterdir()) == []
-    with pytest.raises(NotFound):
+    with pytest.raises(ObjectNotFound):
         store.delete_log(log["id"])
-    with pytest.raises(NotFound):
+    with pytest.raises(ObjectNotFound):
         store.get_model_meta(mdl["id"])
 
 
@@ -186,14 +187,14 @@ def test_jobs_create_update_terminal_is_sticky(store: Store) -> None:
 
 def test_restart_lists_everything_in_created_order(tmp_path: Path) -> None:
     first = Store(tmp_path)
-    logs = [first.put_log(synthetic_trajectory(i, duration=2.0), f"{i}.csv") for i in range(3)]
+    logs = [store_log(first, synthetic_trajectory(i, duration=2.0), f"{i}.csv") for i in range(3)]
     models = [_model(first, str(i)) for i in range(2)]
     job = first.create_job("sweep", {"logs": [logs[0]["id"]]})
     again = Store(tmp_path)  # a new process on the same root
     assert [m["id"] for m in again.list_logs().items] == [m["id"] for m in logs]
     assert [m["id"] for m in again.list_models().items] == [m["id"] for m in models]
     assert [j["id"] for j in again.list_jobs().items] == [job["id"]]
-    assert again.load_log(logs[2]["id"]).samples == logs[2]["samples"]
+    assert load_trajectory(again, logs[2]["id"]).samples == logs[2]["samples"]
 
 
 def test_cleanup_removes_orphans_of_every_payload_kind(store: Store) -> None:

@@ -84,9 +84,10 @@ def test_killed_worker_fails_job_and_pool_recovers(store: Store) -> None:
     import time
 
     from service.jobs import build_request
+    from service.logs import store_log
     from tests.helpers import synthetic_trajectory
 
-    ids = [store.put_log(synthetic_trajectory(i, duration=120.0), None)["id"] for i in range(3)]
+    ids = [store_log(store, synthetic_trajectory(i, duration=120.0), None)["id"] for i in range(3)]
     request = build_request(
         store, logs=ids, model={"kind": "koopman"}, dataset={"window_stride": 1}, max_logs=10
     )
