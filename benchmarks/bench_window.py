@@ -21,6 +21,7 @@ from pathlib import Path
 from service.koopman.dataset import build_windows, split_by_trajectory
 from service.koopman.fitting import run_fit
 from service.koopman.metrics import evaluate
+from service.koopman.models import uses_phase
 from service.koopman.spec import DatasetSpec, ModelSpec
 from service.logs import parse_log
 
@@ -48,7 +49,7 @@ def main() -> None:
     print("| model | window | " + " | ".join(f"pos RMSE @{k} (m)" for k in STEPS) + " |")
     print("|---|---|" + "---|" * len(STEPS))
     for label, spec in SPECS.items():
-        held_out = build_windows(val, DatasetSpec(window=13), spec.uses_phase)
+        held_out = build_windows(val, DatasetSpec(window=13), uses_phase(spec))
         for w in args.windows:
             fit = run_fit(train, spec, DatasetSpec(window=w, validation_fraction=0.0,
                                                    rollout_horizon=1))

@@ -22,7 +22,8 @@ from typing import Any
 
 from models_store import ObjectNotFound, Store, StoreError
 from service.errors import InvalidInput, KoopnavError, LimitExceeded, NotFound
-from service.koopman.spec import DatasetSpec, ModelSpec, lift_dim
+from service.koopman.models import label, lift_dim
+from service.koopman.spec import DatasetSpec, ModelSpec
 from service.logs import ingest_logs, load_trajectory
 
 log = logging.getLogger("koopnav.jobs")
@@ -337,7 +338,7 @@ def check_lift_dim(spec: ModelSpec, kind: str, max_lift_dim: int) -> None:
     if dim is not None and dim > max_lift_dim:
         what = "the sweep's largest model" if kind == "sweep" else "this model"
         raise InvalidInput(
-            f"{what} ({spec.label()}) has lifted dimension {dim}, above the limit of "
+            f"{what} ({label(spec)}) has lifted dimension {dim}, above the limit of "
             f"{max_lift_dim} (KOOPNAV_MAX_LIFT_DIM); lower poly_degree or drop cross/trig",
             field="model.poly_degree",
         )

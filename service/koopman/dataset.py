@@ -25,7 +25,7 @@ Definitions (documented in docs/dataset.md too):
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -33,7 +33,7 @@ import numpy as np
 from service.errors import DatasetError
 from service.koopman.frames import to_local
 from service.koopman.spec import DatasetSpec
-from service.koopman.trajectory import Trajectory
+from service.koopman.trajectory import Trajectory, model_state_dim
 
 STRIDE_TOLERANCE = 0.01
 
@@ -75,7 +75,7 @@ class WindowSet:
 
     @property
     def state_dim(self) -> int:
-        return 8 if self.phase else 6
+        return model_state_dim(self.phase)
 
     @property
     def n_windows(self) -> int:
@@ -109,6 +109,17 @@ class WindowSet:
                 a = idx[:, :-1]
                 u = (p.cmd_cumsum[a + p.stride] - p.cmd_cumsum[a]) / p.stride
                 yield x, u
+
+    def iter_chunks_reporting(
+        self, progress: Callable[[float, str], None], max_windows: int = 512
+    ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        """:meth:`iter_chunks`, calling ``progress(fraction, message)`` after each chunk."""
+        total = max(self.n_windows, 1)
+        done = 0
+        for x, u in self.iter_chunks(max_windows):
+            yield x, u
+            done += x.shape[0]
+            progress(done / total, f"accumulating {done}/{total} windows")
 
     def subset(self, traj_positions: Sequence[int]) -> WindowSet:
         return WindowSet(

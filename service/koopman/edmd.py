@@ -18,12 +18,14 @@ accumulated the same way, so one pass over the data serves several regressions.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg.blas
 
 from service.errors import FitError
+from service.koopman.observables import subset_indices
 
 
 @dataclass
@@ -114,3 +116,24 @@ class GramAccumulator:
         if not np.all(np.isfinite(K)):
             raise FitError("the least-squares solution is not finite")
         return K
+
+
+class NamedSums:
+    """EDMD sums over a dictionary, solvable for any named subset of features and targets."""
+
+    def __init__(self, acc: GramAccumulator, features: list[str], targets: list[str]) -> None:
+        self.acc = acc
+        self.features = features
+        self.targets = targets
+
+    def rms(self, features: Sequence[str]) -> np.ndarray:
+        """Root mean square of each named feature over the data (sqrt of diag Y)."""
+        idx = subset_indices(self.features, features)
+        return np.sqrt(np.diag(self.acc.G)[idx] / max(self.acc.count, 1))
+
+    def solve(self, features: Sequence[str], targets: Sequence[str], ridge: float) -> np.ndarray:
+        return self.acc.solve(
+            ridge=ridge,
+            features=subset_indices(self.features, features),
+            targets=subset_indices(self.targets, targets),
+        )

@@ -11,7 +11,7 @@ every grid point from the same sums.
 from __future__ import annotations
 
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from itertools import product
 from typing import Any
@@ -20,29 +20,19 @@ import numpy as np
 
 from service.errors import DatasetError, InvalidInput
 from service.koopman.dataset import WindowSet, build_windows, split_by_trajectory
-from service.koopman.edmd import GramAccumulator
+from service.koopman.edmd import NamedSums
 from service.koopman.frames import to_world
 from service.koopman.metrics import evaluate, rollout_score
-from service.koopman.models import DynamicsModel, IntegratorModel, model_from_arrays
-from service.koopman.models.lifted import (
-    COMMAND_NAMES,
-    STATE_NAMES,
-    KoopmanModel,
-    LinearModel,
-    accumulate_lifted,
-    finish_linear,
-    lifting_for,
-    solve_component_linear,
+from service.koopman.models import (
+    DynamicsModel,
+    SumsModel,
+    label,
+    model_class,
+    model_from_arrays,
+    uses_phase,
 )
-from service.koopman.models.mlp import train_mlp
-from service.koopman.models.se2 import (
-    DISPLACEMENT_NAMES,
-    HEADING_FREE_NAMES,
-    accumulate_se2,
-    finish_se2,
-    se2_lifting,
-)
-from service.koopman.observables import Lifting, paper_lifting, subset_indices
+from service.koopman.models.base import Progress, Score
+from service.koopman.observables import paper_lifting
 from service.koopman.spec import DatasetSpec, ModelSpec
 from service.koopman.trajectory import Trajectory
 
@@ -55,11 +45,24 @@ __all__ = [
     "run_sweep",
 ]
 
-Progress = Callable[[float, str], None]
+#: the dictionary a sweep accumulates once per sums family: every grid point's dictionary is a
+#: sub-dictionary of it (Poly3 + Cross + Trig on the phase-augmented state)
+SWEEP_DICTIONARY = paper_lifting(3, True, True)
 
 
 def _noop(fraction: float, message: str) -> None:
     return None
+
+
+def _stage(progress: Progress, lo: float, hi: float) -> Progress:
+    """``progress`` rescaled so that [0, 1] maps to [lo, hi]."""
+    return lambda f, msg: progress(lo + (hi - lo) * f, msg)
+
+
+def _scorer(train: WindowSet) -> Score:
+    """Spectral clipping picks its route by the rollout error on a sample of the training
+    windows (``metrics.rollout_score``), never by the validation data."""
+    return lambda m: rollout_score(m, train)
 
 
 @dataclass
@@ -75,99 +78,6 @@ class FitResult:
 
     def info(self) -> dict[str, Any]:
         return self.model.info()
-
-
-class NamedSums:
-    """EDMD sums over a dictionary, solvable for any named subset of features and targets."""
-
-    def __init__(self, acc: GramAccumulator, features: list[str], targets: list[str]) -> None:
-        self.acc = acc
-        self.features = features
-        self.targets = targets
-
-    def rms(self, features: Sequence[str]) -> np.ndarray:
-        """Root mean square of each named feature over the data (sqrt of diag Y)."""
-        idx = subset_indices(self.features, features)
-        return np.sqrt(np.diag(self.acc.G)[idx] / max(self.acc.count, 1))
-
-    def solve(self, features: Sequence[str], targets: Sequence[str], ridge: float) -> np.ndarray:
-        return self.acc.solve(
-            ridge=ridge,
-            features=subset_indices(self.features, features),
-            targets=subset_indices(self.targets, targets),
-        )
-
-
-def lifted_sums(lifting: Lifting, n: int, ws: WindowSet, progress: Progress) -> NamedSums:
-    names = lifting.feature_names(STATE_NAMES[:n])
-    acc = accumulate_lifted(lifting, n, _progress_chunks(ws, progress))
-    return NamedSums(acc, [*names, *COMMAND_NAMES], names)
-
-
-def se2_sums(lifting: Lifting, h_dim: int, ws: WindowSet, progress: Progress) -> NamedSums:
-    names = lifting.feature_names(HEADING_FREE_NAMES[:h_dim])
-    acc = accumulate_se2(lifting, h_dim, _progress_chunks(ws, progress))
-    return NamedSums(acc, [*names, *COMMAND_NAMES], [*names, *DISPLACEMENT_NAMES])
-
-
-def _progress_chunks(ws: WindowSet, progress: Progress, chunk: int = 512) -> Any:
-    total = max(ws.n_windows, 1)
-    done = 0
-    for x, u in ws.iter_chunks(chunk):
-        yield x, u
-        done += x.shape[0]
-        progress(done / total, f"accumulating {done}/{total} windows")
-
-
-def solve_from_sums(
-    spec: ModelSpec, dt: float, sums: NamedSums, train: WindowSet | None = None
-) -> DynamicsModel:
-    """Closed-form fit of a lifted-linear or SE(2) model from (possibly larger) sums.
-
-    With ``train``, spectral clipping picks its route by the rollout error on a sample of the
-    training windows (``metrics.rollout_score``), never by the validation data.
-    """
-    n = 8 if spec.uses_phase else 6
-    score = None if train is None else (lambda m: rollout_score(m, train))
-    if spec.kind == "component_linear":
-        return solve_component_linear(
-            lambda f, t: sums.solve(f, t, spec.ridge), spec, dt
-        )
-    if spec.kind in ("koopman", "linear"):
-        names = lifting_for(spec).feature_names(STATE_NAMES[:n])
-        K = sums.solve([*names, *COMMAND_NAMES], names, spec.ridge)
-        cls = KoopmanModel if spec.kind == "koopman" else LinearModel
-        return finish_linear(cls, spec, dt, K, len(names), scale=sums.rms(names), score=score)
-    if spec.kind == "se2_koopman":
-        h = 5 if spec.uses_phase else 3
-        names = se2_lifting(spec).feature_names(HEADING_FREE_NAMES[:h])
-        feats = [*names, *COMMAND_NAMES]
-        K_z = sums.solve(feats, names, spec.ridge)
-        K_d = sums.solve(feats, list(DISPLACEMENT_NAMES), spec.ridge)
-        return finish_se2(spec, dt, K_z, K_d, scale=sums.rms(names), score=score)
-    raise InvalidInput(f"{spec.kind} is not a closed-form model", field="model.kind")
-
-
-def _mlp_fit(
-    spec: ModelSpec, ws: WindowSet, seed: int, progress: Progress
-) -> DynamicsModel:
-    n = 8 if spec.uses_phase else 6
-    total = ws.transitions
-    keep = min(1.0, spec.max_train_samples / max(total, 1))
-    rng = np.random.default_rng(seed)
-    xs, us, ys = [], [], []
-    for x, u in ws.iter_chunks(2048):
-        x0 = x[:, :-1, :n].reshape(-1, n)
-        x1 = x[:, 1:, :n].reshape(-1, n)
-        uu = u.reshape(-1, 3)
-        m = rng.random(x0.shape[0]) < keep if keep < 1.0 else slice(None)
-        xs.append(x0[m])
-        us.append(uu[m])
-        ys.append(x1[m])
-    return train_mlp(
-        spec, ws.dt, np.concatenate(xs), np.concatenate(us), np.concatenate(ys),
-        seed=seed, progress=progress,
-    )
 
 
 def _split(
@@ -207,7 +117,7 @@ def _result(
     return FitResult(
         model=model,
         spec=spec,
-        label=spec.label(),
+        label=label(spec),
         metrics=metrics,
         transitions={"train": train.transitions, "validation": val.transitions if held_out else 0},
         fit_seconds=seconds,
@@ -225,26 +135,11 @@ def run_fit(
     """Fit one model on the training logs and score it on the held-out logs."""
     progress = progress or _noop
     progress(0.0, "building windows")
-    train, val, held_out, info = _split(trajs, dataset, model.uses_phase)
-
-    def stage(lo: float, hi: float) -> Progress:
-        return lambda f, msg: progress(lo + (hi - lo) * f, msg)
-
+    train, val, held_out, info = _split(trajs, dataset, uses_phase(model))
     t0 = time.perf_counter()
-    n = 8 if model.uses_phase else 6
-    if model.kind == "integrator":
-        fitted: DynamicsModel = IntegratorModel(model, dataset.dt)
-    elif model.kind == "mlp":
-        fitted = _mlp_fit(model, train, dataset.seed, stage(0.05, 0.85))
-    elif model.kind == "se2_koopman":
-        h = 5 if model.uses_phase else 3
-        sums = se2_sums(se2_lifting(model), h, train, stage(0.05, 0.8))
-        fitted = solve_from_sums(model, dataset.dt, sums, train)
-    else:
-        lift = lifting_for(model)
-        nn = 6 if model.kind == "component_linear" else n
-        sums = lifted_sums(lift, nn, train, stage(0.05, 0.8))
-        fitted = solve_from_sums(model, dataset.dt, sums, train)
+    fitted = model_class(model.kind).fit(model, train, seed=dataset.seed,
+                                         progress=_stage(progress, 0.05, 0.8),
+                                         score=_scorer(train))
     seconds = time.perf_counter() - t0
     progress(0.85, "evaluating")
     result = _result(fitted, model, val, held_out, train, dataset, info, seconds)
@@ -273,6 +168,27 @@ def sweep_specs(
     return specs
 
 
+def _family_sums(
+    specs: Sequence[ModelSpec], phase: bool, train: WindowSet, progress: Progress
+) -> tuple[dict[str, NamedSums], dict[str, float]]:
+    """One pass over ``train`` per sums family among ``specs`` (in order of appearance), with
+    the sweep's dictionary; returns the sums and the seconds each family took."""
+    families: dict[str, type[SumsModel]] = {}
+    for spec in specs:
+        cls = model_class(spec.kind)
+        if issubclass(cls, SumsModel):
+            families.setdefault(cls.sums_family, cls)
+    sums: dict[str, NamedSums] = {}
+    seconds: dict[str, float] = {}
+    for i, (family, cls) in enumerate(families.items()):
+        lo, hi = 0.02 + 0.28 * i / len(families), 0.02 + 0.28 * (i + 1) / len(families)
+        t0 = time.perf_counter()
+        sums[family] = cls.statistics(SWEEP_DICTIONARY, phase, train,
+                                      _stage(progress, lo, hi))
+        seconds[family] = time.perf_counter() - t0
+    return sums, seconds
+
+
 def run_sweep(
     trajs: Sequence[Trajectory],
     dataset: DatasetSpec,
@@ -280,36 +196,31 @@ def run_sweep(
     progress: Progress | None = None,
     include_mlp: bool = True,
 ) -> list[FitResult]:
-    """Fit the whole grid on one split; results sorted by validation RMSE_phys."""
+    """Fit the whole grid on one split; results sorted by validation RMSE_phys.
+
+    The closed-form kinds solve from their family's shared sums (``shared_accumulation_seconds``
+    in each result's ``dataset`` is the time of that pass); the others fit on the windows.
+    """
     progress = progress or _noop
     base = base or ModelSpec()
     phase = all(t.phase is not None for t in trajs) and len(trajs) > 0
     progress(0.0, "building windows")
     train, val, held_out, info = _split(trajs, dataset, phase)
-    n = 8 if phase else 6
-    h = 5 if phase else 3
-    full = paper_lifting(3, True, True)
-    t0 = time.perf_counter()
-    lifted = lifted_sums(full, n, train, lambda f, m: progress(0.02 + 0.2 * f, m))
-    t1 = time.perf_counter()
-    se2 = se2_sums(full, h, train, lambda f, m: progress(0.22 + 0.08 * f, m))
-    t2 = time.perf_counter()
     specs = sweep_specs(base, phase, include_mlp)
+    sums, sum_seconds = _family_sums(specs, phase, train, progress)
     results: list[FitResult] = []
     for i, spec in enumerate(specs):
         lo = 0.3 + 0.7 * i / len(specs)
-        progress(lo, f"fitting {spec.label()} ({i + 1}/{len(specs)})")
+        progress(lo, f"fitting {label(spec)} ({i + 1}/{len(specs)})")
         s0 = time.perf_counter()
+        cls = model_class(spec.kind)
         shared = 0.0
-        if spec.kind == "integrator":
-            model: DynamicsModel = IntegratorModel(spec, dataset.dt)
-        elif spec.kind == "mlp":
-            model = _mlp_fit(spec, train, dataset.seed,
-                             lambda f, m, lo=lo: progress(lo + 0.7 / len(specs) * f, m))
-        elif spec.kind == "se2_koopman":
-            model, shared = solve_from_sums(spec, dataset.dt, se2, train), t2 - t1
+        if issubclass(cls, SumsModel):
+            model = cls.from_statistics(spec, dataset.dt, sums[cls.sums_family], _scorer(train))
+            shared = sum_seconds[cls.sums_family]
         else:
-            model, shared = solve_from_sums(spec, dataset.dt, lifted, train), t1 - t0
+            model = cls.fit(spec, train, seed=dataset.seed, score=_scorer(train),
+                            progress=_stage(progress, lo, lo + 0.7 / len(specs)))
         seconds = time.perf_counter() - s0 + shared
         res = _result(model, spec, val, held_out, train, dataset, info, seconds)
         res.dataset = {**info, "shared_accumulation_seconds": shared}
@@ -327,7 +238,7 @@ def leaderboard(results: Sequence[FitResult]) -> list[dict[str, Any]]:
         rows.append({
             "model": r.label,
             "kind": r.spec.kind,
-            "phase": r.spec.uses_phase,
+            "phase": uses_phase(r.spec),
             "rmse_phys": m["rmse_phys"],
             "train_time_s": r.fit_seconds,
             "lift_dim": r.lift_dim,
@@ -359,14 +270,7 @@ def predict_world(
         raise InvalidInput("state must be finite", field="state")
     if not np.all(np.isfinite(commands)):
         raise InvalidInput("commands must be finite", field="commands")
-    local = np.zeros(model.state_dim)
-    local[3:6] = state[3:6]
-    if model.uses_phase:
-        c = state[6]
-        if not np.isfinite(c):
-            raise InvalidInput("this model uses the gait phase: give state.phase",
-                               field="state.phase")
-        local[6], local[7] = np.sin(2 * np.pi * c), np.cos(2 * np.pi * c)
+    local = model.local_state(state)
     traj = model.rollout(local[None], commands[None])[0]
     world = to_world(traj[:, :6], state[:3])
     phase = None

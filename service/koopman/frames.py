@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 
@@ -14,6 +16,21 @@ def rotate(vx: np.ndarray, vy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray,
     """R(yaw) [vx, vy]: body-frame vector into the frame the yaw is measured in."""
     c, s = np.cos(yaw), np.sin(yaw)
     return c * vx - s * vy, s * vx + c * vy
+
+
+def rotation_and_derivative(yaw: float) -> tuple[np.ndarray, np.ndarray]:
+    """R(yaw) and dR/dyaw (2 x 2 each), for forward-mode Jacobians of planar composition."""
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s], [s, c]]), np.array([[-s, -c], [c, -s]])
+
+
+def rotate_sx(yaw: Any, v: Any) -> Any:
+    """R(yaw) v for CasADi expressions (yaw a scalar, v a 2-vector); casadi is optional and
+    imported only here, by the NLP path."""
+    import casadi as ca
+
+    c, s = ca.cos(yaw), ca.sin(yaw)
+    return ca.vertcat(c * v[0] - s * v[1], s * v[0] + c * v[1])
 
 
 def to_local(state: np.ndarray, origin: np.ndarray) -> np.ndarray:

@@ -1,27 +1,22 @@
 """Plain-data descriptions of what to fit and on which dataset (no pydantic: pure core).
 
 The HTTP layer validates requests with pydantic and converts them into these dataclasses;
-everything below the routes only sees these.
+everything below the routes only sees these. What a spec *means* for its kind (whether it uses
+the phase, its lifted dimension, its Table I label) is answered by the kind's class, through
+:mod:`service.koopman.models` (``uses_phase(spec)``, ``lift_dim(spec)``, ``label(spec)``).
 """
 
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from service.errors import InvalidInput
 
+#: the kind names, as the HTTP schema enumerates them; each is a class registered in
+#: ``service.koopman.models.registry`` (which refuses to import if the two lists disagree)
 ModelKind = Literal["koopman", "linear", "component_linear", "mlp", "integrator", "se2_koopman"]
-MODEL_KINDS: tuple[str, ...] = (
-    "koopman",
-    "linear",
-    "component_linear",
-    "mlp",
-    "integrator",
-    "se2_koopman",
-)
-#: kinds whose model can use the gait-phase clock as part of its state
-PHASE_KINDS: frozenset[str] = frozenset({"koopman", "linear", "mlp", "se2_koopman"})
+MODEL_KINDS: tuple[str, ...] = get_args(ModelKind)
 
 
 @dataclass(frozen=True)
@@ -66,29 +61,6 @@ class ModelSpec:
         if any(h < 1 for h in self.hidden):
             raise InvalidInput("hidden layer sizes must be >= 1", field="model.hidden")
 
-    @property
-    def uses_phase(self) -> bool:
-        return self.phase and self.kind in PHASE_KINDS
-
-    def label(self) -> str:
-        """Table I style name, e.g. ``Koopman-PA (Poly3+Cross+Trig)``."""
-        pa = "PA" if self.uses_phase else "NP"
-        if self.kind in ("koopman", "se2_koopman"):
-            parts = [f"Poly{self.poly_degree}"]
-            if self.cross:
-                parts.append("Cross")
-            if self.trig:
-                parts.append("Trig")
-            head = "Koopman" if self.kind == "koopman" else "SE2-Koopman"
-            return f"{head}-{pa} ({'+'.join(parts)})"
-        if self.kind == "linear":
-            return f"Linear-{pa}"
-        if self.kind == "mlp":
-            return f"MLP-{pa}"
-        if self.kind == "component_linear":
-            return "Component-Wise Linear"
-        return "Integrator"
-
     def to_dict(self) -> dict[str, Any]:
         d = asdict(self)
         d["hidden"] = list(self.hidden)
@@ -128,28 +100,3 @@ class DatasetSpec:
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
-
-
-#: command entries counted into the lifted dimension, as Table I does
-N_COMMANDS = 3
-
-
-def lift_dim(spec: ModelSpec) -> int | None:
-    """Lifted dimension of ``spec`` counted as Table I does (observables + 3 commands), or None
-    for kinds that lift nothing (integrator, component-wise linear, MLP).
-
-    Computed from the spec alone, before any data is read, so an oversized fit can be refused
-    at the door: ``koopman`` lifts the whole state (6, or 8 with phase), ``se2_koopman`` only
-    [vx, vy, wz] (plus the 2 phase entries), ``linear`` uses phi = x.
-    """
-    from service.koopman.observables import paper_lifting  # pure numpy; avoids an import cycle
-
-    if spec.kind == "koopman":
-        n = 8 if spec.uses_phase else 6
-        return paper_lifting(spec.poly_degree, spec.cross, spec.trig).dim(n) + N_COMMANDS
-    if spec.kind == "se2_koopman":
-        n = 5 if spec.uses_phase else 3
-        return paper_lifting(spec.poly_degree, spec.cross, spec.trig).dim(n) + N_COMMANDS
-    if spec.kind == "linear":
-        return (8 if spec.uses_phase else 6) + N_COMMANDS
-    return None

@@ -15,6 +15,13 @@ STATE_COLUMNS: tuple[str, ...] = ("px", "py", "yaw", "vx", "vy", "wz")
 COMMAND_COLUMNS: tuple[str, ...] = ("cmd_vx", "cmd_vy", "cmd_wz")
 REQUIRED_COLUMNS: tuple[str, ...] = ("t", *STATE_COLUMNS, *COMMAND_COLUMNS)
 OPTIONAL_COLUMNS: tuple[str, ...] = ("phase",)
+#: what a phase-augmented model appends to the state: [sin 2 pi c, cos 2 pi c] (section V-C)
+PHASE_FEATURES: tuple[str, ...] = ("sin_phase", "cos_phase")
+
+
+def model_state_dim(phase: bool) -> int:
+    """n of a model's state: the 6 state columns, plus the 2 phase features with ``phase``."""
+    return len(STATE_COLUMNS) + (len(PHASE_FEATURES) if phase else 0)
 
 
 @dataclass(frozen=True)

@@ -34,11 +34,11 @@ from __future__ import annotations
 
 import math
 import time
-from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 
 from service.errors import InvalidInput, KoopnavError
 from service.geometry import validate as validate_obstacle
@@ -50,15 +50,22 @@ from service.mpc.constraints import (
     centre_jacobian,
     footprint_centres,
 )
-from service.mpc.dynamics import Predictor, local_initial_state, predictor_for
+from service.mpc.dynamics import Predictor
+from service.mpc.loop import Context, StepFn, StepOutcome
+from service.mpc.nlp import nlp_step
 from service.mpc.problem import NO_OBSTACLE_CLEARANCE, MPCRequest, MPCResult
 from service.mpc.qp import QP
 from service.mpc.reference import build_reference
 from service.mpc.solvers import available, get_solver
 
+Array = NDArray[np.float64]
+
 MAX_HORIZON = 100
-#: models that only the NLP path can use (no exact Jacobian, non-smooth dynamics)
-NLP_ONLY_KINDS: frozenset[str] = frozenset({"mlp"})
+#: the request fields that must be finite and >= 0
+NONNEGATIVE_FIELDS: tuple[str, ...] = ("margin", "weight_pos", "weight_yaw", "weight_vel",
+                                       "slack_l2", "slack_l1", "prune_distance")
+#: the request fields that must be finite and > 0
+POSITIVE_FIELDS: tuple[str, ...] = ("tolerance", "dynamics_tolerance")
 
 
 # --------------------------------------------------------------------------- validation
@@ -73,27 +80,38 @@ def _vec(value: Any, n: int, name: str) -> np.ndarray:
     return a
 
 
-def validate_request(req: MPCRequest) -> None:
-    """Raise InvalidInput naming the first bad field of ``req``."""
+def _check_model(req: MPCRequest) -> None:
     if not isinstance(req.model, DynamicsModel):
         raise InvalidInput("model must be a fitted DynamicsModel", field="model")
+
+
+def _check_state(req: MPCRequest) -> None:
     state = _vec(req.state, 7, "state")
     if not np.all(np.isfinite(state[:6])):
         raise InvalidInput("state must be finite", field="state")
     if req.model.uses_phase and not np.isfinite(state[6]):
         raise InvalidInput("this model uses the gait phase: give state.phase",
                            field="state.phase")
+
+
+def _check_reference(req: MPCRequest) -> None:
     ref = np.asarray(req.reference, dtype=np.float64)
     if ref.ndim != 2 or ref.shape[1] != 2 or ref.shape[0] < 1:
         raise InvalidInput("reference must be a non-empty list of [x, y]", field="reference")
     if not np.all(np.isfinite(ref)):
         raise InvalidInput("reference must be finite", field="reference")
+
+
+def _check_horizon_and_speed(req: MPCRequest) -> None:
     if not isinstance(req.horizon, int | np.integer) or not 1 <= req.horizon <= MAX_HORIZON:
         raise InvalidInput(f"horizon must be an integer in [1, {MAX_HORIZON}]", field="horizon")
     if not (math.isfinite(req.speed) and req.speed >= 0):
         raise InvalidInput("speed must be >= 0", field="speed")
     if req.cbf_gamma is not None and not 0.0 <= req.cbf_gamma < 1.0:
         raise InvalidInput("cbf_gamma must be in [0, 1)", field="cbf_gamma")
+
+
+def _check_footprint_and_obstacles(req: MPCRequest) -> None:
     if not req.footprint:
         raise InvalidInput("footprint needs at least one circle", field="footprint")
     for i, f in enumerate(req.footprint):
@@ -104,6 +122,9 @@ def validate_request(req: MPCRequest) -> None:
             raise InvalidInput("radius must be > 0", field=f"footprint[{i}].radius")
     for i, obs in enumerate(req.obstacles):
         validate_obstacle(obs, field=f"obstacles[{i}]")
+
+
+def _check_commands(req: MPCRequest) -> None:
     last = _vec(req.last_command, 3, "last_command")
     if not np.all(np.isfinite(last)):
         raise InvalidInput("last_command must be finite", field="last_command")
@@ -114,8 +135,10 @@ def validate_request(req: MPCRequest) -> None:
         # zero (stop) must be admissible: it is the fallback command
         raise InvalidInput("command bounds must contain 0 (u_min <= 0 <= u_max)",
                            field="u_min" if np.any(lo > 0) else "u_max")
-    for name in ("margin", "weight_pos", "weight_yaw", "weight_vel", "slack_l2", "slack_l1",
-                 "prune_distance"):
+
+
+def _check_weights(req: MPCRequest) -> None:
+    for name in NONNEGATIVE_FIELDS:
         v = float(getattr(req, name))
         if not (math.isfinite(v) and v >= 0):
             raise InvalidInput(f"{name} must be >= 0", field=name)
@@ -123,7 +146,10 @@ def validate_request(req: MPCRequest) -> None:
     if not (np.all(np.isfinite(du)) and np.all(du > 0)):
         # R > 0 keeps the QP strictly convex (unique commands)
         raise InvalidInput("weight_du must be > 0", field="weight_du")
-    for name in ("tolerance", "dynamics_tolerance"):
+
+
+def _check_iterations(req: MPCRequest) -> None:
+    for name in POSITIVE_FIELDS:
         v = float(getattr(req, name))
         if not (math.isfinite(v) and v > 0):
             raise InvalidInput(f"{name} must be > 0", field=name)
@@ -136,51 +162,33 @@ def validate_request(req: MPCRequest) -> None:
         if w.ndim != 2 or w.shape[1] != 3 or w.shape[0] < 1 or not np.all(np.isfinite(w)):
             raise InvalidInput("warm_start must be a list of finite [vx, vy, wz]",
                                field="warm_start")
-    if req.solver != "ipopt":
-        get_solver(req.solver)  # InvalidInput(field="solver") listing the valid names
-        if req.model.kind in NLP_ONLY_KINDS:
-            raise InvalidInput(
-                f"a {req.model.kind} model can only be used with solver 'ipopt' (its dynamics "
-                f"are not linear in a lifted space); QP solvers: {', '.join(available())}",
-                field="solver",
-            )
+
+
+def _check_solver(req: MPCRequest) -> None:
+    if req.solver == "ipopt":
+        return
+    get_solver(req.solver)  # InvalidInput(field="solver") listing the valid names
+    if req.model.nlp_only:
+        raise InvalidInput(
+            f"a {req.model.kind} model can only be used with solver 'ipopt' (its dynamics "
+            f"are not linear in a lifted space); QP solvers: {', '.join(available())}",
+            field="solver",
+        )
+
+
+#: the checks of :func:`validate_request`, in the order the first bad field is reported
+_CHECKS = (_check_model, _check_state, _check_reference, _check_horizon_and_speed,
+           _check_footprint_and_obstacles, _check_commands, _check_weights, _check_iterations,
+           _check_solver)
+
+
+def validate_request(req: MPCRequest) -> None:
+    """Raise InvalidInput naming the first bad field of ``req``."""
+    for check in _CHECKS:
+        check(req)
 
 
 # --------------------------------------------------------------------------- context
-
-@dataclass
-class Context:
-    """Everything one solve needs, in the robot-local frame."""
-
-    req: MPCRequest
-    H: int
-    origin: np.ndarray  # world [px, py, yaw] of the robot
-    x0: np.ndarray  # local initial model state
-    xref: np.ndarray  # (H, 6) local reference for k = 1..H
-    xref_world: np.ndarray  # (H, 3)
-    field: ObstacleField
-    w: np.ndarray  # (6,) diagonal of P
-    R: np.ndarray  # (3,) diagonal of R
-    lo: np.ndarray  # (3H,) command box
-    hi: np.ndarray
-    u_prev: np.ndarray  # (3,)
-    predictor: Predictor | None
-    t0: float
-    timings: dict[str, float] = field(default_factory=dict)
-
-    def elapsed(self) -> float:
-        return time.perf_counter() - self.t0
-
-    def remaining(self) -> float | None:
-        b = self.req.time_budget_s
-        return None if b is None else b - self.elapsed()
-
-    def tracking_cost(self, X: np.ndarray, U: np.ndarray) -> float:
-        """The true cost J of commands U (H, 3) with local predictions X (H, 6)."""
-        e = X - self.xref
-        du = np.diff(np.vstack([self.u_prev, U.reshape(self.H, 3)]), axis=0)
-        return float(np.sum(self.w * e**2) + np.sum(self.R * du**2))
-
 
 def _initial_commands(req: MPCRequest, H: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Warm start (truncated / padded with its last row to H) or the last command held."""
@@ -196,7 +204,7 @@ def build_context(req: MPCRequest, t0: float) -> Context:
     H = int(req.horizon)
     state = np.asarray(req.state, dtype=np.float64).reshape(7)
     origin = state[:3].copy()
-    x0 = local_initial_state(req.model, state)
+    x0 = req.model.local_state(state)
     ref_world = build_reference(np.asarray(req.reference, dtype=np.float64), origin[:2],
                                 float(origin[2]), float(req.speed), req.model.dt, H)[1:]
     xref = to_local(ref_world, origin)  # positions and heading into the frame; velocities kept
@@ -207,7 +215,7 @@ def build_context(req: MPCRequest, t0: float) -> Context:
                   req.weight_vel, req.weight_vel, req.weight_vel], dtype=np.float64)
     lo = np.tile(np.asarray(req.u_min, dtype=np.float64), H)
     hi = np.tile(np.asarray(req.u_max, dtype=np.float64), H)
-    predictor = None if req.solver == "ipopt" else predictor_for(req.model, x0, H)
+    predictor = None if req.solver == "ipopt" else Predictor(req.model, x0, H)
     return Context(req, H, origin, x0, xref, ref_world[:, :3], fld, w,
                    np.asarray(req.weight_du, dtype=np.float64), lo, hi,
                    np.asarray(req.last_command, dtype=np.float64).reshape(3), predictor, t0)
@@ -262,17 +270,6 @@ class Iterate:
     relaxed: bool
 
 
-@dataclass
-class StepOutcome:
-    found: bool
-    status: str
-    U: np.ndarray | None = None
-    solve_s: float = 0.0
-
-
-StepFn = Callable[[Context, np.ndarray, np.ndarray, Near, bool, dict[str, Any]], StepOutcome]
-
-
 def qp_step(ctx: Context, U_bar: np.ndarray, X_bar: np.ndarray, near: Near, relaxed: bool,
             ws: dict[str, Any]) -> StepOutcome:
     """One sequential-QP step around U_bar."""
@@ -282,11 +279,11 @@ def qp_step(ctx: Context, U_bar: np.ndarray, X_bar: np.ndarray, near: Near, rela
     Jc = centre_jacobian(Xl, J, ctx.field.footprint)
     G, b = ctx.field.rows(near, Jc, U_bar)
     qp = build_qp(ctx, Xl, J, U_bar, G, b, relaxed)
-    ctx.timings["build"] = ctx.timings.get("build", 0.0) + time.perf_counter() - t
+    ctx.add_time("build", time.perf_counter() - t)
     remaining = ctx.remaining()
     sol = get_solver(ctx.req.solver)(qp, np.concatenate([U_bar, np.zeros(qp.n - U_bar.shape[0])]),
                                      remaining, workspace=ws)
-    ctx.timings["solver"] = ctx.timings.get("solver", 0.0) + sol.solve_time
+    ctx.add_time("solver", sol.solve_time)
     if not sol.found or sol.x is None:
         return StepOutcome(False, sol.status, solve_s=sol.solve_time)
     U = np.clip(sol.x[: 3 * ctx.H], ctx.lo, ctx.hi)
@@ -298,8 +295,7 @@ def qp_step(ctx: Context, U_bar: np.ndarray, X_bar: np.ndarray, near: Near, rela
 def _true_prediction(ctx: Context, U: np.ndarray) -> np.ndarray:
     if ctx.predictor is not None:
         return ctx.predictor.rollout(U)
-    traj = ctx.req.model.rollout(ctx.x0[None], U.reshape(1, ctx.H, 3))
-    return traj[0, 1:, :6]
+    return ctx.req.model.local_rollout(ctx.x0, U.reshape(ctx.H, 3))
 
 
 def _better(a: Iterate, b: Iterate | None, tol: float) -> bool:
@@ -376,12 +372,7 @@ def solve_mpc(req: MPCRequest) -> MPCResult:
     t0 = time.perf_counter()
     validate_request(req)
     ctx = build_context(req, t0)
-    if req.solver == "ipopt":
-        from service.mpc.nlp import nlp_step  # casadi is imported only when asked for
-
-        step: StepFn = nlp_step
-    else:
-        step = qp_step
+    step: StepFn = nlp_step if req.solver == "ipopt" else qp_step
     best, iterations, message, relaxed = run_iterations(ctx, step)
     return _result(ctx, best, iterations, message, relaxed)
 

@@ -1,4 +1,5 @@
-"""The paper's formulation (section IV-B) solved by IPOPT through CasADi.
+"""The paper's formulation (section IV-B) solved by IPOPT through CasADi (imported only when
+this path runs: casadi is optional).
 
     min_{S_1..H, u_0..H-1}  sum_k ||x_k - xhat_k||^2_P + sum_k ||u_k - u_{k-1}||^2_R
     s.t.   S_{k+1} = f(S_k, u_k)                  (k = 0..H-1, equality constraints)
@@ -25,77 +26,21 @@ Infeasible problems are re-solved with slacks (rho_2 s^2 + rho_1 s) as in the QP
 from __future__ import annotations
 
 import time
+from dataclasses import dataclass, field
 from typing import Any
 
-import casadi as ca
 import numpy as np
+from numpy.typing import NDArray
 
 from service.geometry import Circle
-from service.koopman.models.base import DynamicsModel
-from service.koopman.models.integrator import IntegratorModel
-from service.koopman.models.lifted import LiftedLinearModel
-from service.koopman.models.mlp import MLPModel
-from service.koopman.models.se2 import SE2KoopmanModel
+from service.koopman.frames import rotate_sx
+from service.koopman.models.base import N_PHYSICAL, DynamicsModel
 from service.mpc.constraints import Near
-from service.mpc.controller import Context, StepOutcome
+from service.mpc.loop import Context, StepOutcome
 
+Array = NDArray[np.float64]
 
-def _rot(yaw: Any, v: Any) -> Any:
-    c, s = ca.cos(yaw), ca.sin(yaw)
-    return ca.vertcat(c * v[0] - s * v[1], s * v[0] + c * v[1])
-
-
-class Shooting:
-    """NLP state S, its initial value, the step S' = f(S, u) and the readout x = g(S)."""
-
-    def __init__(self, model: DynamicsModel, x0: np.ndarray) -> None:
-        self.model = model
-        if isinstance(model, LiftedLinearModel):
-            self.s0 = model.lift(x0[None])[0]
-        elif isinstance(model, SE2KoopmanModel):
-            self.s0 = np.concatenate([np.zeros(3), model.lift(x0[None])[0]])
-        else:
-            self.s0 = np.asarray(x0, dtype=np.float64).copy()
-        self.ns = self.s0.shape[0]
-        s, u = ca.SX.sym("s", self.ns), ca.SX.sym("u", 3)
-        self.f = ca.Function("f", [s, u], [self.step(s, u)])
-
-    def step(self, s: Any, u: Any) -> Any:
-        m = self.model
-        if isinstance(m, LiftedLinearModel):
-            return ca.mtimes(ca.DM(m.A), s) + ca.mtimes(ca.DM(m.B), u)
-        if isinstance(m, SE2KoopmanModel):
-            pose, z = s[:3], s[3:]
-            d = ca.mtimes(ca.DM(m.C), z) + ca.mtimes(ca.DM(m.D), u)
-            xy = pose[:2] + _rot(pose[2], d[:2])
-            return ca.vertcat(xy, pose[2] + d[2], ca.mtimes(ca.DM(m.A), z)
-                              + ca.mtimes(ca.DM(m.B), u))
-        if isinstance(m, IntegratorModel):
-            xy = s[:2] + m.dt * _rot(s[2], s[3:5])
-            return ca.vertcat(xy, s[2] + m.dt * s[5], u)
-        if isinstance(m, MLPModel):
-            p = m._params  # numpy weights: the same network as MLPModel._forward
-            h = (ca.vertcat(s, u) - ca.DM(p["in_mean"])) / ca.DM(p["in_std"])
-            for i in range(m.n_layers):
-                h = ca.mtimes(ca.DM(p[f"W{i}"]), h) + ca.DM(p[f"b{i}"])
-                if i < m.n_layers - 1:
-                    h = ca.fmax(h, 0)
-            return s + h * ca.DM(p["out_std"]) + ca.DM(p["out_mean"])
-        raise TypeError(f"no CasADi dynamics for model kind {m.kind!r}")
-
-    def readout(self, s: Any) -> Any:
-        """x = [px, py, yaw, vx, vy, wz] from S (the first entries for every kind)."""
-        return s[:6]
-
-    def rollout(self, U: np.ndarray) -> np.ndarray:
-        """Numeric S_1..S_H (H, ns) under U (H, 3), for the initial guess."""
-        out, s = [], ca.DM(self.s0)
-        for u in U:
-            s = self.f(s, ca.DM(u))
-            out.append(np.asarray(s).reshape(-1))
-        return np.array(out)
-
-
+#: IPOPT's return status -> ours; anything else is "error"
 _STATUS = {
     "Solve_Succeeded": "optimal",
     "Solved_To_Acceptable_Level": "optimal",
@@ -104,109 +49,213 @@ _STATUS = {
     "Maximum_CpuTime_Exceeded": "time_limit",
     "Maximum_WallTime_Exceeded": "time_limit",
 }
+#: statuses whose iterate is still usable: the controller judges every iterate by the model's
+#: own rollout of its commands, never by IPOPT's states
+_USABLE = frozenset({"optimal", "max_iter", "time_limit"})
+_IPOPT_OPTIONS: dict[str, Any] = {
+    "print_time": False,
+    "ipopt.print_level": 0,
+    "ipopt.sb": "yes",
+    "ipopt.max_iter": 200,
+    "ipopt.tol": 1e-8,
+}
 
 
-def nlp_step(ctx: Context, U_bar: np.ndarray, X_bar: np.ndarray, near: Near, relaxed: bool,
-             ws: dict[str, Any]) -> StepOutcome:
-    """One IPOPT solve of the paper's NLP, linearising non-circle obstacles around X_bar."""
-    t_build = time.perf_counter()
-    H, fld = ctx.H, ctx.field
+class Shooting:
+    """NLP state S, its initial value, the step S' = f(S, u) and the readout x = g(S).
+
+    S, S_0 and f come from the model (``casadi_initial`` / ``casadi_step``): the lifted state
+    for the lifted-linear kinds, [pose; z] for se2_koopman, x for the others.
+    """
+
+    def __init__(self, model: DynamicsModel, x0: Array) -> None:
+        import casadi as ca  # optional: only the NLP path needs it
+
+        self.model = model
+        self.s0 = model.casadi_initial(x0)
+        self.ns = int(self.s0.shape[0])
+        s, u = ca.SX.sym("s", self.ns), ca.SX.sym("u", 3)
+        self.f = ca.Function("f", [s, u], [self.step(s, u)])
+
+    def step(self, s: Any, u: Any) -> Any:
+        return self.model.casadi_step(s, u)
+
+    def readout(self, s: Any) -> Any:
+        """x = [px, py, yaw, vx, vy, wz] from S (the first entries for every kind)."""
+        return s[:N_PHYSICAL]
+
+    def rollout(self, U: Array) -> Array:
+        """Numeric S_1..S_H (H, ns) under U (H, 3), for the initial guess."""
+        import casadi as ca
+
+        out, s = [], ca.DM(self.s0)
+        for u in U:
+            s = self.f(s, ca.DM(u))
+            out.append(np.asarray(s).reshape(-1))
+        return np.array(out)
+
+
+@dataclass
+class _Problem:
+    """The NLP of one step: decision variables with their box, constraints g with their
+    bounds, and the cost."""
+
+    x: list[Any]
+    lbx: list[Array]
+    ubx: list[Array]
+    g: list[Any]
+    lbg: list[Array]
+    ubg: list[Array]
+    cost: Any
+    n_slack: int = 0
+    guess: list[Array] = field(default_factory=list)
+
+
+class _Barriers:
+    """h_{k,i,j}(S_k) = sd - r_i - margin of footprint circle i and obstacle near.idx[col] at
+    step k, as CasADi expressions of the shooting states (k = 0: the current state, a number).
+
+    Circles are exact and smooth (sd = sqrt(|c - centre|^2 + eps) - R); other shapes use the
+    tangent half-plane at the previous prediction X_bar, as the QP path does.
+    """
+
+    def __init__(self, ctx: Context, near: Near, sk: list[Any], X_bar: Array) -> None:
+        self.ctx, self.near, self.sk, self.X_bar = ctx, near, sk, X_bar
+        self._cache: dict[tuple[int, int, int], Any] = {}
+
+    def h(self, k: int, i: int, col: int) -> Any:
+        if k == 0:
+            return float(self.near.h[0, i, col])
+        key = (k, i, col)
+        if key not in self._cache:
+            fld = self.ctx.field
+            fp = fld.footprint[i]
+            self._cache[key] = self._signed_distance(k, i, col) - fp.radius - fld.margin
+        return self._cache[key]
+
+    def _signed_distance(self, k: int, i: int, col: int) -> Any:
+        import casadi as ca
+
+        fp = self.ctx.field.footprint[i]
+        s = self.sk[k - 1]
+        c = s[:2] + rotate_sx(s[2], ca.DM(fp.offset))
+        obs = self.ctx.field.local(int(self.near.idx[col]))
+        if isinstance(obs, Circle):
+            d = c - ca.DM(obs.center)
+            return ca.sqrt(ca.dot(d, d) + 1e-12) - obs.radius
+        # tangent half-plane at the previous prediction's centre c_bar
+        yaw = self.X_bar[k - 1, 2]
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        c_bar = self.X_bar[k - 1, :2] + np.array([cy * fp.offset[0] - sy * fp.offset[1],
+                                                  sy * fp.offset[0] + cy * fp.offset[1]])
+        return float(self.near.sd[k, i, col]) + ca.dot(ca.DM(self.near.g[k, i, col]),
+                                                      c - ca.DM(c_bar))
+
+    def rows(self) -> list[Any]:
+        """h_k - gamma h_{k-1} (>= 0) over the active (k, i, j) of ``near``."""
+        if self.near.empty:
+            return []
+        gamma = self.ctx.field.gamma
+        act = self.ctx.field.active(self.near)  # (H, nc, m)
+        rows = []
+        for k, i, col in zip(*np.nonzero(act), strict=True):
+            kk, ii, cc = int(k) + 1, int(i), int(col)
+            rows.append(self.h(kk, ii, cc) - gamma * self.h(kk - 1, ii, cc))
+        return rows
+
+
+def _shooting(ctx: Context, ws: dict[str, Any]) -> Shooting:
+    """The step function of this MPC solve, built once and kept in the workspace."""
     sh = ws.get("shooting")
     if sh is None:
         sh = ws["shooting"] = Shooting(ctx.req.model, ctx.x0)
+    assert isinstance(sh, Shooting)
+    return sh
+
+
+def _multiple_shooting(ctx: Context, sh: Shooting) -> tuple[_Problem, list[Any]]:
+    """Variables [U; S], the dynamics S_{k+1} = f(S_k, u_k) as equalities and the cost
+    sum ||x_k - xhat_k||^2_P + ||u_k - u_{k-1}||^2_R; also returns the states S_1..S_H."""
+    import casadi as ca
+
+    H = ctx.H
     U = ca.SX.sym("U", 3 * H)
     S = ca.SX.sym("S", sh.ns * H)
     uk = [U[3 * k : 3 * k + 3] for k in range(H)]
     sk = [S[sh.ns * k : sh.ns * (k + 1)] for k in range(H)]
-    # dynamics as equality constraints
     g_dyn, prev = [], ca.DM(sh.s0)
     for k in range(H):
         g_dyn.append(sk[k] - sh.step(prev, uk[k]))
         prev = sk[k]
-    # tracking + smoothness cost
-    J = 0
+    cost = 0
     u_prev = ca.DM(ctx.u_prev)
     for k in range(H):
         e = sh.readout(sk[k]) - ca.DM(ctx.xref[k])
-        J += ca.dot(ca.DM(ctx.w) * e, e)
+        cost += ca.dot(ca.DM(ctx.w) * e, e)
         du = uk[k] - u_prev
-        J += ca.dot(ca.DM(ctx.R) * du, du)
+        cost += ca.dot(ca.DM(ctx.R) * du, du)
         u_prev = uk[k]
-    # distance rows h_k - gamma h_{k-1} >= 0 over the active (k, i, j)
-    rows: list[Any] = []
-    if not near.empty:
-        act = fld.active(near)  # (H, nc, m)
-        cached: dict[tuple[int, int, int], Any] = {}
+    free = np.full(sh.ns * H, np.inf)
+    zeros = np.zeros(sh.ns * H)
+    problem = _Problem(x=[U, S], lbx=[ctx.lo, -free], ubx=[ctx.hi, free], g=g_dyn,
+                       lbg=[zeros], ubg=[zeros], cost=cost)
+    return problem, sk
 
-        def h_expr(k: int, i: int, col: int) -> Any:
-            """Barrier of circle i / obstacle near.idx[col] at step k (k = 0: a number)."""
-            if k == 0:
-                return float(near.h[0, i, col])
-            key = (k, i, col)
-            if key not in cached:
-                fp = fld.footprint[i]
-                sk_ = sk[k - 1]
-                c = sk_[:2] + _rot(sk_[2], ca.DM(fp.offset))
-                obs = fld.local(int(near.idx[col]))
-                if isinstance(obs, Circle):
-                    d = c - ca.DM(obs.center)
-                    sd = ca.sqrt(ca.dot(d, d) + 1e-12) - obs.radius
-                else:
-                    # tangent half-plane at the previous prediction's centre c_bar
-                    c_bar = X_bar[k - 1, :2] + np.array([
-                        np.cos(X_bar[k - 1, 2]) * fp.offset[0]
-                        - np.sin(X_bar[k - 1, 2]) * fp.offset[1],
-                        np.sin(X_bar[k - 1, 2]) * fp.offset[0]
-                        + np.cos(X_bar[k - 1, 2]) * fp.offset[1]])
-                    sd = float(near.sd[k, i, col]) + ca.dot(ca.DM(near.g[k, i, col]),
-                                                            c - ca.DM(c_bar))
-                cached[key] = sd - fp.radius - fld.margin
-            return cached[key]
 
-        for k, i, col in zip(*np.nonzero(act), strict=True):
-            kk = int(k) + 1
-            rows.append(h_expr(kk, int(i), int(col)) - fld.gamma * h_expr(kk - 1, int(i), int(col)))
+def _add_distance_rows(ctx: Context, problem: _Problem, rows: list[Any], relaxed: bool) -> None:
+    """Rows >= 0; relaxed: + s_r with s >= 0 and cost rho_2 s^2 + rho_1 s (as the QP path)."""
+    import casadi as ca
+
     m = len(rows)
-    x_parts, lbx, ubx = [U, S], [ctx.lo, np.full(sh.ns * H, -np.inf)], [ctx.hi,
-                                                                         np.full(sh.ns * H, np.inf)]
-    g_rows = rows
     if relaxed and m:
         s_var = ca.SX.sym("s", m)
-        x_parts.append(s_var)
-        lbx.append(np.zeros(m))
-        ubx.append(np.full(m, np.inf))
-        J += ctx.req.slack_l2 * ca.dot(s_var, s_var) + ctx.req.slack_l1 * ca.sum1(s_var)
-        g_rows = [rows[r] + s_var[r] for r in range(m)]
-    g = ca.vertcat(*g_dyn, *g_rows)
-    lbg = np.concatenate([np.zeros(sh.ns * H), np.zeros(m)])
-    ubg = np.concatenate([np.zeros(sh.ns * H), np.full(m, np.inf)])
-    opts: dict[str, Any] = {
-        "print_time": False,
-        "ipopt.print_level": 0,
-        "ipopt.sb": "yes",
-        "ipopt.max_iter": 200,
-        "ipopt.tol": 1e-8,
-    }
+        problem.x.append(s_var)
+        problem.lbx.append(np.zeros(m))
+        problem.ubx.append(np.full(m, np.inf))
+        problem.cost += (ctx.req.slack_l2 * ca.dot(s_var, s_var)
+                         + ctx.req.slack_l1 * ca.sum1(s_var))
+        rows = [rows[r] + s_var[r] for r in range(m)]
+        problem.n_slack = m
+    problem.g.extend(rows)
+    problem.lbg.append(np.zeros(m))
+    problem.ubg.append(np.full(m, np.inf))
+
+
+def _solve(ctx: Context, problem: _Problem, x0: Array, t_build: float) -> StepOutcome:
+    """IPOPT on ``problem`` from ``x0``; CasADi / IPOPT failures never leave this module."""
+    import casadi as ca
+
+    opts = dict(_IPOPT_OPTIONS)
     remaining = ctx.remaining()
     if remaining is not None:
         opts["ipopt.max_wall_time"] = max(remaining, 1e-3)
-    x0 = np.concatenate([U_bar, sh.rollout(U_bar.reshape(H, 3)).reshape(-1),
-                         np.zeros(m if relaxed else 0)])
     try:
-        solver = ca.nlpsol("mpc", "ipopt", {"x": ca.vertcat(*x_parts), "f": J, "g": g}, opts)
-        ctx.timings["build"] = ctx.timings.get("build", 0.0) + time.perf_counter() - t_build
+        solver = ca.nlpsol("mpc", "ipopt", {"x": ca.vertcat(*problem.x), "f": problem.cost,
+                                            "g": ca.vertcat(*problem.g)}, opts)
+        ctx.add_time("build", time.perf_counter() - t_build)
         t_solve = time.perf_counter()
-        res = solver(x0=x0, lbx=np.concatenate(lbx), ubx=np.concatenate(ubx), lbg=lbg, ubg=ubg)
+        res = solver(x0=x0, lbx=np.concatenate(problem.lbx), ubx=np.concatenate(problem.ubx),
+                     lbg=np.concatenate(problem.lbg), ubg=np.concatenate(problem.ubg))
         stats = solver.stats()
-    except RuntimeError:  # CasADi / IPOPT failures never leave this module
+    except RuntimeError:
         return StepOutcome(False, "error")
     solve_s = time.perf_counter() - t_solve
-    ctx.timings["solver"] = ctx.timings.get("solver", 0.0) + solve_s
+    ctx.add_time("solver", solve_s)
     status = _STATUS.get(str(stats.get("return_status")), "error")
-    Uo = np.asarray(res["x"]).reshape(-1)[: 3 * H]
-    # An iterate cut off by the iteration or time cap is still usable: the controller judges
-    # every iterate by the model's own rollout of its commands, never by IPOPT's states.
-    usable = status in ("optimal", "max_iter", "time_limit") and bool(np.all(np.isfinite(Uo)))
-    if not usable:
+    Uo = np.asarray(res["x"]).reshape(-1)[: 3 * ctx.H]
+    if status not in _USABLE or not bool(np.all(np.isfinite(Uo))):
         return StepOutcome(False, status, solve_s=solve_s)
     return StepOutcome(True, status, np.clip(Uo, ctx.lo, ctx.hi), solve_s=solve_s)
+
+
+def nlp_step(ctx: Context, U_bar: Array, X_bar: Array, near: Near, relaxed: bool,
+             ws: dict[str, Any]) -> StepOutcome:
+    """One IPOPT solve of the paper's NLP, linearising non-circle obstacles around X_bar."""
+    t_build = time.perf_counter()
+    sh = _shooting(ctx, ws)
+    problem, sk = _multiple_shooting(ctx, sh)
+    rows = _Barriers(ctx, near, sk, X_bar).rows()
+    _add_distance_rows(ctx, problem, rows, relaxed)
+    x0 = np.concatenate([U_bar, sh.rollout(U_bar.reshape(ctx.H, 3)).reshape(-1),
+                         np.zeros(problem.n_slack)])
+    return _solve(ctx, problem, x0, t_build)

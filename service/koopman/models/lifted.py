@@ -7,49 +7,132 @@ phi(x_{t+1}) = A phi(x_t) + B u_t (paper section IV-A); x_t = the first n entrie
 * ``component_linear``: after Li et al. 2022, each axis (x, y, yaw) is its own block: the
   velocity v_i from its own value and its own command (v_i' = a v_i + b u_i) and the position
   p_i from its own value and velocity (p_i' = c p_i + e v_i). No phase.
+
+All three are fitted from the same EDMD sums (family ``"lifted"``: features [phi(x_k); u_k],
+targets phi(x_{k+1})), and their MPC prediction is affine in the commands (the condensed form,
+:meth:`LiftedLinearModel.condensed`).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Callable, Iterable
+from typing import Any, ClassVar
 
 import numpy as np
 
 from service.koopman.clipping import ClipReport, eig_pairs, spectral_clip
-from service.koopman.edmd import GramAccumulator
-from service.koopman.models.base import DynamicsModel, register
+from service.koopman.dataset import WindowSet
+from service.koopman.edmd import GramAccumulator, NamedSums
+from service.koopman.models.base import (
+    COMMAND_NAMES,
+    N_COMMANDS,
+    N_PHYSICAL,
+    STATE_NAMES,
+    Array,
+    DynamicsModel,
+    Progress,
+    Score,
+    SumsModel,
+    phase_tag,
+)
 from service.koopman.observables import Identity, Lifting, paper_lifting
 from service.koopman.spec import ModelSpec
+from service.koopman.trajectory import model_state_dim
 
-STATE_NAMES: tuple[str, ...] = ("px", "py", "yaw", "vx", "vy", "wz", "sin_phase", "cos_phase")
-COMMAND_NAMES: tuple[str, ...] = ("u_vx", "u_vy", "u_wz")
+__all__ = [
+    "COMMAND_NAMES",
+    "STATE_NAMES",
+    "ComponentLinearModel",
+    "KoopmanModel",
+    "LiftedLinearModel",
+    "LinearModel",
+    "accumulate_lifted",
+]
 
 
-def lifting_for(spec: ModelSpec) -> Lifting:
-    if spec.kind == "koopman":
-        return paper_lifting(spec.poly_degree, spec.cross, spec.trig)
-    return Lifting((Identity(),))
+def dictionary_label(spec: ModelSpec) -> str:
+    """``Poly3+Cross+Trig``: the observables of section V-C that ``spec`` selects."""
+    parts = [f"Poly{spec.poly_degree}"]
+    if spec.cross:
+        parts.append("Cross")
+    if spec.trig:
+        parts.append("Trig")
+    return "+".join(parts)
 
 
-class LiftedLinearModel(DynamicsModel):
+class LiftedLinearModel(SumsModel):
     """phi_{t+1} = A phi_t + B u_t, with A spectrally clipped when the spec asks for it."""
+
+    sums_family: ClassVar[str] = "lifted"
 
     def __init__(
         self,
         spec: ModelSpec,
         dt: float,
-        A: np.ndarray,
-        B: np.ndarray,
-        A_raw: np.ndarray | None = None,
+        A: Array,
+        B: Array,
+        A_raw: Array | None = None,
         clip: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(spec, dt)
-        self.lifting = lifting_for(spec)
+        self.lifting = type(self).fit_lifting(spec)
         self.A = np.asarray(A, dtype=np.float64)
         self.B = np.asarray(B, dtype=np.float64)
         self.A_raw = self.A if A_raw is None else np.asarray(A_raw, dtype=np.float64)
         self.clip = clip
+
+    # ------------------------------------------------------------ the spec
+
+    @classmethod
+    def fit_lifting(cls, spec: ModelSpec) -> Lifting:
+        """phi(x) = x (Linear, Component-wise Linear; Koopman overrides it)."""
+        return Lifting((Identity(),))
+
+    @classmethod
+    def lift_dim_for(cls, spec: ModelSpec) -> int | None:
+        return cls.fit_lifting(spec).dim(cls.state_dim_for(spec)) + N_COMMANDS
+
+    # ------------------------------------------------------------ fitting
+
+    @classmethod
+    def statistics(cls, lifting: Lifting, phase: bool, ws: WindowSet,
+                   progress: Progress) -> NamedSums:
+        n = model_state_dim(phase)
+        names = lifting.feature_names(STATE_NAMES[:n])
+        acc = accumulate_lifted(lifting, n, ws.iter_chunks_reporting(progress))
+        return NamedSums(acc, [*names, *COMMAND_NAMES], names)
+
+    @classmethod
+    def from_statistics(cls, spec: ModelSpec, dt: float, sums: NamedSums,
+                        score: Score | None) -> DynamicsModel:
+        names = cls.fit_lifting(spec).feature_names(STATE_NAMES[: cls.state_dim_for(spec)])
+        K = sums.solve([*names, *COMMAND_NAMES], names, spec.ridge)
+        return cls.from_regression(spec, dt, K, len(names), scale=sums.rms(names), score=score)
+
+    @classmethod
+    def from_regression(
+        cls,
+        spec: ModelSpec,
+        dt: float,
+        K: Array,
+        p: int,
+        scale: Array | None = None,
+        score: Score | None = None,
+    ) -> LiftedLinearModel:
+        """Split K = [A B], clip A when asked, build the model.
+
+        ``scale`` and ``score`` are passed to :func:`spectral_clip` (``score`` rates a candidate
+        *model*; lower is better).
+        """
+        A_raw, B = K[:, :p], K[:, p:]
+        report: ClipReport | None = None
+        A = A_raw
+        if spec.spectral_clipping:
+            rate = None if score is None else (lambda Ac: score(cls(spec, dt, Ac, B)))
+            A, report = spectral_clip(A_raw, scale=scale, score=rate)
+        return cls(spec, dt, A, B, A_raw, None if report is None else report.to_dict())
+
+    # ------------------------------------------------------------ prediction
 
     @property
     def names(self) -> list[str]:
@@ -57,12 +140,12 @@ class LiftedLinearModel(DynamicsModel):
 
     @property
     def lift_dim(self) -> int | None:
-        return self.A.shape[0] + 3
+        return int(self.A.shape[0]) + N_COMMANDS
 
-    def lift(self, x: np.ndarray) -> np.ndarray:
+    def lift(self, x: Array) -> Array:
         return self.lifting.transform(x)
 
-    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+    def rollout(self, x0: Array, U: Array) -> Array:
         x0, U = self._check_inputs(x0, U)
         n = self.state_dim
         phi = self.lift(x0)
@@ -74,7 +157,41 @@ class LiftedLinearModel(DynamicsModel):
             out[:, k + 1] = phi[:, :n]
         return out
 
-    def params(self) -> dict[str, np.ndarray]:
+    def condensed(self, x0: Array, horizon: int) -> tuple[Array, Array]:
+        """phi_k = A^k phi_0 + sum_{j<k} A^{k-1-j} B u_j, so with E the projection on the first
+        6 lifted entries x_k = E A^k phi_0 + sum_j E A^{k-1-j} B u_j: X = c + G U exactly,
+        whatever the linearisation point."""
+        H = int(horizon)
+        phi0 = self.lift(np.asarray(x0, dtype=np.float64)[None])[0]
+        A, B = self.A, self.B
+        # T_m = E A^m (6 x p), built by repeated right-multiplication (no matrix powers)
+        T = [np.eye(A.shape[0])[:N_PHYSICAL]]
+        for _ in range(H):
+            T.append(T[-1] @ A)
+        TB = [t @ B for t in T[:H]]  # E A^m B (6 x 3)
+        c = np.stack([T[k] @ phi0 for k in range(1, H + 1)])  # (H, 6)
+        G = np.zeros((H, N_PHYSICAL, 3 * H))
+        for k in range(1, H + 1):
+            for j in range(k):
+                G[k - 1, :, 3 * j : 3 * j + 3] = TB[k - 1 - j]
+        return c, G
+
+    def linearize(self, x0: Array, U: Array) -> tuple[Array, Array]:
+        c, G = self.condensed(x0, U.shape[0])
+        return c + G @ np.asarray(U, dtype=np.float64).reshape(-1), G
+
+    def casadi_initial(self, x0: Array) -> Array:
+        """S = phi: the paper's lifted states as decision variables."""
+        return self.lift(np.asarray(x0, dtype=np.float64)[None])[0]
+
+    def casadi_step(self, s: Any, u: Any) -> Any:
+        import casadi as ca  # optional: only the NLP path needs it
+
+        return ca.mtimes(ca.DM(self.A), s) + ca.mtimes(ca.DM(self.B), u)
+
+    # ------------------------------------------------------------ (de)serialisation
+
+    def params(self) -> dict[str, Array]:
         return {"A": self.A, "B": self.B, "A_raw": self.A_raw}
 
     def extra(self) -> dict[str, Any]:
@@ -82,7 +199,7 @@ class LiftedLinearModel(DynamicsModel):
 
     @classmethod
     def from_params(
-        cls, spec: ModelSpec, dt: float, params: dict[str, np.ndarray], extra: dict[str, Any]
+        cls, spec: ModelSpec, dt: float, params: dict[str, Array], extra: dict[str, Any]
     ) -> DynamicsModel:
         return cls(spec, dt, params["A"], params["B"], params.get("A_raw"), extra.get("clipping"))
 
@@ -98,50 +215,54 @@ class LiftedLinearModel(DynamicsModel):
         }
 
 
-def finish_linear(
-    cls: type[LiftedLinearModel],
-    spec: ModelSpec,
-    dt: float,
-    K: np.ndarray,
-    p: int,
-    scale: np.ndarray | None = None,
-    score: Callable[[DynamicsModel], float] | None = None,
-) -> LiftedLinearModel:
-    """Split K = [A B], clip A when asked, build the model.
-
-    ``scale`` and ``score`` are passed to :func:`spectral_clip` (``score`` rates a candidate
-    *model*; lower is better).
-    """
-    A_raw, B = K[:, :p], K[:, p:]
-    report: ClipReport | None = None
-    A = A_raw
-    if spec.spectral_clipping:
-        rate = None if score is None else (lambda Ac: score(cls(spec, dt, Ac, B)))
-        A, report = spectral_clip(A_raw, scale=scale, score=rate)
-    return cls(spec, dt, A, B, A_raw, None if report is None else report.to_dict())
-
-
-@register
 class KoopmanModel(LiftedLinearModel):
     kind = "koopman"
 
+    @classmethod
+    def fit_lifting(cls, spec: ModelSpec) -> Lifting:
+        """The dictionary of section V-C on the whole state."""
+        return paper_lifting(spec.poly_degree, spec.cross, spec.trig)
 
-@register
+    @classmethod
+    def label(cls, spec: ModelSpec) -> str:
+        return f"Koopman-{phase_tag(cls.uses_phase_for(spec))} ({dictionary_label(spec)})"
+
+
 class LinearModel(LiftedLinearModel):
     kind = "linear"
 
+    @classmethod
+    def label(cls, spec: ModelSpec) -> str:
+        return f"Linear-{phase_tag(cls.uses_phase_for(spec))}"
 
-@register
+
 class ComponentLinearModel(LiftedLinearModel):
     kind = "component_linear"
+    supports_phase = False
 
-    @property
-    def uses_phase(self) -> bool:
-        return False
+    @classmethod
+    def lift_dim_for(cls, spec: ModelSpec) -> int | None:
+        """None: Table I counts no lifted dimension for it (the fitted model reports 9)."""
+        return None
+
+    @classmethod
+    def label(cls, spec: ModelSpec) -> str:
+        return "Component-Wise Linear"
+
+    @classmethod
+    def from_statistics(cls, spec: ModelSpec, dt: float, sums: NamedSums,
+                        score: Score | None) -> DynamicsModel:
+        """Block-structured least squares, one named regression per axis block."""
+
+        def solve(features: list[str], targets: list[str]) -> Array:
+            return sums.solve(features, targets, spec.ridge)
+
+        return solve_component_linear(solve, spec, dt)
 
 
 def accumulate_lifted(
-    lifting: Lifting, n: int, chunks: Any, acc: GramAccumulator | None = None
+    lifting: Lifting, n: int, chunks: Iterable[tuple[Array, Array]],
+    acc: GramAccumulator | None = None,
 ) -> GramAccumulator:
     """Sums for EDMD over window chunks: features [phi(x_k); u_k], targets phi(x_{k+1})."""
     p = lifting.dim(n)
@@ -159,7 +280,7 @@ def accumulate_lifted(
 
 
 def solve_component_linear(
-    solve: Callable[[list[str], list[str]], np.ndarray], spec: ModelSpec, dt: float
+    solve: Callable[[list[str], list[str]], Array], spec: ModelSpec, dt: float
 ) -> LiftedLinearModel:
     """Block-structured least squares; ``solve(features, targets)`` regresses by feature name."""
     A = np.zeros((6, 6))
@@ -170,4 +291,4 @@ def solve_component_linear(
         A[axis, axis], A[axis, axis + 3] = kp[0]
         kv = solve([v_name, u_name], [v_name])
         A[axis + 3, axis + 3], B[axis + 3, axis] = kv[0]
-    return finish_linear(ComponentLinearModel, spec, dt, np.hstack([A, B]), 6)
+    return ComponentLinearModel.from_regression(spec, dt, np.hstack([A, B]), 6)

@@ -10,26 +10,52 @@ seed) so that 400 epochs stay in the minutes on a CPU.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from service.errors import FitError
-from service.koopman.models.base import DynamicsModel, register
+from service.koopman.dataset import WindowSet
+from service.koopman.models.base import Array, DynamicsModel, Progress, Score, phase_tag
 from service.koopman.spec import ModelSpec
 
 
-@register
 class MLPModel(DynamicsModel):
     kind = "mlp"
+    nlp_only = True
 
-    def __init__(self, spec: ModelSpec, dt: float, params: dict[str, np.ndarray]) -> None:
+    def __init__(self, spec: ModelSpec, dt: float, params: dict[str, Array]) -> None:
         super().__init__(spec, dt)
         self._params = {k: np.asarray(v, dtype=np.float64) for k, v in params.items()}
         self.n_layers = sum(1 for k in self._params if k.startswith("W"))
 
-    def _forward(self, xu: np.ndarray) -> np.ndarray:
+    @classmethod
+    def label(cls, spec: ModelSpec) -> str:
+        return f"MLP-{phase_tag(cls.uses_phase_for(spec))}"
+
+    @classmethod
+    def fit(cls, spec: ModelSpec, train: WindowSet, *, seed: int, progress: Progress,
+            score: Score | None) -> DynamicsModel:
+        """Adam on the transitions of ``train`` (a uniform sample of at most
+        ``spec.max_train_samples``, drawn chunk by chunk with ``seed``)."""
+        n = cls.state_dim_for(spec)
+        keep = min(1.0, spec.max_train_samples / max(train.transitions, 1))
+        rng = np.random.default_rng(seed)
+        xs, us, ys = [], [], []
+        for x, u in train.iter_chunks(2048):
+            x0 = x[:, :-1, :n].reshape(-1, n)
+            x1 = x[:, 1:, :n].reshape(-1, n)
+            uu = u.reshape(-1, 3)
+            m = rng.random(x0.shape[0]) < keep if keep < 1.0 else slice(None)
+            xs.append(x0[m])
+            us.append(uu[m])
+            ys.append(x1[m])
+        return train_mlp(
+            spec, train.dt, np.concatenate(xs), np.concatenate(us), np.concatenate(ys),
+            seed=seed, progress=progress,
+        )
+
+    def _forward(self, xu: Array) -> Array:
         p = self._params
         h = (xu - p["in_mean"]) / p["in_std"]
         for i in range(self.n_layers):
@@ -38,7 +64,7 @@ class MLPModel(DynamicsModel):
                 h = np.maximum(h, 0.0)
         return h * p["out_std"] + p["out_mean"]
 
-    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+    def rollout(self, x0: Array, U: Array) -> Array:
         x0, U = self._check_inputs(x0, U)
         out = np.empty((x0.shape[0], U.shape[1] + 1, self.state_dim))
         out[:, 0] = x = x0
@@ -47,12 +73,25 @@ class MLPModel(DynamicsModel):
             out[:, k + 1] = x
         return out
 
-    def params(self) -> dict[str, np.ndarray]:
+    def casadi_step(self, s: Any, u: Any) -> Any:
+        """s + MLP(s, u) written out with the network's numpy weights (ReLU as fmax(., 0)):
+        the same network as :meth:`_forward`."""
+        import casadi as ca  # optional: only the NLP path needs it
+
+        p = self._params
+        h = (ca.vertcat(s, u) - ca.DM(p["in_mean"])) / ca.DM(p["in_std"])
+        for i in range(self.n_layers):
+            h = ca.mtimes(ca.DM(p[f"W{i}"]), h) + ca.DM(p[f"b{i}"])
+            if i < self.n_layers - 1:
+                h = ca.fmax(h, 0)
+        return s + h * ca.DM(p["out_std"]) + ca.DM(p["out_mean"])
+
+    def params(self) -> dict[str, Array]:
         return dict(self._params)
 
     @classmethod
     def from_params(
-        cls, spec: ModelSpec, dt: float, params: dict[str, np.ndarray], extra: dict[str, Any]
+        cls, spec: ModelSpec, dt: float, params: dict[str, Array], extra: dict[str, Any]
     ) -> DynamicsModel:
         return cls(spec, dt, params)
 
@@ -60,12 +99,12 @@ class MLPModel(DynamicsModel):
 def train_mlp(
     spec: ModelSpec,
     dt: float,
-    x: np.ndarray,
-    u: np.ndarray,
-    x_next: np.ndarray,
+    x: Array,
+    u: Array,
+    x_next: Array,
     *,
     seed: int = 0,
-    progress: Callable[[float, str], None] | None = None,
+    progress: Progress | None = None,
 ) -> MLPModel:
     """Fit the MLP with Adam on min ||x_{t+1} - f(x_t, u_t)||^2 (mini-batches)."""
     try:
@@ -110,7 +149,7 @@ def train_mlp(
                 progress((epoch + 1) / spec.epochs, f"MLP epoch {epoch + 1}/{spec.epochs}")
     if not torch.isfinite(loss):
         raise FitError("MLP training diverged (non-finite loss)")
-    params: dict[str, np.ndarray] = {
+    params: dict[str, Array] = {
         "in_mean": in_mean, "in_std": in_std, "out_mean": out_mean, "out_std": out_std,
     }
     linear = [m for m in net if isinstance(m, torch.nn.Linear)]

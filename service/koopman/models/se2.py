@@ -12,33 +12,48 @@ exactly:
 
     p_{t+1} = p_t + R(yaw_t) [dx, dy],   yaw_{t+1} = yaw_t + dyaw.
 
-Everything except R(yaw) is linear and fitted in closed form from one set of EDMD sums, and the
-model is equivariant to where the robot stands and which way it faces.
+Everything except R(yaw) is linear and fitted in closed form from one set of EDMD sums (family
+``"se2"``: features [z_k; u_k], targets [z_{k+1}; d_k]), and the model is equivariant to where
+the robot stands and which way it faces. For the MPC the composition is differentiated in
+forward mode (:meth:`SE2KoopmanModel.linearize`, an exact Jacobian, no finite differences).
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from typing import Any
+from collections.abc import Iterable
+from typing import Any, ClassVar
 
 import numpy as np
 
 from service.koopman.clipping import eig_pairs, spectral_clip
-from service.koopman.edmd import GramAccumulator
-from service.koopman.frames import rotate
-from service.koopman.models.base import DynamicsModel, register
+from service.koopman.dataset import WindowSet
+from service.koopman.edmd import GramAccumulator, NamedSums
+from service.koopman.frames import rotate, rotate_sx, rotation_and_derivative
+from service.koopman.models.base import (
+    COMMAND_NAMES,
+    N_COMMANDS,
+    Array,
+    DynamicsModel,
+    Progress,
+    Score,
+    SumsModel,
+    phase_tag,
+)
+from service.koopman.models.lifted import dictionary_label
 from service.koopman.observables import Lifting, paper_lifting
 from service.koopman.spec import ModelSpec
+from service.koopman.trajectory import model_state_dim
 
 HEADING_FREE_NAMES: tuple[str, ...] = ("vx", "vy", "wz", "sin_phase", "cos_phase")
 DISPLACEMENT_NAMES: tuple[str, ...] = ("dx", "dy", "dyaw")
 
 
-def se2_lifting(spec: ModelSpec) -> Lifting:
-    return paper_lifting(spec.poly_degree, spec.cross, spec.trig)
+def heading_free_dim(phase: bool) -> int:
+    """Entries of h = [vx, vy, wz(, sin 2 pi c, cos 2 pi c)]: the state without the pose."""
+    return model_state_dim(phase) - 3
 
 
-def body_displacement(x: np.ndarray) -> np.ndarray:
+def body_displacement(x: Array) -> Array:
     """d_t = [R(-yaw_t) (p_{t+1} - p_t), yaw_{t+1} - yaw_t] for states x (..., L, >=3)."""
     dp = x[..., 1:, :2] - x[..., :-1, :2]
     yaw = x[..., :-1, 2]
@@ -46,39 +61,77 @@ def body_displacement(x: np.ndarray) -> np.ndarray:
     return np.stack([dx, dy, x[..., 1:, 2] - x[..., :-1, 2]], axis=-1)
 
 
-@register
-class SE2KoopmanModel(DynamicsModel):
+class SE2KoopmanModel(SumsModel):
     kind = "se2_koopman"
+    sums_family: ClassVar[str] = "se2"
 
     def __init__(
         self,
         spec: ModelSpec,
         dt: float,
-        A: np.ndarray,
-        B: np.ndarray,
-        C: np.ndarray,
-        D: np.ndarray,
-        A_raw: np.ndarray | None = None,
+        A: Array,
+        B: Array,
+        C: Array,
+        D: Array,
+        A_raw: Array | None = None,
         clip: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(spec, dt)
-        self.lifting = se2_lifting(spec)
+        self.lifting = self.fit_lifting(spec)
         self.A, self.B, self.C, self.D = (np.asarray(m, dtype=np.float64) for m in (A, B, C, D))
         self.A_raw = self.A if A_raw is None else np.asarray(A_raw, dtype=np.float64)
         self.clip = clip
 
+    # ------------------------------------------------------------ the spec
+
+    @classmethod
+    def fit_lifting(cls, spec: ModelSpec) -> Lifting:
+        """The dictionary of section V-C, on h only."""
+        return paper_lifting(spec.poly_degree, spec.cross, spec.trig)
+
+    @classmethod
+    def lift_dim_for(cls, spec: ModelSpec) -> int | None:
+        h = heading_free_dim(cls.uses_phase_for(spec))
+        return cls.fit_lifting(spec).dim(h) + N_COMMANDS
+
+    @classmethod
+    def label(cls, spec: ModelSpec) -> str:
+        return f"SE2-Koopman-{phase_tag(cls.uses_phase_for(spec))} ({dictionary_label(spec)})"
+
+    # ------------------------------------------------------------ fitting
+
+    @classmethod
+    def statistics(cls, lifting: Lifting, phase: bool, ws: WindowSet,
+                   progress: Progress) -> NamedSums:
+        h = heading_free_dim(phase)
+        names = lifting.feature_names(HEADING_FREE_NAMES[:h])
+        acc = accumulate_se2(lifting, h, ws.iter_chunks_reporting(progress))
+        return NamedSums(acc, [*names, *COMMAND_NAMES], [*names, *DISPLACEMENT_NAMES])
+
+    @classmethod
+    def from_statistics(cls, spec: ModelSpec, dt: float, sums: NamedSums,
+                        score: Score | None) -> DynamicsModel:
+        h = heading_free_dim(cls.uses_phase_for(spec))
+        names = cls.fit_lifting(spec).feature_names(HEADING_FREE_NAMES[:h])
+        feats = [*names, *COMMAND_NAMES]
+        K_z = sums.solve(feats, names, spec.ridge)
+        K_d = sums.solve(feats, list(DISPLACEMENT_NAMES), spec.ridge)
+        return finish_se2(spec, dt, K_z, K_d, scale=sums.rms(names), score=score)
+
+    # ------------------------------------------------------------ prediction
+
     @property
     def h_dim(self) -> int:
-        return 5 if self.uses_phase else 3
+        return heading_free_dim(self.uses_phase)
 
     @property
     def lift_dim(self) -> int | None:
-        return self.A.shape[0] + 3
+        return int(self.A.shape[0]) + N_COMMANDS
 
-    def lift(self, x: np.ndarray) -> np.ndarray:
+    def lift(self, x: Array) -> Array:
         return self.lifting.transform(x[:, 3 : 3 + self.h_dim])
 
-    def rollout(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
+    def rollout(self, x0: Array, U: Array) -> Array:
         x0, U = self._check_inputs(x0, U)
         z = self.lift(x0)
         pose = x0[:, :3].copy()
@@ -98,7 +151,51 @@ class SE2KoopmanModel(DynamicsModel):
             out[:, k + 1, 3:] = z[:, :h]
         return out
 
-    def params(self) -> dict[str, np.ndarray]:
+    def linearize(self, x0: Array, U: Array) -> tuple[Array, Array]:
+        """z_{k+1} = A z_k + B u_k, d_k = C z_k + D u_k, p_{k+1} = p_k + R(yaw_k) d_k[:2],
+        differentiated along the recursion (forward mode)."""
+        H = U.shape[0]
+        N = 3 * H
+        U = np.asarray(U, dtype=np.float64).reshape(H, 3)
+        z0 = self.lift(np.asarray(x0, dtype=np.float64)[None])[0]
+        z, dz = z0.copy(), np.zeros((z0.shape[0], N))
+        pose, dpose = np.zeros(3), np.zeros((3, N))
+        X, J = np.zeros((H, 6)), np.zeros((H, 6, N))
+        for k in range(H):
+            cols = slice(3 * k, 3 * k + 3)
+            d = self.C @ z + self.D @ U[k]
+            dd = self.C @ dz
+            dd[:, cols] += self.D
+            R, dR = rotation_and_derivative(pose[2])
+            new_dxy = dpose[:2] + R @ dd[:2] + np.outer(dR @ d[:2], dpose[2])
+            pose = pose + np.r_[R @ d[:2], d[2]]
+            dpose = np.vstack([new_dxy, dpose[2] + dd[2]])
+            z = self.A @ z + self.B @ U[k]
+            dz = self.A @ dz
+            dz[:, cols] += self.B
+            X[k, :3], X[k, 3:] = pose, z[:3]
+            J[k, :3], J[k, 3:] = dpose, dz[:3]
+        return X, J
+
+    def predict_local(self, x0: Array, U: Array) -> Array:
+        return self.linearize(x0, U)[0]
+
+    def casadi_initial(self, x0: Array) -> Array:
+        """S = [pose; z], the pose starting at the local origin."""
+        return np.concatenate([np.zeros(3), self.lift(np.asarray(x0, dtype=np.float64)[None])[0]])
+
+    def casadi_step(self, s: Any, u: Any) -> Any:
+        import casadi as ca  # optional: only the NLP path needs it
+
+        pose, z = s[:3], s[3:]
+        d = ca.mtimes(ca.DM(self.C), z) + ca.mtimes(ca.DM(self.D), u)
+        xy = pose[:2] + rotate_sx(pose[2], d[:2])
+        return ca.vertcat(xy, pose[2] + d[2], ca.mtimes(ca.DM(self.A), z)
+                          + ca.mtimes(ca.DM(self.B), u))
+
+    # ------------------------------------------------------------ (de)serialisation
+
+    def params(self) -> dict[str, Array]:
         return {"A": self.A, "B": self.B, "C": self.C, "D": self.D, "A_raw": self.A_raw}
 
     def extra(self) -> dict[str, Any]:
@@ -106,7 +203,7 @@ class SE2KoopmanModel(DynamicsModel):
 
     @classmethod
     def from_params(
-        cls, spec: ModelSpec, dt: float, params: dict[str, np.ndarray], extra: dict[str, Any]
+        cls, spec: ModelSpec, dt: float, params: dict[str, Array], extra: dict[str, Any]
     ) -> DynamicsModel:
         return cls(spec, dt, params["A"], params["B"], params["C"], params["D"],
                    params.get("A_raw"), extra.get("clipping"))
@@ -126,7 +223,8 @@ class SE2KoopmanModel(DynamicsModel):
 
 
 def accumulate_se2(
-    lifting: Lifting, h_dim: int, chunks: Any, acc: GramAccumulator | None = None
+    lifting: Lifting, h_dim: int, chunks: Iterable[tuple[Array, Array]],
+    acc: GramAccumulator | None = None,
 ) -> GramAccumulator:
     """Sums over transitions: features [z_k; u_k], targets [z_{k+1}; d_k]."""
     q = lifting.dim(h_dim)
@@ -148,10 +246,10 @@ def accumulate_se2(
 def finish_se2(
     spec: ModelSpec,
     dt: float,
-    K_z: np.ndarray,
-    K_d: np.ndarray,
-    scale: np.ndarray | None = None,
-    score: Callable[[DynamicsModel], float] | None = None,
+    K_z: Array,
+    K_d: Array,
+    scale: Array | None = None,
+    score: Score | None = None,
 ) -> SE2KoopmanModel:
     """Split the regressions [A B] (z rows) and [C D] (displacement rows); clip A if asked."""
     q = K_z.shape[0]

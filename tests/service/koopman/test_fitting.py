@@ -13,9 +13,10 @@ from service.koopman.fitting import (
     run_fit,
     run_sweep,
 )
+from service.koopman.models import label, uses_phase
 from service.koopman.observables import paper_lifting
 from service.koopman.spec import MODEL_KINDS, DatasetSpec, ModelSpec
-from service.koopman.trajectory import Trajectory
+from service.koopman.trajectory import Trajectory, model_state_dim
 from tests.helpers import synthetic_trajectory
 
 DS = DatasetSpec(window=13, window_stride=5, validation_fraction=0.25, seed=1)
@@ -52,10 +53,10 @@ def test_every_kind_fits_scores_and_round_trips_through_npz(kind: str, trajs) ->
 
 
 def _lifted_rows(trajs, ds, spec: ModelSpec) -> tuple[np.ndarray, np.ndarray]:
-    n = 8 if spec.uses_phase else 6
+    n = model_state_dim(uses_phase(spec))
     lift = paper_lifting(spec.poly_degree, spec.cross, spec.trig) if spec.kind == "koopman" \
         else paper_lifting(1, False, False, constant=False)
-    ws = build_windows(trajs, ds, phase=spec.uses_phase)
+    ws = build_windows(trajs, ds, phase=uses_phase(spec))
     rows_psi, rows_next = [], []
     for x, u in ws.iter_chunks(4096):
         w, L = x.shape[:2]
@@ -150,7 +151,7 @@ def test_sweep_covers_the_grid_sorted_and_matches_single_fits(trajs) -> None:
     for spec in (ModelSpec(kind="koopman", phase=False, poly_degree=2, trig=True, cross=True),
                  ModelSpec(kind="linear", phase=True), ModelSpec(kind="component_linear")):
         single = run_fit(trajs, spec, DS)
-        swept = next(r for r in results if r.label == spec.label())
+        swept = next(r for r in results if r.label == label(spec))
         # Same regression, summed in another order: K agrees to the Gram's conditioning and
         # the predictions (what the metrics measure) agree much more tightly.
         np.testing.assert_allclose(swept.model.A, single.model.A, rtol=1e-3, atol=1e-2)

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from service.mpc.dynamics import local_initial_state, predictor_for
+from service.mpc.dynamics import Predictor
 from tests.service.mpc.models import fitted
 
 STATE = np.array([3.0, -1.0, 0.7, 0.3, -0.05, 0.2, 0.4])
@@ -11,9 +11,9 @@ STATE = np.array([3.0, -1.0, 0.7, 0.3, -0.05, 0.2, 0.4])
                                   "integrator"])
 def test_prediction_and_jacobian_match_the_model(kind: str) -> None:
     model = fitted(kind)
-    x0 = local_initial_state(model, STATE)
+    x0 = model.local_state(STATE)
     H = 6
-    pred = predictor_for(model, x0, H)
+    pred = Predictor(model, x0, H)
     U = np.random.default_rng(0).uniform(-0.5, 0.5, size=(H, 3))
     X, J = pred.linearize(U)
     np.testing.assert_allclose(X, model.rollout(x0[None], U[None])[0, 1:, :6], atol=1e-10)

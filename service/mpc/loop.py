@@ -1,0 +1,74 @@
+"""The types the sequential loop of :mod:`service.mpc.controller` shares with its step
+functions (``controller.qp_step``, ``nlp.nlp_step``).
+
+A leaf of the MPC package, as qpsolvers' backends import only ``problem`` / ``solution``: the
+step functions import this module, never the controller, and the controller imports both.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from service.mpc.constraints import Near, ObstacleField
+from service.mpc.dynamics import Predictor
+from service.mpc.problem import MPCRequest
+
+Array = NDArray[np.float64]
+
+
+@dataclass
+class Context:
+    """Everything one solve needs, in the robot-local frame."""
+
+    req: MPCRequest
+    H: int
+    origin: Array  # world [px, py, yaw] of the robot
+    x0: Array  # local initial model state
+    xref: Array  # (H, 6) local reference for k = 1..H
+    xref_world: Array  # (H, 3)
+    field: ObstacleField
+    w: Array  # (6,) diagonal of P
+    R: Array  # (3,) diagonal of R
+    lo: Array  # (3H,) command box
+    hi: Array
+    u_prev: Array  # (3,)
+    predictor: Predictor | None
+    t0: float
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def elapsed(self) -> float:
+        return time.perf_counter() - self.t0
+
+    def remaining(self) -> float | None:
+        b = self.req.time_budget_s
+        return None if b is None else b - self.elapsed()
+
+    def add_time(self, phase: str, seconds: float) -> None:
+        """Accumulate ``seconds`` into ``timings[phase]`` (``build``, ``solver``, ...)."""
+        self.timings[phase] = self.timings.get(phase, 0.0) + seconds
+
+    def tracking_cost(self, X: Array, U: Array) -> float:
+        """The true cost J of commands U (H, 3) with local predictions X (H, 6)."""
+        e = X - self.xref
+        du = np.diff(np.vstack([self.u_prev, U.reshape(self.H, 3)]), axis=0)
+        return float(np.sum(self.w * e**2) + np.sum(self.R * du**2))
+
+
+@dataclass
+class StepOutcome:
+    """What one step (a QP or an NLP solve around the previous iterate) found."""
+
+    found: bool
+    status: str
+    U: Array | None = None
+    solve_s: float = 0.0
+
+
+#: one step around (U_bar, X_bar, near): (ctx, U_bar, X_bar, near, relaxed, workspace)
+StepFn = Callable[[Context, Array, Array, Near, bool, dict[str, Any]], StepOutcome]
