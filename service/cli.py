@@ -9,6 +9,9 @@ from collections.abc import Sequence
 
 from pydantic import ValidationError
 
+from service.core.config import Settings
+from service.main import create_app
+
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="koopnav-service", description=__doc__)
@@ -20,10 +23,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--log-level", default="info")
     args = parser.parse_args(argv)
 
-    import uvicorn
-
-    from service.core.config import Settings
-    from service.main import create_app
+    import uvicorn  # the server only: importing the CLI (e.g. for --help) needs no uvicorn
 
     overrides = {k: v for k in ("host", "port", "store") if (v := getattr(args, k)) is not None}
     try:

@@ -20,8 +20,11 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
 from typing import Any
 
+from threadpoolctl import threadpool_limits
+
 from models_store import ObjectNotFound, Store, StoreError
 from service.errors import InvalidInput, KoopnavError, LimitExceeded, NotFound
+from service.koopman.fitting import leaderboard, run_fit, run_sweep
 from service.koopman.models import label, lift_dim
 from service.koopman.spec import DatasetSpec, ModelSpec
 from service.logs import ingest_logs, load_trajectory
@@ -44,8 +47,6 @@ def _lower_priority(increment: int) -> None:
     with contextlib.suppress(OSError, AttributeError):
         os.nice(increment)
     # BLAS threads of a worker would otherwise compete with the server for both cores.
-    from threadpoolctl import threadpool_limits
-
     threadpool_limits(1)
 
 
@@ -98,9 +99,6 @@ def run_job(store_root: str, job_id: str) -> None:
 
 
 def _run_job(store: Store, job_id: str) -> None:
-    # Imported here: the HTTP process never needs the fitting code (nor torch behind it).
-    from service.koopman.fitting import leaderboard, run_fit, run_sweep
-
     record = store.get_job(job_id)
     if record["status"] != "queued":
         return  # already failed (e.g. marked interrupted) or picked up twice

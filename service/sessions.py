@@ -36,6 +36,10 @@ import numpy as np
 
 from service.errors import KoopnavError, LimitExceeded, NotFound, PlanningError, SolverError
 from service.geometry import Obstacle
+from service.koopman.models import DynamicsModel
+from service.mpc.controller import solve_mpc
+from service.mpc.problem import DEFAULT_FOOTPRINT, FootprintCircle, MPCRequest, MPCResult
+from service.mpc.solvers import get_solver
 from service.planning import plan_path
 
 __all__ = ["Session", "SessionConfig", "SessionManager", "StepResult", "run_mpc"]
@@ -44,14 +48,12 @@ __all__ = ["Session", "SessionConfig", "SessionManager", "StepResult", "run_mpc"
 LOOKAHEAD_M = 1.0
 
 
-def run_mpc(req: Any) -> Any:
+def run_mpc(req: MPCRequest) -> MPCResult:
     """``service.mpc.controller.solve_mpc`` with the error contract of the HTTP API.
 
     The controller reports infeasibility in ``status`` and bad input as ``KoopnavError``; any
     other exception is a solver failure and becomes ``SolverError`` (503), never a bare 500.
     """
-    from service.mpc.controller import solve_mpc  # the controller is optional at import time
-
     try:
         return solve_mpc(req)
     except KoopnavError:
@@ -66,12 +68,12 @@ class SessionConfig:
     """What a session is created with (already validated by the caller)."""
 
     model_id: str
-    model: Any  # service.koopman.models DynamicsModel
+    model: DynamicsModel
     #: None only with ``path`` (nothing to plan)
     bounds: tuple[float, float, float, float] | None
     goal: tuple[float, float]
     obstacles: tuple[Obstacle, ...] = ()
-    footprint: tuple[Any, ...] = ()  # service.mpc.problem.FootprintCircle; () = its default
+    footprint: tuple[FootprintCircle, ...] = ()  # () = MPCRequest's default
     horizon: int = 4
     speed: float = 0.4
     cbf_gamma: float | None = None
@@ -88,14 +90,8 @@ class SessionConfig:
     def plan_clearance(self) -> float:
         if self.clearance is not None:
             return self.clearance
-        circles = self.footprint or _default_footprint()
+        circles = self.footprint or DEFAULT_FOOTPRINT
         return max(math.hypot(*fc.offset) + fc.radius for fc in circles) + self.margin
-
-
-def _default_footprint() -> tuple[Any, ...]:
-    from service.mpc.problem import FootprintCircle
-
-    return (FootprintCircle((0.0, 0.0), 0.2),)
 
 
 @dataclass
@@ -119,7 +115,7 @@ class Session:
 
 @dataclass(frozen=True)
 class StepResult:
-    result: Any  # service.mpc.problem.MPCResult
+    result: MPCResult
     goal_reached: bool
     distance_to_goal: float
     waypoints: np.ndarray
@@ -173,8 +169,6 @@ class SessionManager:
         The solver name is checked here too, so a typo fails the create, not the first step.
         """
         if config.solver != "ipopt":  # IPOPT is the NLP path, not a registered QP backend
-            from service.mpc.solvers import get_solver
-
             get_solver(config.solver)  # InvalidInput(field="solver") listing the valid names
         with self._lock:
             now = self._clock()
@@ -268,9 +262,8 @@ class SessionManager:
             session.last_access = self._clock()
             return StepResult(result, reached, dist, wps, max(0.0, remaining))
 
-    def _request(self, session: Session, state: np.ndarray, reference: np.ndarray) -> Any:
-        from service.mpc.problem import MPCRequest
-
+    def _request(self, session: Session, state: np.ndarray, reference: np.ndarray
+                 ) -> MPCRequest:
         cfg = session.config
         kwargs: dict[str, Any] = {
             "model": cfg.model,

@@ -25,6 +25,7 @@ from service.api.schemas import (
 from service.core.config import Settings
 from service.errors import InvalidInput, NotFound, SolverError
 from service.geometry import Box, Circle, Obstacle, Polygon, Segment, validate
+from service.mpc.problem import FootprintCircle
 
 
 def obstacles(bodies: Sequence[ObstacleBody], settings: Settings) -> tuple[Obstacle, ...]:
@@ -57,8 +58,6 @@ def footprint(bodies: Sequence[FootprintCircleBody], settings: Settings) -> tupl
             f"{len(bodies)} footprint circles exceed the cap of {settings.max_footprint_circles}",
             field="footprint",
         )
-    from service.mpc.problem import FootprintCircle
-
     return tuple(FootprintCircle((b.offset[0], b.offset[1]), b.radius) for b in bodies)
 
 

@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
-from typing import Any
 
 from models_store import Store
+from service.koopman.models import DynamicsModel, model_from_arrays
 
 
 class ModelCache:
@@ -14,17 +14,15 @@ class ModelCache:
 
     def __init__(self, size: int = 32) -> None:
         self.size = size
-        self._items: OrderedDict[str, Any] = OrderedDict()
+        self._items: OrderedDict[str, DynamicsModel] = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, store: Store, model_id: str) -> Any:
+    def get(self, store: Store, model_id: str) -> DynamicsModel:
         with self._lock:
             if model_id in self._items:
                 self._items.move_to_end(model_id)
                 return self._items[model_id]
         # Loading happens outside the lock; two concurrent misses just load twice.
-        from service.koopman.fitting import model_from_arrays
-
         model = model_from_arrays(store.load_model_arrays(model_id))
         with self._lock:
             self._items[model_id] = model

@@ -37,6 +37,10 @@ class FootprintCircle:
     radius: float
 
 
+#: the footprint of a request that gives none: one 20 cm circle at the base
+DEFAULT_FOOTPRINT: tuple[FootprintCircle, ...] = (FootprintCircle((0.0, 0.0), 0.2),)
+
+
 def _zeros3() -> np.ndarray:
     return np.zeros(3)
 
@@ -70,7 +74,7 @@ class MPCRequest:
     state: np.ndarray  # (7,) world: px, py, yaw, vx, vy, wz, phase (nan if unknown)
     reference: np.ndarray  # (K, 2) world waypoints
     obstacles: tuple[Obstacle, ...] = ()
-    footprint: tuple[FootprintCircle, ...] = (FootprintCircle((0.0, 0.0), 0.2),)
+    footprint: tuple[FootprintCircle, ...] = DEFAULT_FOOTPRINT
     horizon: int = 4
     speed: float = 0.4
     cbf_gamma: float | None = None

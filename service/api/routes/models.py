@@ -10,6 +10,7 @@ from fastapi import APIRouter, Response, status
 from service.api.deps import ModelCacheDep, StoreDep
 from service.api.schemas import ErrorBody, ModelList, ModelPublic, PredictBody, PredictOut
 from service.errors import InvalidInput
+from service.koopman.fitting import predict_world
 
 router = APIRouter(prefix="/v1/models", tags=["models"])
 
@@ -55,8 +56,6 @@ def delete_model(model_id: str, store: StoreDep, cache: ModelCacheDep) -> Respon
 @router.post("/{model_id}/predict", response_model=PredictOut, responses=_ERRORS)
 def predict(model_id: str, body: PredictBody, store: StoreDep, cache: ModelCacheDep) -> PredictOut:
     """Roll the model out from ``state`` under ``commands`` (one per model step ``dt``)."""
-    from service.koopman.fitting import predict_world
-
     meta = store.get_model_meta(model_id)
     model = cache.get(store, model_id)
     s = body.state

@@ -11,6 +11,7 @@ from service.api import convert
 from service.api.deps import ModelCacheDep, SettingsDep, StoreDep
 from service.api.schemas import ErrorBody, MPCBody, MPCOut
 from service.errors import InvalidInput
+from service.mpc.problem import MPCRequest
 from service.sessions import run_mpc
 
 router = APIRouter(prefix="/v1", tags=["mpc"])
@@ -29,8 +30,6 @@ def mpc(body: MPCBody, store: StoreDep, cache: ModelCacheDep, settings: Settings
     An infeasible problem is still HTTP 200: ``status`` is ``relaxed`` (slacks, see
     ``violation``) or ``infeasible`` (a stop command).
     """
-    from service.mpc.problem import MPCRequest
-
     convert.check_horizon(body.horizon, settings)
     kwargs: dict[str, Any] = {
         "model": convert.load_model(store, cache, body.model_id),

@@ -9,12 +9,15 @@ sequential QPs of one MPC solve (OSQP updates its matrices instead of setting up
 sparsity pattern is unchanged). Backends never leak their package's exceptions: a crash becomes
 ``Solution(found=False, status="error")``.
 
-``SOLVERS`` only lists backends whose package imports; a missing optional package is skipped.
+``SOLVERS`` only lists backends whose package imports (tried at first use, so importing the
+service imports no solver package); a missing optional package is skipped.
 """
 
 from __future__ import annotations
 
 import importlib
+import threading
+from collections.abc import Iterator, Mapping
 from typing import Any, Protocol
 
 import numpy as np
@@ -31,7 +34,7 @@ class SolveFn(Protocol):
                  *, workspace: dict[str, Any] | None = None) -> Solution: ...
 
 
-#: backend name -> module under service.mpc.solvers (imported lazily at first use of SOLVERS)
+#: backend name -> module under service.mpc.solvers
 _BACKENDS: dict[str, str] = {
     "osqp": "osqp_",
     "daqp": "daqp_",
@@ -40,18 +43,39 @@ _BACKENDS: dict[str, str] = {
 }
 
 
-def _load() -> dict[str, SolveFn]:
-    found: dict[str, SolveFn] = {}
-    for name, module in _BACKENDS.items():
-        try:
-            mod = importlib.import_module(f"{__name__}.{module}")
-        except ImportError:  # the optional package is not installed: skip the backend
-            continue
-        found[name] = mod.solve
-    return found
+class _Registry(Mapping[str, SolveFn]):
+    """name -> ``solve`` of the backends whose package imports, found at first use (so that
+    importing the service does not import every optional solver package)."""
+
+    def __init__(self, backends: dict[str, str]) -> None:
+        self._backends = backends
+        self._found: dict[str, SolveFn] | None = None
+        self._lock = threading.Lock()
+
+    def _solvers(self) -> dict[str, SolveFn]:
+        with self._lock:
+            if self._found is None:
+                found: dict[str, SolveFn] = {}
+                for name, module in self._backends.items():
+                    try:
+                        mod = importlib.import_module(f"{__name__}.{module}")
+                    except ImportError:  # the optional package is not installed: skip it
+                        continue
+                    found[name] = mod.solve
+                self._found = found
+            return self._found
+
+    def __getitem__(self, name: str) -> SolveFn:
+        return self._solvers()[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._solvers())
+
+    def __len__(self) -> int:
+        return len(self._solvers())
 
 
-SOLVERS: dict[str, SolveFn] = _load()
+SOLVERS: Mapping[str, SolveFn] = _Registry(_BACKENDS)
 
 
 def available() -> list[str]:
