@@ -146,7 +146,8 @@ def _csv_slow(body: list[str], header: list[str]) -> np.ndarray:
 # --------------------------------------------------------------------------- NPZ
 
 
-def _read_npz(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
+def _open_npz(data: bytes) -> tuple[Any, dict[str, int]]:
+    """The archive (``NpzFile``) and the uncompressed size of each member."""
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
         sizes = {info.filename: info.file_size for info in archive.infolist()}
@@ -159,6 +160,39 @@ def _read_npz(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
         ) from None
     if not isinstance(npz, np.lib.npyio.NpzFile):
         raise LogFormatError("expected an .npz archive of named columns", field="file")
+    return npz, sizes
+
+
+def _npz_column(npz: Any, name: str, size: int, max_samples: int) -> np.ndarray:
+    """Column ``name`` as float64, refused unless a 1-D real array within the sample cap."""
+    # Guard against zip bombs: a member's uncompressed size bounds its array size.
+    if size > max_samples * 8 + 4096:
+        raise LogFormatError(
+            f"column {name!r} holds more than {max_samples} samples", field=name
+        )
+    try:
+        arr = npz[name]
+    except Exception:
+        # allow_pickle=False turns object arrays into a ValueError here.
+        raise LogFormatError(
+            f"column {name!r} is not a plain numeric array (object arrays are refused)",
+            field=name,
+        ) from None
+    if arr.dtype.kind not in "fiu":
+        raise LogFormatError(
+            f"column {name!r} has dtype {arr.dtype}; expected a real number type",
+            field=name,
+        )
+    if arr.ndim != 1:
+        raise LogFormatError(
+            f"column {name!r} must be one-dimensional, got shape {list(arr.shape)}",
+            field=name,
+        )
+    return arr.astype(np.float64)
+
+
+def _read_npz(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
+    npz, sizes = _open_npz(data)
     with npz:
         missing = [c for c in REQUIRED_COLUMNS if c not in npz.files]
         if missing:
@@ -167,35 +201,8 @@ def _read_npz(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
                 f"arrays named {', '.join(REQUIRED_COLUMNS)} and optionally phase",
                 field=missing[0],
             )
-        # Guard against zip bombs: a member's uncompressed size bounds its array size.
-        limit = max_samples * 8 + 4096
-        cols: dict[str, np.ndarray] = {}
-        for name in _USED_COLUMNS:
-            if name not in npz.files:
-                continue
-            if sizes.get(f"{name}.npy", 0) > limit:
-                raise LogFormatError(
-                    f"column {name!r} holds more than {max_samples} samples", field=name
-                )
-            try:
-                arr = npz[name]
-            except Exception:
-                # allow_pickle=False turns object arrays into a ValueError here.
-                raise LogFormatError(
-                    f"column {name!r} is not a plain numeric array (object arrays are refused)",
-                    field=name,
-                ) from None
-            if arr.dtype.kind not in "fiu":
-                raise LogFormatError(
-                    f"column {name!r} has dtype {arr.dtype}; expected a real number type",
-                    field=name,
-                )
-            if arr.ndim != 1:
-                raise LogFormatError(
-                    f"column {name!r} must be one-dimensional, got shape {list(arr.shape)}",
-                    field=name,
-                )
-            cols[name] = arr.astype(np.float64)
+        cols = {name: _npz_column(npz, name, sizes.get(f"{name}.npy", 0), max_samples)
+                for name in _USED_COLUMNS if name in npz.files}
     n = cols["t"].shape[0]
     for name, arr in cols.items():
         if arr.shape[0] != n:

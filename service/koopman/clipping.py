@@ -112,8 +112,39 @@ def _schur_with_margin(A_s: np.ndarray, s: np.ndarray, tol: float) -> tuple[np.n
     return out, _MARGINS[-1]
 
 
+def _schur_route(A: np.ndarray, scale: np.ndarray | None, tol: float
+                 ) -> tuple[np.ndarray, float]:
+    """The Schur route in the coordinates equilibrated by ``scale`` (see :func:`spectral_clip`),
+    with its margin."""
+    s = np.ones(A.shape[0]) if scale is None else np.asarray(scale, dtype=np.float64)
+    s = np.where(s > 0, s, 1.0)
+    A_s = A * (1.0 / s)[:, None] * s[None, :]
+    return _schur_with_margin(A_s, s, tol)
+
+
 def _radius(M: np.ndarray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
+
+
+def _choose_route(
+    As: np.ndarray, Ae: np.ndarray | None, cond: float, f_schur: float, f_eigen: float,
+    score: Callable[[np.ndarray], float] | None, cond_limit: float,
+) -> tuple[bool, str, tuple[float, float] | None]:
+    """Whether to take the eigen route (``Ae``; None when it is not valid), why, and the two
+    scores when ``score`` was given (see :func:`spectral_clip`)."""
+    eigen_valid = Ae is not None
+    scores: tuple[float, float] | None = None
+    if score is not None:
+        scores = (score(As), score(Ae) if Ae is not None else float("inf"))
+        use_eigen = eigen_valid and scores[1] <= scores[0]
+        why = (f"score on training data {scores[1]:.4g} (eigen) vs {scores[0]:.4g} (Schur)")
+    else:
+        use_eigen = eigen_valid and cond <= cond_limit and f_eigen <= 10.0 * max(f_schur, 1e-12)
+        why = (f"Frobenius change {f_eigen:.3g} (eigen) vs {f_schur:.3g} (Schur), "
+               f"cond(V) = {cond:.3g} (limit {cond_limit:.3g})")
+    if not eigen_valid:
+        why += "; the eigenbasis is defective or too ill-conditioned to clip through V"
+    return use_eigen, why, scores
 
 
 def spectral_clip(
@@ -151,25 +182,13 @@ def spectral_clip(
     if n_out == 0:
         return A.copy(), ClipReport("none", 0, rho, rho, float("nan"), 0.0, 0.0, None,
                                     "spectral radius <= 1: nothing to clip")
-    s = np.ones(A.shape[0]) if scale is None else np.asarray(scale, dtype=np.float64)
-    s = np.where(s > 0, s, 1.0)
-    A_s = A * (1.0 / s)[:, None] * s[None, :]
-    As, margin = _schur_with_margin(A_s, s, tol)
+    As, margin = _schur_route(A, scale, tol)
     Ae, cond = clip_eigen(A)
     eigen_valid = bool(np.all(np.isfinite(Ae))) and _radius(Ae) <= 1.0 + tol
     f_schur = float(np.linalg.norm(As - A))
     f_eigen = float(np.linalg.norm(Ae - A)) if eigen_valid else float("inf")
-    scores: tuple[float, float] | None = None
-    if score is not None:
-        scores = (score(As), score(Ae) if eigen_valid else float("inf"))
-        use_eigen = eigen_valid and scores[1] <= scores[0]
-        why = (f"score on training data {scores[1]:.4g} (eigen) vs {scores[0]:.4g} (Schur)")
-    else:
-        use_eigen = eigen_valid and cond <= cond_limit and f_eigen <= 10.0 * max(f_schur, 1e-12)
-        why = (f"Frobenius change {f_eigen:.3g} (eigen) vs {f_schur:.3g} (Schur), "
-               f"cond(V) = {cond:.3g} (limit {cond_limit:.3g})")
-    if not eigen_valid:
-        why += "; the eigenbasis is defective or too ill-conditioned to clip through V"
+    use_eigen, why, scores = _choose_route(As, Ae if eigen_valid else None, cond, f_schur,
+                                           f_eigen, score, cond_limit)
     out, route = (Ae, "eigen") if use_eigen else (As, "schur")
     if use_eigen:
         margin = 0.0

@@ -82,25 +82,48 @@ def plan_path(
         )
 
     origin = np.array([xmin, ymin])
-    # A passage narrower than the grid can hide between cell centres (a 46 cm gap with 0.213 m
-    # clearance leaves a 3.4 cm free band). When the grid finds no path, the grid is refined
-    # (halving the resolution) while it stays small; only then is there really no path.
+    cells, res = _search_refining(obstacles, (xmin, ymin, xmax, ymax), c, res, max_cells,
+                                  p_start, p_goal)
+    centres = origin + (np.asarray(cells, dtype=np.float64)[:, ::-1] + 0.5) * res  # (ix, iy)
+    pts = np.vstack([p_start, _turning_points(centres), p_goal])
+    waypoints = _shorten(pts, obstacles, c)
+    length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1)))
+    return waypoints, length
+
+
+def _search_refining(
+    obstacles: tuple[Obstacle, ...],
+    box: tuple[float, float, float, float],
+    c: float,
+    res: float,
+    max_cells: int,
+    p_start: np.ndarray,
+    p_goal: np.ndarray,
+) -> tuple[list[tuple[int, int]], float]:
+    """A* cells from start to goal and the resolution they are on.
+
+    A passage narrower than the grid can hide between cell centres (a 46 cm gap with 0.213 m
+    clearance leaves a 3.4 cm free band). When the grid finds no path, the grid is refined
+    (halving the resolution) while it stays small; only then is there really no path.
+    """
+    xmin, ymin, xmax, ymax = box
+    origin = np.array([xmin, ymin])
     r = res
     while True:
         mx = max(1, math.ceil((xmax - xmin) / r - 1e-9))
         my = max(1, math.ceil((ymax - ymin) / r - 1e-9))
-        blocked = _occupancy(obstacles, (xmin, ymin, xmax, ymax), c, r, mx, my)
+        blocked = _occupancy(obstacles, box, c, r, mx, my)
         try:
             s_cell = _entry_cell(p_start, "start", blocked, origin, r, obstacles, c)
             g_cell = _entry_cell(p_goal, "goal", blocked, origin, r, obstacles, c)
             cells = _astar(blocked, s_cell, g_cell)
         except PlanningError:
             cells = None
-            if not _can_refine(r, res, (xmin, ymin, xmax, ymax), max_cells):
+            if not _can_refine(r, res, box, max_cells):
                 raise
         if cells is not None:
-            break
-        if not _can_refine(r, res, (xmin, ymin, xmax, ymax), max_cells):
+            return cells, r
+        if not _can_refine(r, res, box, max_cells):
             raise PlanningError(
                 f"no collision-free path from start to goal with clearance {c:g} m (grid refined "
                 f"from {res:g} m to {r:g} m): the goal is not reachable from the start (closed "
@@ -108,12 +131,6 @@ def plan_path(
                 field="goal",
             )
         r /= 2.0
-    res = r
-    centres = origin + (np.asarray(cells, dtype=np.float64)[:, ::-1] + 0.5) * res  # (ix, iy)
-    pts = np.vstack([p_start, _turning_points(centres), p_goal])
-    waypoints = _shorten(pts, obstacles, c)
-    length = float(np.sum(np.linalg.norm(np.diff(waypoints, axis=0), axis=1)))
-    return waypoints, length
 
 
 #: refinement stops at resolution / 2**MAX_REFINE or when the grid would exceed this many cells
@@ -335,6 +352,11 @@ def _astar(
                 heapq.heappush(heap, (gj + hj, hj, j))
     else:
         return None
+    return _unwind(parent, t, w)
+
+
+def _unwind(parent: dict[int, int], t: int, w: int) -> list[tuple[int, int]]:
+    """The cells (iy, ix) of the unpadded grid from the start to the flat padded index ``t``."""
     path = []
     i = t
     while i != -1:

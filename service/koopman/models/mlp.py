@@ -96,6 +96,41 @@ class MLPModel(DynamicsModel):
         return cls(spec, dt, params)
 
 
+def _network(sizes: list[int]) -> Any:
+    """Linear layers of ``sizes`` with ReLU between them, in double precision (torch)."""
+    import torch
+
+    layers: list[torch.nn.Module] = []
+    for i in range(len(sizes) - 1):
+        layers.append(torch.nn.Linear(sizes[i], sizes[i + 1]))
+        if i < len(sizes) - 2:
+            layers.append(torch.nn.ReLU())
+    return torch.nn.Sequential(*layers).double()
+
+
+def _adam(net: Any, X: Any, Yt: Any, spec: ModelSpec, seed: int,
+          progress: Progress | None) -> Any:
+    """``spec.epochs`` epochs of Adam on mini-batches of the mean squared error; returns the
+    last batch's loss (a torch scalar)."""
+    import torch
+
+    opt = torch.optim.Adam(net.parameters(), lr=spec.learning_rate)
+    n = X.shape[0]
+    gen = torch.Generator().manual_seed(seed)
+    with torch.set_grad_enabled(True):
+        for epoch in range(spec.epochs):
+            perm = torch.randperm(n, generator=gen)
+            for b in range(0, n, spec.batch_size):
+                idx = perm[b : b + spec.batch_size]
+                opt.zero_grad()
+                loss = torch.mean((net(X[idx]) - Yt[idx]) ** 2)
+                loss.backward()  # type: ignore[no-untyped-call]
+                opt.step()
+            if progress is not None and (epoch % 10 == 0 or epoch == spec.epochs - 1):
+                progress((epoch + 1) / spec.epochs, f"MLP epoch {epoch + 1}/{spec.epochs}")
+    return loss
+
+
 def train_mlp(
     spec: ModelSpec,
     dt: float,
@@ -124,29 +159,10 @@ def train_mlp(
     # One thread: fit workers already run in parallel processes on a small machine.
     torch.set_num_threads(1)
     torch.manual_seed(seed)
-    sizes = [xu.shape[1], *spec.hidden, dx.shape[1]]
-    layers: list[torch.nn.Module] = []
-    for i in range(len(sizes) - 1):
-        layers.append(torch.nn.Linear(sizes[i], sizes[i + 1]))
-        if i < len(sizes) - 2:
-            layers.append(torch.nn.ReLU())
-    net = torch.nn.Sequential(*layers).double()
-    opt = torch.optim.Adam(net.parameters(), lr=spec.learning_rate)
+    net = _network([xu.shape[1], *spec.hidden, dx.shape[1]])
     X = torch.from_numpy((xu - in_mean) / in_std)
     Yt = torch.from_numpy((dx - out_mean) / out_std)
-    n = X.shape[0]
-    gen = torch.Generator().manual_seed(seed)
-    with torch.set_grad_enabled(True):
-        for epoch in range(spec.epochs):
-            perm = torch.randperm(n, generator=gen)
-            for b in range(0, n, spec.batch_size):
-                idx = perm[b : b + spec.batch_size]
-                opt.zero_grad()
-                loss = torch.mean((net(X[idx]) - Yt[idx]) ** 2)
-                loss.backward()
-                opt.step()
-            if progress is not None and (epoch % 10 == 0 or epoch == spec.epochs - 1):
-                progress((epoch + 1) / spec.epochs, f"MLP epoch {epoch + 1}/{spec.epochs}")
+    loss = _adam(net, X, Yt, spec, seed, progress)
     if not torch.isfinite(loss):
         raise FitError("MLP training diverged (non-finite loss)")
     params: dict[str, Array] = {
