@@ -1,9 +1,16 @@
+from itertools import combinations
+from typing import Any
+
 import numpy as np
 import pytest
 
+import service.mpc.solvers.osqp_ as osqp_backend
 from service.errors import InvalidInput
 from service.mpc.qp import QP
 from service.mpc.solvers import SOLVERS, available, get_solver
+
+#: every backend the package advertises (docs/mpc.md, the ``mpc`` and ``dev`` extras)
+ADVERTISED = ["clarabel", "daqp", "osqp", "piqp"]
 
 
 def _qp() -> QP:
@@ -14,6 +21,31 @@ def _qp() -> QP:
               -np.ones(6), np.ones(6))
 
 
+def _known_qp() -> tuple[QP, np.ndarray]:
+    """A QP built from its own KKT conditions, so its unique optimum x* is known exactly.
+
+    P > 0; rows 0, 1 active at their lower bound (multipliers 2.0, 0.5), rows 2, 3 inactive,
+    row 4 an equality (multiplier -0.7), variable 5 at its upper bound (multiplier 1.5), the
+    other variables strictly inside their box: q = -P x* + A_act^T lambda - mu e_5.
+    """
+    rng = np.random.default_rng(11)
+    n = 6
+    M = rng.normal(size=(n, n))
+    P = M @ M.T + np.eye(n)
+    A = rng.normal(size=(5, n))
+    x_star = rng.uniform(-0.5, 0.5, n)
+    x_star[5] = 1.0
+    ax = A @ x_star
+    lo, hi = ax.copy(), np.full(5, np.inf)
+    lo[2:4] -= 1.0  # slack by 1
+    hi[4] = ax[4]  # equality
+    lam = np.array([2.0, 0.5, 0.0, 0.0, -0.7])
+    mu = np.zeros(n)
+    mu[5] = 1.5
+    q = -P @ x_star + A.T @ lam - mu
+    return QP(P, q, A, lo, hi, -np.ones(n), np.ones(n)), x_star
+
+
 def test_osqp_is_always_there_and_unknown_names_are_refused() -> None:
     assert "osqp" in available()
     with pytest.raises(InvalidInput) as e:
@@ -21,24 +53,58 @@ def test_osqp_is_always_there_and_unknown_names_are_refused() -> None:
     assert e.value.field == "solver" and "osqp" in e.value.message
 
 
+def test_every_advertised_backend_is_installed_and_registered() -> None:
+    # A backend module that fails to import is skipped silently at run time; here it fails.
+    assert available() == ADVERTISED
+
+
 @pytest.mark.parametrize("name", sorted(SOLVERS))
-def test_every_backend_agrees_and_detects_infeasibility(name: str) -> None:
-    qp = _qp()
-    ref = SOLVERS["osqp"](qp, None, None)
+def test_every_backend_finds_the_known_optimum_and_detects_infeasibility(name: str) -> None:
+    qp, x_star = _known_qp()
     sol = SOLVERS[name](qp, None, None)
-    assert sol.found and sol.status == "optimal"
+    assert sol.found and sol.status == "optimal" and sol.x is not None
     assert qp.primal_residual(sol.x) < 1e-6
-    np.testing.assert_allclose(sol.x, ref.x, atol=1e-4)
+    np.testing.assert_allclose(sol.x, x_star, atol=1e-5)
+    assert sol.objective == pytest.approx(qp.objective(x_star), abs=1e-6)
     bad = QP(np.eye(2), np.zeros(2), np.array([[1.0, 0.0], [-1.0, 0.0]]), np.array([1.0, 1.0]),
              np.full(2, np.inf))
     out = SOLVERS[name](bad, None, None)
     assert not out.found and out.status == "infeasible"
 
 
-def test_osqp_reuses_its_workspace() -> None:
+@pytest.mark.parametrize(("a", "b"), list(combinations(sorted(SOLVERS), 2)))
+def test_backends_agree_with_each_other(a: str, b: str) -> None:
     qp = _qp()
-    ws: dict = {}
+    sa, sb = SOLVERS[a](qp, None, None), SOLVERS[b](qp, None, None)
+    assert sa.found and sb.found and sa.x is not None and sb.x is not None
+    assert qp.primal_residual(sa.x) < 1e-6 and qp.primal_residual(sb.x) < 1e-6
+    np.testing.assert_allclose(sa.x, sb.x, atol=1e-4)
+
+
+def test_osqp_reuses_its_workspace(monkeypatch: pytest.MonkeyPatch) -> None:
+    setups: list[int] = []
+
+    class CountingOSQP(osqp_backend.osqp.OSQP):  # type: ignore[misc]  # osqp has no stubs
+        def setup(self, *args: Any, **kwargs: Any) -> Any:
+            setups.append(1)
+            return super().setup(*args, **kwargs)
+
+    monkeypatch.setattr(osqp_backend.osqp, "OSQP", CountingOSQP)
+    qp = _qp()
+    ws: dict[str, Any] = {}
     a = SOLVERS["osqp"](qp, None, None, workspace=ws)
+    assert "osqp" in ws and len(setups) == 1
+    solver = ws["osqp"][1]
     b = SOLVERS["osqp"](qp, a.x, None, workspace=ws)
-    assert "osqp" in ws
+    assert a.x is not None and b.x is not None
     np.testing.assert_allclose(a.x, b.x, atol=1e-6)
+    # the same solver object, updated in place: set up once for both solves
+    assert ws["osqp"][1] is solver and len(setups) == 1
+    # ... and the update takes: a new q (same sparsity) gives the new problem's answer
+    moved = QP(qp.P, -qp.q, qp.A, qp.l, qp.u, qp.lb, qp.ub)
+    c = SOLVERS["osqp"](moved, None, None, workspace=ws)
+    fresh = SOLVERS["osqp"](moved, None, None)
+    assert ws["osqp"][1] is solver and len(setups) == 2  # only the fresh solve set up again
+    assert c.x is not None and fresh.x is not None
+    np.testing.assert_allclose(c.x, fresh.x, atol=1e-6)
+    assert np.max(np.abs(c.x - a.x)) > 1e-2  # it is a different problem
