@@ -126,6 +126,12 @@ def _dumps(obj: Any) -> bytes:
     return json.dumps(jsonable(obj), allow_nan=False, sort_keys=True).encode("utf-8")
 
 
+def _loads(data: bytes) -> dict[str, Any]:
+    """Read back a JSON object that :func:`_dumps` wrote (a dict by construction)."""
+    record: dict[str, Any] = json.loads(data)
+    return record
+
+
 def _npz_bytes(arrays: Arrays) -> bytes:
     buf = io.BytesIO()
     clean: Arrays = {}
@@ -135,7 +141,7 @@ def _npz_bytes(arrays: Arrays) -> bytes:
             # np.load(allow_pickle=False) could never read it back; refuse before writing.
             raise TypeError(f"array {k!r} has dtype object; only plain arrays can be stored")
         clean[k] = arr
-    np.savez(buf, **clean)  # type: ignore[arg-type]
+    np.savez(buf, **clean)  # type: ignore[arg-type]  # numpy's stub: a **dict also matches savez's allow_pickle: bool
     return buf.getvalue()
 
 
@@ -239,7 +245,7 @@ class Store:
         for name, data in payloads.items():
             write_atomic(d / name, data)
         write_atomic(d / f"{item_id}.json", meta_bytes)  # the commit marker, last
-        return json.loads(meta_bytes)
+        return _loads(meta_bytes)
 
     def _delete(self, kind: str, item_id: str) -> None:
         meta_path, _ = self._paths(kind, validate_id(kind, item_id))
@@ -368,7 +374,10 @@ class Store:
         if name not in checks:
             return dict.fromkeys(MATRIX_KEYS)
         data = self._read_payload("models", model_id, name, checks.get(name))
-        return json.loads(data)
+        matrices = json.loads(data)
+        if not isinstance(matrices, dict):
+            raise CorruptObject(f"model {model_id} is corrupt: {name} is not an object")
+        return matrices
 
     def list_models(self) -> Listing:
         return self._list("models")
@@ -407,7 +416,7 @@ class Store:
         }
         data = _dumps(record)
         write_atomic(self.root / "jobs" / f"{record['id']}.json", data)
-        return json.loads(data)
+        return _loads(data)
 
     def get_job(self, job_id: str) -> dict[str, Any]:
         validate_id("jobs", job_id)
@@ -436,7 +445,7 @@ class Store:
             record["updated_at"] = now_iso()
             data = _dumps(record)
             write_atomic(self.root / "jobs" / f"{job_id}.json", data)
-        return json.loads(data)
+        return _loads(data)
 
     def list_jobs(self) -> Listing:
         out = Listing()

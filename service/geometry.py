@@ -13,10 +13,12 @@ the tangent line), which is what the MPC's distance constraints use (paper secti
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
+from service.arrays import BoolArray, FloatArray
 from service.errors import InvalidInput
 
 
@@ -80,14 +82,15 @@ def _numbers(obs: Obstacle) -> list[float]:
     return [*obs.a, *obs.b]
 
 
-def box_vertices(box: Box) -> np.ndarray:
+def box_vertices(box: Box) -> FloatArray:
     hw, hh = box.size[0] / 2.0, box.size[1] / 2.0
     local = np.array([[-hw, -hh], [hw, -hh], [hw, hh], [-hw, hh]])
     c, s = np.cos(box.yaw), np.sin(box.yaw)
-    return local @ np.array([[c, s], [-s, c]]) + np.asarray(box.center)
+    corners: FloatArray = local @ np.array([[c, s], [-s, c]]) + np.asarray(box.center)
+    return corners
 
 
-def _closest_on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _closest_on_segments(p: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
     """Closest points to p (N, 2) over segments a->b (M, 2): returns (N, 2)."""
     ab = b - a  # (M, 2)
     ap = p[:, None, :] - a[None, :, :]  # (N, M, 2)
@@ -95,17 +98,19 @@ def _closest_on_segments(p: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndar
     q = a[None] + t[..., None] * ab[None]  # (N, M, 2)
     d2 = np.sum((p[:, None, :] - q) ** 2, axis=2)
     k = np.argmin(d2, axis=1)
-    return q[np.arange(p.shape[0]), k]
+    closest: FloatArray = q[np.arange(p.shape[0]), k]
+    return closest
 
 
-def _inside_convex(p: np.ndarray, v: np.ndarray) -> np.ndarray:
+def _inside_convex(p: FloatArray, v: FloatArray) -> BoolArray:
     e = np.roll(v, -1, axis=0) - v
     rel = p[:, None, :] - v[None]
     cross = e[None, :, 0] * rel[..., 1] - e[None, :, 1] * rel[..., 0]
-    return np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
+    inside: BoolArray = np.all(cross >= 0, axis=1) | np.all(cross <= 0, axis=1)
+    return inside
 
 
-def distance_and_gradient(obs: Obstacle, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def distance_and_gradient(obs: Obstacle, points: FloatArray) -> tuple[FloatArray, FloatArray]:
     """Signed distance (N,) and its unit gradient (N, 2) at ``points`` (N, 2)."""
     p = np.atleast_2d(np.asarray(points, dtype=np.float64))
     if isinstance(obs, Circle):
@@ -128,13 +133,12 @@ def distance_and_gradient(obs: Obstacle, points: np.ndarray) -> tuple[np.ndarray
     return sign * n, sign[:, None] * g
 
 
-def signed_distance(obs: Obstacle, points: np.ndarray) -> np.ndarray:
+def signed_distance(obs: Obstacle, points: FloatArray) -> FloatArray:
     """Signed distance from ``points`` (N, 2) to ``obs`` (negative inside)."""
     return distance_and_gradient(obs, points)[0]
 
 
-def min_signed_distance(obstacles: list[Obstacle] | tuple[Obstacle, ...],
-                        points: np.ndarray) -> np.ndarray:
+def min_signed_distance(obstacles: Sequence[Obstacle], points: FloatArray) -> FloatArray:
     """Distance from each point to the nearest obstacle (+inf when there are none)."""
     p = np.atleast_2d(np.asarray(points, dtype=np.float64))
     out = np.full(p.shape[0], np.inf)

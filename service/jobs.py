@@ -10,6 +10,7 @@ would copy in an undefined state, and torch (MLP training) is not fork-safe.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import multiprocessing
 import os
@@ -268,7 +269,7 @@ class JobManager:
                 fut = self._pool.submit(run_job, str(self.store.root), job_id)
             self._futures[job_id] = fut
             self._attempts[job_id] = self._attempts.get(job_id, 0) + 1
-        fut.add_done_callback(lambda f, j=job_id: self._on_done(j, f))
+        fut.add_done_callback(functools.partial(self._on_done, job_id))
 
     def _on_done(self, job_id: str, fut: Future[None]) -> None:
         with self._lock:

@@ -20,6 +20,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from models_store import Arrays
+from service.arrays import FloatArray
 from service.errors import CorruptData, LogFormatError
 from service.koopman.trajectory import OPTIONAL_COLUMNS, REQUIRED_COLUMNS, Trajectory
 
@@ -54,7 +55,7 @@ def parse_log(data: bytes, filename: str | None, *, max_samples: int) -> Traject
 # --------------------------------------------------------------------------- CSV
 
 
-def _read_csv(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
+def _read_csv(data: bytes, max_samples: int) -> dict[str, FloatArray]:
     try:
         # utf-8-sig drops a leading byte-order mark (spreadsheet exports write one).
         text = data.decode("utf-8-sig")
@@ -119,7 +120,7 @@ def _column_index(header: list[str]) -> dict[str, int]:
     return {c: seen[c] for c in _USED_COLUMNS if c in seen}
 
 
-def _csv_slow(body: list[str], header: list[str]) -> np.ndarray:
+def _csv_slow(body: list[str], header: list[str]) -> FloatArray:
     out = np.empty((len(body), len(header)))
     for r, fields in enumerate(csv.reader(body)):
         row = r + 1
@@ -163,7 +164,7 @@ def _open_npz(data: bytes) -> tuple[Any, dict[str, int]]:
     return npz, sizes
 
 
-def _npz_column(npz: Any, name: str, size: int, max_samples: int) -> np.ndarray:
+def _npz_column(npz: Any, name: str, size: int, max_samples: int) -> FloatArray:
     """Column ``name`` as float64, refused unless a 1-D real array within the sample cap."""
     # Guard against zip bombs: a member's uncompressed size bounds its array size.
     if size > max_samples * 8 + 4096:
@@ -188,10 +189,11 @@ def _npz_column(npz: Any, name: str, size: int, max_samples: int) -> np.ndarray:
             f"column {name!r} must be one-dimensional, got shape {list(arr.shape)}",
             field=name,
         )
-    return arr.astype(np.float64)
+    col: FloatArray = arr.astype(np.float64)
+    return col
 
 
-def _read_npz(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
+def _read_npz(data: bytes, max_samples: int) -> dict[str, FloatArray]:
     npz, sizes = _open_npz(data)
     with npz:
         missing = [c for c in REQUIRED_COLUMNS if c not in npz.files]
@@ -219,7 +221,7 @@ def _read_npz(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
 # --------------------------------------------------------------------------- checks
 
 
-def _validate(cols: dict[str, np.ndarray], max_samples: int) -> Trajectory:
+def _validate(cols: dict[str, FloatArray], max_samples: int) -> Trajectory:
     n = cols["t"].shape[0]
     if n > max_samples:
         raise LogFormatError(

@@ -34,6 +34,7 @@ from typing import Any
 
 import numpy as np
 
+from service.arrays import FloatArray
 from service.errors import KoopnavError, LimitExceeded, NotFound, PlanningError, SolverError
 from service.geometry import Obstacle
 from service.koopman.models import DynamicsModel
@@ -100,14 +101,14 @@ class Session:
     config: SessionConfig
     created: float
     last_access: float
-    waypoints: np.ndarray | None = None  # (K, 2) world
+    waypoints: FloatArray | None = None  # (K, 2) world
     length: float | None = None
     #: cumulative arc length (K,) at the waypoints
-    arc: np.ndarray | None = None
+    arc: FloatArray | None = None
     #: index of the waypoint the current path segment starts at
     progress: int = 0
-    warm_start: np.ndarray | None = None  # (H, 3)
-    last_command: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    warm_start: FloatArray | None = None  # (H, 3)
+    last_command: FloatArray = field(default_factory=lambda: np.zeros(3))
     steps: int = 0
     goal_reached: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
@@ -118,7 +119,7 @@ class StepResult:
     result: MPCResult
     goal_reached: bool
     distance_to_goal: float
-    waypoints: np.ndarray
+    waypoints: FloatArray
     #: arc length (m) from the robot's nearest point on the path to the path's end
     path_remaining: float
 
@@ -175,7 +176,7 @@ class SessionManager:
             self._sweep(now)
             if len(self._sessions) >= self.max_sessions:
                 raise self._full_error(now)
-        waypoints: np.ndarray | None = None
+        waypoints: FloatArray | None = None
         length: float | None = None
         if config.path is not None:
             waypoints = np.asarray(config.path, dtype=np.float64).reshape(-1, 2)
@@ -214,13 +215,13 @@ class SessionManager:
 
     # ------------------------------------------------------------ control
 
-    def _plan(self, config: SessionConfig, start: tuple[float, float]) -> tuple[np.ndarray, float]:
+    def _plan(self, config: SessionConfig, start: tuple[float, float]) -> tuple[FloatArray, float]:
         assert config.bounds is not None  # the API requires bounds unless a path is given
         return plan_path(config.bounds, config.obstacles, start, config.goal,
                          config.plan_clearance(), config.resolution,
                          max_cells=self.max_grid_cells)
 
-    def step(self, session_id: str, state: np.ndarray) -> StepResult:
+    def step(self, session_id: str, state: FloatArray) -> StepResult:
         """One control tick from ``state`` (7,: px, py, yaw, vx, vy, wz, phase or nan)."""
         session = self.get(session_id)
         state = np.asarray(state, dtype=np.float64)
@@ -262,7 +263,7 @@ class SessionManager:
             session.last_access = self._clock()
             return StepResult(result, reached, dist, wps, max(0.0, remaining))
 
-    def _request(self, session: Session, state: np.ndarray, reference: np.ndarray
+    def _request(self, session: Session, state: FloatArray, reference: FloatArray
                  ) -> MPCRequest:
         cfg = session.config
         kwargs: dict[str, Any] = {
@@ -286,19 +287,19 @@ class SessionManager:
         return MPCRequest(**kwargs)
 
 
-def _arc(wps: np.ndarray) -> np.ndarray:
+def _arc(wps: FloatArray) -> FloatArray:
     """Cumulative arc length (K,) at the vertices of the polyline ``wps`` (K, 2)."""
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(wps, axis=0), axis=1))])
 
 
-def _window_end(arc: np.ndarray, start: int, reach: float) -> int:
+def _window_end(arc: FloatArray, start: int, reach: float) -> int:
     """Slice end of the waypoints within ``reach`` of arc length after vertex ``start``, plus
     the first one beyond it (so the window always holds >= 2 points when the path does)."""
     beyond = int(np.searchsorted(arc, arc[start] + reach, side="right"))
     return min(len(arc), max(beyond + 1, start + 2))
 
 
-def _along(seg: np.ndarray, pos: np.ndarray) -> float:
+def _along(seg: FloatArray, pos: FloatArray) -> float:
     """Arc length of ``pos``'s projection onto the segment ``seg`` (2, 2) from its start."""
     if len(seg) < 2:
         return 0.0
@@ -309,7 +310,7 @@ def _along(seg: np.ndarray, pos: np.ndarray) -> float:
     return float(np.clip((pos - seg[0]) @ d / n2, 0.0, 1.0)) * math.sqrt(n2)
 
 
-def _advance(wps: np.ndarray, progress: int, pos: np.ndarray) -> int:
+def _advance(wps: FloatArray, progress: int, pos: FloatArray) -> int:
     """Index of the first waypoint of the segment nearest to ``pos``, at or after ``progress``.
 
     Never past the last segment, so the reference always keeps the goal (and >= 2 points).

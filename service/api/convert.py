@@ -22,6 +22,7 @@ from service.api.schemas import (
     PolygonObstacle,
     RobotState,
 )
+from service.arrays import FloatArray
 from service.core.config import Settings
 from service.errors import InvalidInput, NotFound, SolverError
 from service.geometry import Box, Circle, Obstacle, Polygon, Segment, validate
@@ -68,7 +69,7 @@ def check_horizon(horizon: int, settings: Settings) -> None:
 
 
 def check_reference(points: Sequence[Sequence[float]], settings: Settings,
-                    field: str = "reference") -> np.ndarray:
+                    field: str = "reference") -> FloatArray:
     if len(points) > settings.max_reference_points:
         raise InvalidInput(
             f"{len(points)} {field} points exceed the cap of {settings.max_reference_points}",
@@ -77,7 +78,7 @@ def check_reference(points: Sequence[Sequence[float]], settings: Settings,
     return np.asarray(points, dtype=np.float64).reshape(-1, 2)
 
 
-def state_vector(s: RobotState) -> np.ndarray:
+def state_vector(s: RobotState) -> FloatArray:
     """(7,) px, py, yaw, vx, vy, wz, phase (nan when unknown), as the core expects."""
     return np.array([s.px, s.py, s.yaw, s.vx, s.vy, s.wz, np.nan if s.phase is None else s.phase])
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, TypeVar
 
 from fastapi import Depends, Request
 
@@ -12,24 +12,34 @@ from service.core.config import Settings, get_settings
 from service.jobs import JobManager
 from service.sessions import SessionManager
 
+T = TypeVar("T")
+
+
+def _state(request: Request, name: str, cls: type[T]) -> T:
+    """``request.app.state.<name>``, set by the app's lifespan, checked to be a ``cls``."""
+    value = getattr(request.app.state, name, None)
+    if not isinstance(value, cls):
+        raise RuntimeError(f"app.state.{name} is not a {cls.__name__}: the lifespan did not run")
+    return value
+
 
 def get_store(request: Request) -> Store:
     """The store opened by the app's lifespan."""
-    return request.app.state.store
+    return _state(request, "store", Store)
 
 
 def get_jobs(request: Request) -> JobManager:
     """The job manager started by the app's lifespan."""
-    return request.app.state.jobs
+    return _state(request, "jobs", JobManager)
 
 
 def get_model_cache(request: Request) -> ModelCache:
-    return request.app.state.model_cache
+    return _state(request, "model_cache", ModelCache)
 
 
 def get_sessions(request: Request) -> SessionManager:
     """The in-memory MPC sessions created by the app's lifespan."""
-    return request.app.state.sessions
+    return _state(request, "sessions", SessionManager)
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]

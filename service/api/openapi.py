@@ -49,10 +49,12 @@ def install_openapi(app: FastAPI) -> None:
             for name, sub in js.pop("$defs", {}).items():
                 schemas.setdefault(name, sub)
             schemas.setdefault(model.__name__, js)
-        doc = _rewrite_refs(doc, _DEFAULT_422, "#/components/schemas/ErrorBody")
+        doc = {k: _rewrite_refs(v, _DEFAULT_422, "#/components/schemas/ErrorBody")
+               for k, v in doc.items()}
         for name in ("HTTPValidationError", "ValidationError"):
             doc["components"]["schemas"].pop(name, None)
         app.openapi_schema = doc
         return doc
 
+    # FastAPI's documented way to customise the document is to replace the method
     app.openapi = openapi  # type: ignore[method-assign]

@@ -27,6 +27,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import scipy.linalg
 
+from service.arrays import ComplexArray, FloatArray
+
 
 @dataclass(frozen=True)
 class ClipReport:
@@ -51,7 +53,7 @@ class ClipReport:
         }
 
 
-def eig_pairs(A: np.ndarray) -> list[list[float]]:
+def eig_pairs(A: FloatArray) -> list[list[float]]:
     """Eigenvalues as [re, im] pairs, sorted by modulus (largest first), for JSON."""
     lam = np.linalg.eigvals(A) if A.size else np.zeros(0, complex)
     lam = lam[np.argsort(-np.abs(lam), kind="stable")]
@@ -61,12 +63,13 @@ def eig_pairs(A: np.ndarray) -> list[list[float]]:
 _MARGINS: tuple[float, ...] = (0.0, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
 
 
-def _clip_values(lam: np.ndarray) -> np.ndarray:
+def _clip_values(lam: ComplexArray) -> ComplexArray:
     mag = np.abs(lam)
-    return np.where(mag > 1.0, lam / np.where(mag > 0, mag, 1.0), lam)
+    clipped: ComplexArray = np.where(mag > 1.0, lam / np.where(mag > 0, mag, 1.0), lam)
+    return clipped
 
 
-def clip_eigen(A: np.ndarray) -> tuple[np.ndarray, float]:
+def clip_eigen(A: FloatArray) -> tuple[FloatArray, float]:
     """The paper's route: V diag(clip(lambda)) V^-1. Returns (A_clipped, cond(V))."""
     lam, V = np.linalg.eig(A)
     cond = float(np.linalg.cond(V))
@@ -76,7 +79,7 @@ def clip_eigen(A: np.ndarray) -> tuple[np.ndarray, float]:
     return np.real_if_close(Ac, tol=1e6).real.astype(np.float64), cond
 
 
-def clip_schur(A: np.ndarray, radius: float = 1.0) -> np.ndarray:
+def clip_schur(A: FloatArray, radius: float = 1.0) -> FloatArray:
     """Clip in the real Schur basis (see module docstring) onto the circle of ``radius``."""
     T, Z = scipy.linalg.schur(A, output="real")
     T = T.copy()
@@ -95,10 +98,11 @@ def clip_schur(A: np.ndarray, radius: float = 1.0) -> np.ndarray:
             if abs(T[i, i]) > 1.0:
                 T[i, i] = np.sign(T[i, i]) * radius
             i += 1
-    return Z @ T @ Z.T
+    clipped: FloatArray = Z @ T @ Z.T
+    return clipped
 
 
-def _schur_with_margin(A_s: np.ndarray, s: np.ndarray, tol: float) -> tuple[np.ndarray, float]:
+def _schur_with_margin(A_s: FloatArray, s: FloatArray, tol: float) -> tuple[FloatArray, float]:
     """Schur-route clipping of the scaled matrix A_s = S^-1 A S, returned unscaled (S A_s S^-1).
 
     The margin (see :func:`spectral_clip`) is checked on the unscaled result, whose computed
@@ -112,8 +116,8 @@ def _schur_with_margin(A_s: np.ndarray, s: np.ndarray, tol: float) -> tuple[np.n
     return out, _MARGINS[-1]
 
 
-def _schur_route(A: np.ndarray, scale: np.ndarray | None, tol: float
-                 ) -> tuple[np.ndarray, float]:
+def _schur_route(A: FloatArray, scale: FloatArray | None, tol: float
+                 ) -> tuple[FloatArray, float]:
     """The Schur route in the coordinates equilibrated by ``scale`` (see :func:`spectral_clip`),
     with its margin."""
     s = np.ones(A.shape[0]) if scale is None else np.asarray(scale, dtype=np.float64)
@@ -122,13 +126,13 @@ def _schur_route(A: np.ndarray, scale: np.ndarray | None, tol: float
     return _schur_with_margin(A_s, s, tol)
 
 
-def _radius(M: np.ndarray) -> float:
+def _radius(M: FloatArray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
 
 
 def _choose_route(
-    As: np.ndarray, Ae: np.ndarray | None, cond: float, f_schur: float, f_eigen: float,
-    score: Callable[[np.ndarray], float] | None, cond_limit: float,
+    As: FloatArray, Ae: FloatArray | None, cond: float, f_schur: float, f_eigen: float,
+    score: Callable[[FloatArray], float] | None, cond_limit: float,
 ) -> tuple[bool, str, tuple[float, float] | None]:
     """Whether to take the eigen route (``Ae``; None when it is not valid), why, and the two
     scores when ``score`` was given (see :func:`spectral_clip`)."""
@@ -148,13 +152,13 @@ def _choose_route(
 
 
 def spectral_clip(
-    A: np.ndarray,
+    A: FloatArray,
     *,
-    scale: np.ndarray | None = None,
-    score: Callable[[np.ndarray], float] | None = None,
+    scale: FloatArray | None = None,
+    score: Callable[[FloatArray], float] | None = None,
     cond_limit: float = 1e4,
     tol: float = 1e-9,
-) -> tuple[np.ndarray, ClipReport]:
+) -> tuple[FloatArray, ClipReport]:
     """Clip every eigenvalue of ``A`` with |lambda| > 1 onto the unit circle.
 
     Both routes are computed (see the module docstring). ``scale`` (one positive entry per

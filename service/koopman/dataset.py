@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from service.arrays import FloatArray, IndexArray
 from service.errors import DatasetError
 from service.koopman.frames import to_local
 from service.koopman.spec import DatasetSpec
@@ -54,10 +55,10 @@ def step_stride(traj: Trajectory, dt: float, index: int = 0) -> int:
 
 @dataclass(frozen=True)
 class _Prepared:
-    state: np.ndarray  # (N, n) unwrapped yaw, phase appended when used
-    cmd_cumsum: np.ndarray  # (N + 1, 3)
+    state: FloatArray  # (N, n) unwrapped yaw, phase appended when used
+    cmd_cumsum: FloatArray  # (N + 1, 3)
     stride: int
-    starts: np.ndarray  # raw sample index of each window start
+    starts: IndexArray  # raw sample index of each window start
 
 
 @dataclass(frozen=True)
@@ -86,8 +87,8 @@ class WindowSet:
         return self.n_windows * (self.window - 1)
 
     def iter_chunks(
-        self, max_windows: int = 4096, select: np.ndarray | None = None
-    ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+        self, max_windows: int = 4096, select: IndexArray | None = None
+    ) -> Iterator[tuple[FloatArray, FloatArray]]:
         """Yield (states (w, L, n), commands (w, L-1, 3)) in the windows' local frames.
 
         ``select`` optionally restricts to global window indices (sorted).
@@ -112,7 +113,7 @@ class WindowSet:
 
     def iter_chunks_reporting(
         self, progress: Callable[[float, str], None], max_windows: int = 512
-    ) -> Iterator[tuple[np.ndarray, np.ndarray]]:
+    ) -> Iterator[tuple[FloatArray, FloatArray]]:
         """:meth:`iter_chunks`, calling ``progress(fraction, message)`` after each chunk."""
         total = max(self.n_windows, 1)
         done = 0
@@ -145,7 +146,8 @@ def build_windows(
     ids = list(range(len(trajs))) if traj_ids is None else list(traj_ids)
     prepared: list[_Prepared] = []
     for traj, tid in zip(trajs, ids, strict=True):
-        if phase and traj.phase is None:
+        clock = traj.phase
+        if phase and clock is None:
             raise DatasetError(
                 f"log {tid} has no phase column but phase augmentation is on",
                 field=f"logs[{tid}]",
@@ -160,8 +162,8 @@ def build_windows(
         )
         x = traj.state.copy()
         x[:, 2] = np.unwrap(x[:, 2])
-        if phase:
-            ang = 2.0 * np.pi * traj.phase  # type: ignore[operator]
+        if phase and clock is not None:
+            ang = 2.0 * np.pi * clock
             x = np.column_stack([x, np.sin(ang), np.cos(ang)])
         cs = np.vstack([np.zeros((1, 3)), np.cumsum(traj.command, axis=0)])
         prepared.append(_Prepared(state=x, cmd_cumsum=cs, stride=s, starts=starts))

@@ -24,6 +24,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg.blas
 
+from service.arrays import FloatArray, IndexArray
 from service.errors import FitError
 from service.koopman.observables import subset_indices
 
@@ -34,15 +35,15 @@ class GramAccumulator:
 
     n_features: int
     n_targets: int
-    G: np.ndarray = field(init=False)
-    H: np.ndarray = field(init=False)
+    G: FloatArray = field(init=False)
+    H: FloatArray = field(init=False)
     count: int = field(init=False, default=0)
 
     def __post_init__(self) -> None:
         self.G = np.zeros((self.n_features, self.n_features))
         self.H = np.zeros((self.n_targets, self.n_features))
 
-    def update_t(self, psi_t: np.ndarray, target_t: np.ndarray) -> None:
+    def update_t(self, psi_t: FloatArray, target_t: FloatArray) -> None:
         """Feature-major :meth:`update`: ``psi_t`` (n_features, N), ``target_t`` (n_targets, N)."""
         if psi_t.shape[1] != target_t.shape[1]:
             raise ValueError("psi and target must have the same number of samples")
@@ -55,7 +56,7 @@ class GramAccumulator:
         self.H += target_t @ psi_t.T
         self.count += int(psi_t.shape[1])
 
-    def update(self, psi: np.ndarray, target: np.ndarray) -> None:
+    def update(self, psi: FloatArray, target: FloatArray) -> None:
         """Add transitions: ``psi`` (N, n_features) regressors, ``target`` (N, n_targets)."""
         if psi.shape[0] != target.shape[0]:
             raise ValueError("psi and target must have the same number of rows")
@@ -80,10 +81,10 @@ class GramAccumulator:
         self,
         *,
         ridge: float = 0.0,
-        features: np.ndarray | None = None,
-        targets: np.ndarray | None = None,
+        features: IndexArray | None = None,
+        targets: IndexArray | None = None,
         rcond: float = 1e-15,
-    ) -> np.ndarray:
+    ) -> FloatArray:
         """K = X Y^+ restricted to a subset of features (columns) and targets (rows).
 
         Because X and Y are sums, any sub-dictionary's regression is a sub-block of the same
@@ -112,7 +113,7 @@ class GramAccumulator:
         if ridge > 0:
             Ys = Ys + ridge * np.eye(Ys.shape[0])
         Ks = (X / d) @ np.linalg.pinv(Ys, rcond=rcond, hermitian=True)
-        K = Ks / d
+        K: FloatArray = Ks / d
         if not np.all(np.isfinite(K)):
             raise FitError("the least-squares solution is not finite")
         return K
@@ -126,12 +127,13 @@ class NamedSums:
         self.features = features
         self.targets = targets
 
-    def rms(self, features: Sequence[str]) -> np.ndarray:
+    def rms(self, features: Sequence[str]) -> FloatArray:
         """Root mean square of each named feature over the data (sqrt of diag Y)."""
         idx = subset_indices(self.features, features)
-        return np.sqrt(np.diag(self.acc.G)[idx] / max(self.acc.count, 1))
+        rms: FloatArray = np.sqrt(np.diag(self.acc.G)[idx] / max(self.acc.count, 1))
+        return rms
 
-    def solve(self, features: Sequence[str], targets: Sequence[str], ridge: float) -> np.ndarray:
+    def solve(self, features: Sequence[str], targets: Sequence[str], ridge: float) -> FloatArray:
         return self.acc.solve(
             ridge=ridge,
             features=subset_indices(self.features, features),

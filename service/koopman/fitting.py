@@ -14,10 +14,11 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from itertools import product
-from typing import Any
+from typing import Any, TypedDict
 
 import numpy as np
 
+from service.arrays import FloatArray
 from service.errors import DatasetError, InvalidInput
 from service.koopman.dataset import WindowSet, build_windows, split_by_trajectory
 from service.koopman.edmd import NamedSums
@@ -38,6 +39,7 @@ from service.koopman.trajectory import Trajectory
 
 __all__ = [
     "FitResult",
+    "Prediction",
     "leaderboard",
     "model_from_arrays",
     "predict_world",
@@ -251,9 +253,14 @@ def leaderboard(results: Sequence[FitResult]) -> list[dict[str, Any]]:
     return rows
 
 
-def predict_world(
-    model: DynamicsModel, state: np.ndarray, commands: np.ndarray
-) -> dict[str, np.ndarray | None]:
+class Prediction(TypedDict):
+    """What :func:`predict_world` returns."""
+
+    states: FloatArray  # (H + 1, 6) world [px, py, yaw, vx, vy, wz]
+    phase: FloatArray | None  # (H + 1,) gait clock in [0, 1), None for models without phase
+
+
+def predict_world(model: DynamicsModel, state: FloatArray, commands: FloatArray) -> Prediction:
     """Roll the model out from a world-frame state.
 
     ``state`` = [px, py, yaw, vx, vy, wz, phase] (phase may be NaN for models without phase).

@@ -6,19 +6,21 @@ from typing import Any
 
 import numpy as np
 
+from service.arrays import FloatArray
 
-def wrap_angle(a: np.ndarray | float) -> np.ndarray:
+
+def wrap_angle(a: FloatArray | float) -> FloatArray:
     """Wrap to (-pi, pi]."""
     return np.pi - np.mod(np.pi - np.asarray(a, dtype=np.float64), 2.0 * np.pi)
 
 
-def rotate(vx: np.ndarray, vy: np.ndarray, yaw: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def rotate(vx: FloatArray, vy: FloatArray, yaw: FloatArray) -> tuple[FloatArray, FloatArray]:
     """R(yaw) [vx, vy]: body-frame vector into the frame the yaw is measured in."""
     c, s = np.cos(yaw), np.sin(yaw)
     return c * vx - s * vy, s * vx + c * vy
 
 
-def rotation_and_derivative(yaw: float) -> tuple[np.ndarray, np.ndarray]:
+def rotation_and_derivative(yaw: float) -> tuple[FloatArray, FloatArray]:
     """R(yaw) and dR/dyaw (2 x 2 each), for forward-mode Jacobians of planar composition."""
     c, s = np.cos(yaw), np.sin(yaw)
     return np.array([[c, -s], [s, c]]), np.array([[-s, -c], [c, -s]])
@@ -33,7 +35,7 @@ def rotate_sx(yaw: Any, v: Any) -> Any:
     return ca.vertcat(c * v[0] - s * v[1], s * v[0] + c * v[1])
 
 
-def to_local(state: np.ndarray, origin: np.ndarray) -> np.ndarray:
+def to_local(state: FloatArray, origin: FloatArray) -> FloatArray:
     """Express states (..., >=3) in the frame of ``origin`` = [px, py, yaw] (broadcast).
 
     Position: R(-yaw0) (p - p0); heading: yaw - yaw0 (not wrapped: the caller unwraps first, so
@@ -47,7 +49,7 @@ def to_local(state: np.ndarray, origin: np.ndarray) -> np.ndarray:
     return out
 
 
-def to_world(state: np.ndarray, origin: np.ndarray) -> np.ndarray:
+def to_world(state: FloatArray, origin: FloatArray) -> FloatArray:
     """Inverse of :func:`to_local`; the heading is wrapped to (-pi, pi]."""
     out = np.array(state, dtype=np.float64, copy=True)
     x, y = rotate(state[..., 0], state[..., 1], origin[..., 2])

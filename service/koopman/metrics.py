@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from service.arrays import FloatArray
 from service.koopman.dataset import WindowSet
 from service.koopman.frames import wrap_angle
 from service.koopman.models.base import DynamicsModel
@@ -24,7 +25,7 @@ from service.koopman.models.base import DynamicsModel
 PHYS: tuple[str, ...] = ("px", "py", "yaw", "vx", "vy", "wz")
 
 
-def _errors(pred: np.ndarray, true: np.ndarray) -> np.ndarray:
+def _errors(pred: FloatArray, true: FloatArray) -> FloatArray:
     e = pred[..., :6] - true[..., :6]
     e[..., 2] = wrap_angle(e[..., 2])
     return e
@@ -66,7 +67,7 @@ def evaluate(
     pos = np.concatenate(pos_sq)  # (W, H) per-window mean square
     phys = np.concatenate(phys_sq)
 
-    def rms(v: np.ndarray) -> float:
+    def rms(v: FloatArray) -> float:
         return float(np.sqrt(np.mean(v)))
 
     return {

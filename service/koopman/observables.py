@@ -17,6 +17,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from service.arrays import FloatArray, IndexArray
+
 
 class Observable:
     """One block of observables acting on an (N, n) array of states."""
@@ -26,7 +28,7 @@ class Observable:
     def n_features(self, n: int) -> int:
         raise NotImplementedError
 
-    def transform(self, x: np.ndarray, out: np.ndarray) -> None:
+    def transform(self, x: FloatArray, out: FloatArray) -> None:
         """Write the (n_features, N) block for states ``x`` given feature-major, (n, N).
 
         Feature-major (one contiguous row per feature) keeps every element-wise operation on
@@ -49,7 +51,7 @@ class Identity(Observable):
     def n_features(self, n: int) -> int:
         return n
 
-    def transform(self, x: np.ndarray, out: np.ndarray) -> None:
+    def transform(self, x: FloatArray, out: FloatArray) -> None:
         out[:] = x
 
     def feature_names(self, names: Sequence[str]) -> list[str]:
@@ -66,7 +68,7 @@ class Power(Observable):
     def n_features(self, n: int) -> int:
         return n * max(self.degree - 1, 0)
 
-    def transform(self, x: np.ndarray, out: np.ndarray) -> None:
+    def transform(self, x: FloatArray, out: FloatArray) -> None:
         n = x.shape[0]
         prev = x
         for k in range(2, self.degree + 1):
@@ -86,7 +88,7 @@ class Cross(Observable):
     def n_features(self, n: int) -> int:
         return n * (n - 1) // 2
 
-    def transform(self, x: np.ndarray, out: np.ndarray) -> None:
+    def transform(self, x: FloatArray, out: FloatArray) -> None:
         n = x.shape[0]
         row = 0
         for i in range(n - 1):
@@ -107,7 +109,7 @@ class Trig(Observable):
     def n_features(self, n: int) -> int:
         return 2 * n
 
-    def transform(self, x: np.ndarray, out: np.ndarray) -> None:
+    def transform(self, x: FloatArray, out: FloatArray) -> None:
         n = x.shape[0]
         np.sin(x, out=out[:n])
         np.cos(x, out=out[n:])
@@ -124,7 +126,7 @@ class Constant(Observable):
     def n_features(self, n: int) -> int:
         return 1
 
-    def transform(self, x: np.ndarray, out: np.ndarray) -> None:
+    def transform(self, x: FloatArray, out: FloatArray) -> None:
         out[:] = 1.0
 
     def feature_names(self, names: Sequence[str]) -> list[str]:
@@ -145,11 +147,11 @@ class Lifting:
         """Lifted dimension p for an n-dimensional state (commands not counted)."""
         return sum(b.n_features(n) for b in self.blocks)
 
-    def transform(self, x: np.ndarray) -> np.ndarray:
+    def transform(self, x: FloatArray) -> FloatArray:
         """phi(x) for states ``x`` of shape (N, n) -> (N, p) (a transposed feature-major view)."""
         return self.transform_t(np.asarray(x, dtype=np.float64).T).T
 
-    def transform_t(self, xt: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    def transform_t(self, xt: FloatArray, out: FloatArray | None = None) -> FloatArray:
         """Feature-major phi: states (n, N) -> features (p, N), optionally into ``out``."""
         xt = np.ascontiguousarray(xt, dtype=np.float64)
         n = xt.shape[0]
@@ -184,7 +186,7 @@ def paper_lifting(poly_degree: int, cross: bool, trig: bool, constant: bool = Tr
     return lift
 
 
-def subset_indices(full: Sequence[str], sub: Sequence[str]) -> np.ndarray:
+def subset_indices(full: Sequence[str], sub: Sequence[str]) -> IndexArray:
     """Positions of the feature names ``sub`` inside ``full`` (for fitting from a shared Gram)."""
     pos = {name: i for i, name in enumerate(full)}
     return np.array([pos[name] for name in sub], dtype=np.intp)

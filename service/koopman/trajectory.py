@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from service.arrays import FloatArray
+
 STATE_COLUMNS: tuple[str, ...] = ("px", "py", "yaw", "vx", "vy", "wz")
 COMMAND_COLUMNS: tuple[str, ...] = ("cmd_vx", "cmd_vy", "cmd_wz")
 REQUIRED_COLUMNS: tuple[str, ...] = ("t", *STATE_COLUMNS, *COMMAND_COLUMNS)
@@ -35,10 +37,10 @@ class Trajectory:
         phase: (N,) gait clock in [0, 1), or None when the log has no phase column.
     """
 
-    t: np.ndarray
-    state: np.ndarray
-    command: np.ndarray
-    phase: np.ndarray | None = None
+    t: FloatArray
+    state: FloatArray
+    command: FloatArray
+    phase: FloatArray | None = None
 
     @property
     def samples(self) -> int:
@@ -56,7 +58,7 @@ class Trajectory:
     def has_phase(self) -> bool:
         return self.phase is not None
 
-    def to_arrays(self) -> dict[str, np.ndarray]:
+    def to_arrays(self) -> dict[str, FloatArray]:
         """Column arrays in the log format (for NPZ storage and round-trips)."""
         out = {"t": self.t}
         for i, name in enumerate(STATE_COLUMNS):
@@ -68,7 +70,7 @@ class Trajectory:
         return out
 
     @classmethod
-    def from_arrays(cls, cols: dict[str, np.ndarray]) -> Trajectory:
+    def from_arrays(cls, cols: dict[str, FloatArray]) -> Trajectory:
         """Inverse of :meth:`to_arrays`; no validation (see ``service.logs.parse_log``)."""
         state = np.column_stack([np.asarray(cols[c], dtype=np.float64) for c in STATE_COLUMNS])
         command = np.column_stack(

@@ -27,18 +27,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from service.arrays import BoolArray, FloatArray, IndexArray
 from service.geometry import Box, Circle, Obstacle, Polygon, Segment, box_vertices
 from service.geometry import distance_and_gradient as sd_grad
 from service.mpc.problem import FootprintCircle
 
 
-def _to_local_points(pts: np.ndarray, origin: np.ndarray) -> np.ndarray:
+def _to_local_points(pts: FloatArray, origin: FloatArray) -> FloatArray:
     c, s = np.cos(origin[2]), np.sin(origin[2])
     d = np.atleast_2d(pts) - origin[:2]
     return np.stack([c * d[:, 0] + s * d[:, 1], -s * d[:, 0] + c * d[:, 1]], axis=1)
 
 
-def obstacle_to_local(obs: Obstacle, origin: np.ndarray) -> Obstacle:
+def obstacle_to_local(obs: Obstacle, origin: FloatArray) -> Obstacle:
     """Express a world-frame obstacle in the frame of ``origin`` = [px, py, yaw] (a rigid
     motion: signed distances are unchanged)."""
     if isinstance(obs, Circle):
@@ -55,7 +56,7 @@ def obstacle_to_local(obs: Obstacle, origin: np.ndarray) -> Obstacle:
     raise TypeError(f"not an obstacle: {obs!r}")
 
 
-def bounding_circles(obstacles: tuple[Obstacle, ...]) -> tuple[np.ndarray, np.ndarray]:
+def bounding_circles(obstacles: tuple[Obstacle, ...]) -> tuple[FloatArray, FloatArray]:
     """Centres (J, 2) and radii (J,) of circles containing each obstacle."""
     cen = np.zeros((len(obstacles), 2))
     rad = np.zeros(len(obstacles))
@@ -71,7 +72,7 @@ def bounding_circles(obstacles: tuple[Obstacle, ...]) -> tuple[np.ndarray, np.nd
     return cen, rad
 
 
-def footprint_centres(X: np.ndarray, footprint: tuple[FootprintCircle, ...]) -> np.ndarray:
+def footprint_centres(X: FloatArray, footprint: tuple[FootprintCircle, ...]) -> FloatArray:
     """Centres (H + 1, nc, 2) of the footprint circles at the current pose (the local origin)
     and at the predicted local states X (H, >=3)."""
     poses = np.vstack([np.zeros(3), X[:, :3]])
@@ -82,8 +83,8 @@ def footprint_centres(X: np.ndarray, footprint: tuple[FootprintCircle, ...]) -> 
     return poses[:, None, :2] + np.stack([rx, ry], axis=-1)
 
 
-def centre_jacobian(X: np.ndarray, J: np.ndarray, footprint: tuple[FootprintCircle, ...]
-                    ) -> np.ndarray:
+def centre_jacobian(X: FloatArray, J: FloatArray, footprint: tuple[FootprintCircle, ...]
+                    ) -> FloatArray:
     """d c_{k,i} / dU (H + 1, nc, 2, 3H): dp_k + dR(yaw_k) o_i dyaw_k (zero at k = 0)."""
     H, _, N = J.shape
     off = np.array([f.offset for f in footprint], dtype=np.float64)
@@ -101,14 +102,14 @@ def centre_jacobian(X: np.ndarray, J: np.ndarray, footprint: tuple[FootprintCirc
 class Near:
     """Exact distances from the footprint centres to the obstacles near them."""
 
-    idx: np.ndarray  # (m,) indices into the (local) obstacle tuple
-    sd: np.ndarray  # (H + 1, nc, m)
-    g: np.ndarray  # (H + 1, nc, m, 2)
-    h: np.ndarray  # (H + 1, nc, m) barrier sd - r_i - margin
+    idx: IndexArray  # (m,) indices into the (local) obstacle tuple
+    sd: FloatArray  # (H + 1, nc, m)
+    g: FloatArray  # (H + 1, nc, m, 2)
+    h: FloatArray  # (H + 1, nc, m) barrier sd - r_i - margin
 
     @property
     def empty(self) -> bool:
-        return self.idx.shape[0] == 0
+        return bool(self.idx.shape[0] == 0)
 
 
 class ObstacleField:
@@ -121,7 +122,7 @@ class ObstacleField:
 
     def __init__(self, obstacles: tuple[Obstacle, ...], footprint: tuple[FootprintCircle, ...],
                  margin: float, prune_distance: float, gamma: float,
-                 origin: np.ndarray | None = None) -> None:
+                 origin: FloatArray | None = None) -> None:
         self.world = obstacles
         self.origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
         c, s = np.cos(self.origin[2]), np.sin(self.origin[2])
@@ -145,20 +146,21 @@ class ObstacleField:
             self._local[j] = obstacle_to_local(self.world[j], self.origin)
         return self._local[j]
 
-    def _sd(self, j: int, pts: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def _sd(self, j: int, pts: FloatArray) -> tuple[FloatArray, FloatArray]:
         """sd and local-frame gradient of world obstacle j at local points."""
         d, g = sd_grad(self.world[j], pts @ self._R.T + self.origin[:2])
         return d, g @ self._R
 
-    def lower_bounds(self, centres: np.ndarray) -> np.ndarray:
+    def lower_bounds(self, centres: FloatArray) -> FloatArray:
         """Lower bound (J,) of min over centres of sd_j - r_i - margin."""
         if not self.obstacles:
             return np.zeros(0)
         pts = centres.reshape(-1, 2)
         d = np.linalg.norm(pts[:, None, :] - self.bc[None], axis=2) - self.br[None]
-        return d.min(axis=0) - self.radii.max() - self.margin
+        lb: FloatArray = d.min(axis=0) - self.radii.max() - self.margin
+        return lb
 
-    def near(self, centres: np.ndarray, within: float | None = None) -> Near:
+    def near(self, centres: FloatArray, within: float | None = None) -> Near:
         """Exact sd and gradients for the obstacles whose bound is below ``within``."""
         within = self.prune if within is None else within
         H1, nc, _ = centres.shape
@@ -173,7 +175,7 @@ class ObstacleField:
         h = sd - self.radii[None, :, None] - self.margin
         return Near(idx, sd, g, h)
 
-    def active(self, near: Near) -> np.ndarray:
+    def active(self, near: Near) -> BoolArray:
         """Mask (H, nc, m) of the (k = 1..H, i, j) that get a constraint row."""
         act = near.h[1:] < self.prune
         if self.gamma > 0:
@@ -188,8 +190,8 @@ class ObstacleField:
         act = self.active(near)
         return float(max(0.0, np.max(np.where(act, v, -np.inf)))) if np.any(act) else 0.0
 
-    def rows(self, near: Near, Jc: np.ndarray, U_bar: np.ndarray
-             ) -> tuple[np.ndarray, np.ndarray]:
+    def rows(self, near: Near, Jc: FloatArray, U_bar: FloatArray
+             ) -> tuple[FloatArray, FloatArray]:
         """Linearised constraints G U >= b (one row per active (k, i, j))."""
         N = Jc.shape[-1]
         if near.empty:
@@ -201,7 +203,7 @@ class ObstacleField:
         act = self.active(near)
         return coef[act], rhs[act]
 
-    def min_clearance(self, centres: np.ndarray) -> float:
+    def min_clearance(self, centres: FloatArray) -> float:
         """Exact min over steps 1..H, circles and *all* obstacles of sd - r_i (branch and
         bound on the bounding-circle lower bounds)."""
         if not self.obstacles:

@@ -38,8 +38,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from service.arrays import FloatArray
 from service.errors import InvalidInput, KoopnavError
 from service.geometry import validate as validate_obstacle
 from service.koopman.frames import to_local, to_world
@@ -58,8 +58,6 @@ from service.mpc.qp import QP
 from service.mpc.reference import build_reference
 from service.mpc.solvers import available, get_solver
 
-Array = NDArray[np.float64]
-
 MAX_HORIZON = 100
 #: the request fields that must be finite and >= 0
 NONNEGATIVE_FIELDS: tuple[str, ...] = ("margin", "weight_pos", "weight_yaw", "weight_vel",
@@ -70,7 +68,7 @@ POSITIVE_FIELDS: tuple[str, ...] = ("tolerance", "dynamics_tolerance")
 
 # --------------------------------------------------------------------------- validation
 
-def _vec(value: Any, n: int, name: str) -> np.ndarray:
+def _vec(value: Any, n: int, name: str) -> FloatArray:
     try:
         a = np.asarray(value, dtype=np.float64).reshape(-1)
     except (TypeError, ValueError):
@@ -190,7 +188,7 @@ def validate_request(req: MPCRequest) -> None:
 
 # --------------------------------------------------------------------------- context
 
-def _initial_commands(req: MPCRequest, H: int, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def _initial_commands(req: MPCRequest, H: int, lo: FloatArray, hi: FloatArray) -> FloatArray:
     """Warm start (truncated / padded with its last row to H) or the last command held."""
     if req.warm_start is not None:
         w = np.asarray(req.warm_start, dtype=np.float64)
@@ -223,7 +221,7 @@ def build_context(req: MPCRequest, t0: float) -> Context:
 
 # --------------------------------------------------------------------------- the QP
 
-def _difference_terms(H: int, R: np.ndarray, u_prev: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _difference_terms(H: int, R: FloatArray, u_prev: FloatArray) -> tuple[FloatArray, FloatArray]:
     """D^T R D (3H, 3H) and D^T R e (3H,) for sum ||u_k - u_{k-1}||^2_R."""
     N = 3 * H
     D = np.eye(N) - np.eye(N, k=-3)
@@ -233,8 +231,8 @@ def _difference_terms(H: int, R: np.ndarray, u_prev: np.ndarray) -> tuple[np.nda
     return D.T @ (Rw[:, None] * D), D.T @ (Rw * e)
 
 
-def build_qp(ctx: Context, X: np.ndarray, J: np.ndarray, U_bar: np.ndarray,
-             G: np.ndarray, b: np.ndarray, relaxed: bool) -> QP:
+def build_qp(ctx: Context, X: FloatArray, J: FloatArray, U_bar: FloatArray,
+             G: FloatArray, b: FloatArray, relaxed: bool) -> QP:
     """The condensed QP around (U_bar, X = X(U_bar), J = dX/dU) with rows G U >= b."""
     H, N = ctx.H, 3 * ctx.H
     keep = ctx.w > 0  # drop unweighted outputs (velocities by default)
@@ -262,15 +260,15 @@ def build_qp(ctx: Context, X: np.ndarray, J: np.ndarray, U_bar: np.ndarray,
 
 @dataclass
 class Iterate:
-    U: np.ndarray  # (3H,)
-    X: np.ndarray  # (H, 6) true local prediction
+    U: FloatArray  # (3H,)
+    X: FloatArray  # (H, 6) true local prediction
     near: Near  # distances at X
     violation: float
     cost: float
     relaxed: bool
 
 
-def qp_step(ctx: Context, U_bar: np.ndarray, X_bar: np.ndarray, near: Near, relaxed: bool,
+def qp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, relaxed: bool,
             ws: dict[str, Any]) -> StepOutcome:
     """One sequential-QP step around U_bar."""
     assert ctx.predictor is not None
@@ -292,7 +290,7 @@ def qp_step(ctx: Context, U_bar: np.ndarray, X_bar: np.ndarray, near: Near, rela
     return StepOutcome(True, sol.status, U, solve_s=sol.solve_time)
 
 
-def _true_prediction(ctx: Context, U: np.ndarray) -> np.ndarray:
+def _true_prediction(ctx: Context, U: FloatArray) -> FloatArray:
     if ctx.predictor is not None:
         return ctx.predictor.rollout(U)
     return ctx.req.model.local_rollout(ctx.x0, U.reshape(ctx.H, 3))

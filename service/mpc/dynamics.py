@@ -17,33 +17,32 @@ J = dX/dU (H, 6, 3H). The model supplies the map (see ``DynamicsModel``):
 from __future__ import annotations
 
 import numpy as np
-from numpy.typing import NDArray
 
+from service.arrays import FloatArray
 from service.koopman.models.base import DynamicsModel
-
-Array = NDArray[np.float64]
 
 
 class Predictor:
     """X(U) and dX/dU for one model, initial local state and horizon."""
 
-    def __init__(self, model: DynamicsModel, x0: Array, horizon: int) -> None:
+    def __init__(self, model: DynamicsModel, x0: FloatArray, horizon: int) -> None:
         self.model = model
         self.x0 = np.asarray(x0, dtype=np.float64)
         self.H = int(horizon)
         cond = model.condensed(self.x0, self.H)
         #: True when X is exactly affine in U (one QP suffices without obstacles)
         self.affine = cond is not None
-        self.c, self.G = cond if cond is not None else (None, None)
+        self.c: FloatArray | None = None if cond is None else cond[0]
+        self.G: FloatArray | None = None if cond is None else cond[1]
 
-    def rollout(self, U: Array) -> Array:
+    def rollout(self, U: FloatArray) -> FloatArray:
         """True prediction (H, 6) local states for steps 1..H."""
         if self.c is not None and self.G is not None:
             return self.c + self.G @ np.asarray(U, dtype=np.float64).reshape(-1)
         return self.model.predict_local(self.x0, np.asarray(U, dtype=np.float64)
                                         .reshape(self.H, 3))
 
-    def linearize(self, U: Array) -> tuple[Array, Array]:
+    def linearize(self, U: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(X(U) (H, 6), J = dX/dU (H, 6, 3H)) at U (H, 3)."""
         if self.G is not None:
             return self.rollout(U), self.G

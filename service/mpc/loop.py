@@ -7,19 +7,18 @@ step functions import this module, never the controller, and the controller impo
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from service.arrays import FloatArray
 from service.mpc.constraints import Near, ObstacleField
 from service.mpc.dynamics import Predictor
 from service.mpc.problem import MPCRequest
-
-Array = NDArray[np.float64]
 
 
 @dataclass
@@ -28,19 +27,20 @@ class Context:
 
     req: MPCRequest
     H: int
-    origin: Array  # world [px, py, yaw] of the robot
-    x0: Array  # local initial model state
-    xref: Array  # (H, 6) local reference for k = 1..H
-    xref_world: Array  # (H, 3)
+    origin: FloatArray  # world [px, py, yaw] of the robot
+    x0: FloatArray  # local initial model state
+    xref: FloatArray  # (H, 6) local reference for k = 1..H
+    xref_world: FloatArray  # (H, 3)
     field: ObstacleField
-    w: Array  # (6,) diagonal of P
-    R: Array  # (3,) diagonal of R
-    lo: Array  # (3H,) command box
-    hi: Array
-    u_prev: Array  # (3,)
+    w: FloatArray  # (6,) diagonal of P
+    R: FloatArray  # (3,) diagonal of R
+    lo: FloatArray  # (3H,) command box
+    hi: FloatArray
+    u_prev: FloatArray  # (3,)
     predictor: Predictor | None
     t0: float
-    timings: dict[str, float] = field(default_factory=dict)
+    # dataclasses.field, spelled out: the attribute ``field`` above shadows the bare name
+    timings: dict[str, float] = dataclasses.field(default_factory=dict)
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.t0
@@ -53,7 +53,7 @@ class Context:
         """Accumulate ``seconds`` into ``timings[phase]`` (``build``, ``solver``, ...)."""
         self.timings[phase] = self.timings.get(phase, 0.0) + seconds
 
-    def tracking_cost(self, X: Array, U: Array) -> float:
+    def tracking_cost(self, X: FloatArray, U: FloatArray) -> float:
         """The true cost J of commands U (H, 3) with local predictions X (H, 6)."""
         e = X - self.xref
         du = np.diff(np.vstack([self.u_prev, U.reshape(self.H, 3)]), axis=0)
@@ -66,9 +66,9 @@ class StepOutcome:
 
     found: bool
     status: str
-    U: Array | None = None
+    U: FloatArray | None = None
     solve_s: float = 0.0
 
 
 #: one step around (U_bar, X_bar, near): (ctx, U_bar, X_bar, near, relaxed, workspace)
-StepFn = Callable[[Context, Array, Array, Near, bool, dict[str, Any]], StepOutcome]
+StepFn = Callable[[Context, FloatArray, FloatArray, Near, bool, dict[str, Any]], StepOutcome]

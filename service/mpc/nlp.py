@@ -30,15 +30,13 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
+from service.arrays import FloatArray
 from service.geometry import Circle
 from service.koopman.frames import rotate_sx
 from service.koopman.models.base import N_PHYSICAL, DynamicsModel
 from service.mpc.constraints import Near
 from service.mpc.loop import Context, StepOutcome
-
-Array = NDArray[np.float64]
 
 #: IPOPT's return status -> ours; anything else is "error"
 _STATUS = {
@@ -68,7 +66,7 @@ class Shooting:
     for the lifted-linear kinds, [pose; z] for se2_koopman, x for the others.
     """
 
-    def __init__(self, model: DynamicsModel, x0: Array) -> None:
+    def __init__(self, model: DynamicsModel, x0: FloatArray) -> None:
         import casadi as ca  # optional: only the NLP path needs it
 
         self.model = model
@@ -84,7 +82,7 @@ class Shooting:
         """x = [px, py, yaw, vx, vy, wz] from S (the first entries for every kind)."""
         return s[:N_PHYSICAL]
 
-    def rollout(self, U: Array) -> Array:
+    def rollout(self, U: FloatArray) -> FloatArray:
         """Numeric S_1..S_H (H, ns) under U (H, 3), for the initial guess."""
         import casadi as ca
 
@@ -101,14 +99,14 @@ class _Problem:
     bounds, and the cost."""
 
     x: list[Any]
-    lbx: list[Array]
-    ubx: list[Array]
+    lbx: list[FloatArray]
+    ubx: list[FloatArray]
     g: list[Any]
-    lbg: list[Array]
-    ubg: list[Array]
+    lbg: list[FloatArray]
+    ubg: list[FloatArray]
     cost: Any
     n_slack: int = 0
-    guess: list[Array] = field(default_factory=list)
+    guess: list[FloatArray] = field(default_factory=list)
 
 
 class _Barriers:
@@ -119,7 +117,7 @@ class _Barriers:
     tangent half-plane at the previous prediction X_bar, as the QP path does.
     """
 
-    def __init__(self, ctx: Context, near: Near, sk: list[Any], X_bar: Array) -> None:
+    def __init__(self, ctx: Context, near: Near, sk: list[Any], X_bar: FloatArray) -> None:
         self.ctx, self.near, self.sk, self.X_bar = ctx, near, sk, X_bar
         self._cache: dict[tuple[int, int, int], Any] = {}
 
@@ -183,12 +181,13 @@ def _multiple_shooting(ctx: Context, sh: Shooting) -> tuple[_Problem, list[Any]]
     S = ca.SX.sym("S", sh.ns * H)
     uk = [U[3 * k : 3 * k + 3] for k in range(H)]
     sk = [S[sh.ns * k : sh.ns * (k + 1)] for k in range(H)]
-    g_dyn, prev = [], ca.DM(sh.s0)
+    g_dyn: list[Any] = []
+    prev: Any = ca.DM(sh.s0)
     for k in range(H):
         g_dyn.append(sk[k] - sh.step(prev, uk[k]))
         prev = sk[k]
-    cost = 0
-    u_prev = ca.DM(ctx.u_prev)
+    cost: Any = 0
+    u_prev: Any = ca.DM(ctx.u_prev)
     for k in range(H):
         e = sh.readout(sk[k]) - ca.DM(ctx.xref[k])
         cost += ca.dot(ca.DM(ctx.w) * e, e)
@@ -221,7 +220,7 @@ def _add_distance_rows(ctx: Context, problem: _Problem, rows: list[Any], relaxed
     problem.ubg.append(np.full(m, np.inf))
 
 
-def _solve(ctx: Context, problem: _Problem, x0: Array, t_build: float) -> StepOutcome:
+def _solve(ctx: Context, problem: _Problem, x0: FloatArray, t_build: float) -> StepOutcome:
     """IPOPT on ``problem`` from ``x0``; CasADi / IPOPT failures never leave this module."""
     import casadi as ca
 
@@ -248,7 +247,7 @@ def _solve(ctx: Context, problem: _Problem, x0: Array, t_build: float) -> StepOu
     return StepOutcome(True, status, np.clip(Uo, ctx.lo, ctx.hi), solve_s=solve_s)
 
 
-def nlp_step(ctx: Context, U_bar: Array, X_bar: Array, near: Near, relaxed: bool,
+def nlp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, relaxed: bool,
              ws: dict[str, Any]) -> StepOutcome:
     """One IPOPT solve of the paper's NLP, linearising non-circle obstacles around X_bar."""
     t_build = time.perf_counter()

@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from service.arrays import FloatArray
 from service.geometry import Obstacle
 from service.koopman.models.base import DynamicsModel
 
@@ -41,15 +42,15 @@ class FootprintCircle:
 DEFAULT_FOOTPRINT: tuple[FootprintCircle, ...] = (FootprintCircle((0.0, 0.0), 0.2),)
 
 
-def _zeros3() -> np.ndarray:
+def _zeros3() -> FloatArray:
     return np.zeros(3)
 
 
-def _u_min() -> np.ndarray:
+def _u_min() -> FloatArray:
     return np.array([-0.8, -0.3, -0.8])
 
 
-def _u_max() -> np.ndarray:
+def _u_max() -> FloatArray:
     return np.array([0.8, 0.3, 0.8])
 
 
@@ -71,18 +72,18 @@ class MPCRequest:
     """
 
     model: DynamicsModel
-    state: np.ndarray  # (7,) world: px, py, yaw, vx, vy, wz, phase (nan if unknown)
-    reference: np.ndarray  # (K, 2) world waypoints
+    state: FloatArray  # (7,) world: px, py, yaw, vx, vy, wz, phase (nan if unknown)
+    reference: FloatArray  # (K, 2) world waypoints
     obstacles: tuple[Obstacle, ...] = ()
     footprint: tuple[FootprintCircle, ...] = DEFAULT_FOOTPRINT
     horizon: int = 4
     speed: float = 0.4
     cbf_gamma: float | None = None
     solver: str = "osqp"
-    last_command: np.ndarray = field(default_factory=_zeros3)
+    last_command: FloatArray = field(default_factory=_zeros3)
     margin: float = 0.0
-    u_min: np.ndarray = field(default_factory=_u_min)
-    u_max: np.ndarray = field(default_factory=_u_max)
+    u_min: FloatArray = field(default_factory=_u_min)
+    u_max: FloatArray = field(default_factory=_u_max)
     #: P: tracking weights on the predicted position (m), heading (rad) and body velocities
     weight_pos: float = 10.0
     weight_yaw: float = 1.0
@@ -103,7 +104,7 @@ class MPCRequest:
     dynamics_tolerance: float = 1e-2
     max_iterations: int = 5  # SQP / linearisation iterations
     time_budget_s: float | None = None
-    warm_start: np.ndarray | None = None  # (H, 3) previous commands (already shifted)
+    warm_start: FloatArray | None = None  # (H, 3) previous commands (already shifted)
 
 
 @dataclass
@@ -119,8 +120,8 @@ class MPCResult:
     """
 
     status: str
-    commands: np.ndarray
-    predicted: np.ndarray
+    commands: FloatArray
+    predicted: FloatArray
     solve_ms: float
     iterations: int
     min_clearance: float
@@ -128,5 +129,5 @@ class MPCResult:
     solver: str
     message: str = ""
     cost: float = float("nan")
-    reference: np.ndarray | None = None  # (H, 3) world [x, y, yaw] the commands tracked
+    reference: FloatArray | None = None  # (H, 3) world [x, y, yaw] the commands tracked
     timings: dict[str, float] = field(default_factory=dict)  # ms per phase (qp, setup, ...)

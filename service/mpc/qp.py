@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from service.arrays import FloatArray
 from service.errors import SolverError
 
 
@@ -28,13 +29,13 @@ class ProblemError(SolverError):
 class QP:
     """A dense convex QP (the condensed MPC problems are small and dense)."""
 
-    P: np.ndarray  # (n, n) symmetric positive semidefinite
-    q: np.ndarray  # (n,)
-    A: np.ndarray  # (m, n), m may be 0
-    l: np.ndarray  # (m,)  # noqa: E741 - the standard name of the lower bound
-    u: np.ndarray  # (m,)
-    lb: np.ndarray | None = None  # (n,)
-    ub: np.ndarray | None = None  # (n,)
+    P: FloatArray  # (n, n) symmetric positive semidefinite
+    q: FloatArray  # (n,)
+    A: FloatArray  # (m, n), m may be 0
+    l: FloatArray  # (m,)  # noqa: E741 - the standard name of the lower bound
+    u: FloatArray  # (m,)
+    lb: FloatArray | None = None  # (n,)
+    ub: FloatArray | None = None  # (n,)
 
     def __post_init__(self) -> None:
         n = self.q.shape[0]
@@ -60,10 +61,10 @@ class QP:
     def m(self) -> int:
         return int(self.A.shape[0])
 
-    def objective(self, x: np.ndarray) -> float:
+    def objective(self, x: FloatArray) -> float:
         return float(0.5 * x @ self.P @ x + self.q @ x)
 
-    def primal_residual(self, x: np.ndarray) -> float:
+    def primal_residual(self, x: FloatArray) -> float:
         """Largest violation of any constraint (0 when x is feasible)."""
         r = 0.0
         if self.m:
@@ -76,7 +77,7 @@ class QP:
             r = max(r, float(np.max(np.maximum(x - self.ub, 0.0))))
         return r
 
-    def stacked(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def stacked(self) -> tuple[FloatArray, FloatArray, FloatArray]:
         """(A, l, u) with the variable box appended as identity rows (for OSQP-style APIs)."""
         if self.lb is None and self.ub is None:
             return self.A, self.l, self.u
@@ -94,16 +95,16 @@ class Solution:
 
     found: bool
     status: str
-    x: np.ndarray | None = None
-    y: np.ndarray | None = None  # duals of the rows of A (backend sign convention)
+    x: FloatArray | None = None
+    y: FloatArray | None = None  # duals of the rows of A (backend sign convention)
     objective: float = float("nan")
     iterations: int = 0
     solve_time: float = 0.0  # seconds, as measured around the backend call
     solver: str = ""
 
 
-def refine_active_set(qp: QP, x: np.ndarray, y: np.ndarray | None, tol: float = 1e-6
-                      ) -> np.ndarray:
+def refine_active_set(qp: QP, x: FloatArray, y: FloatArray | None, tol: float = 1e-6
+                      ) -> FloatArray:
     """Exact solution on the active set guessed from a first-order solution (like OSQP's
     polishing, which OSQP skips when no constraint is active).
 

@@ -12,10 +12,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from service.arrays import FloatArray
 from service.koopman.frames import wrap_angle
 
 
-def project_on_polyline(points: np.ndarray, p: np.ndarray) -> tuple[float, np.ndarray]:
+def project_on_polyline(points: FloatArray, p: FloatArray) -> tuple[float, FloatArray]:
     """Arc length of the closest point of the polyline ``points`` (K, 2) to ``p``, and the
     cumulative arc lengths (K,) of the vertices."""
     seg = np.diff(points, axis=0)
@@ -33,13 +34,13 @@ def project_on_polyline(points: np.ndarray, p: np.ndarray) -> tuple[float, np.nd
 
 
 def build_reference(
-    waypoints: np.ndarray,
-    position: np.ndarray,
+    waypoints: FloatArray,
+    position: FloatArray,
     yaw: float,
     speed: float,
     dt: float,
     horizon: int,
-) -> np.ndarray:
+) -> FloatArray:
     """Reference states (horizon + 1, 6) world [x, y, yaw, vx, vy, wz] for t = k dt, k = 0..H.
 
     Velocities are the reference's own body-frame velocities (finite differences), used only

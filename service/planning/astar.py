@@ -25,6 +25,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
+from service.arrays import BoolArray, FloatArray
 from service.errors import InvalidInput, PlanningError
 from service.geometry import (
     Box,
@@ -53,7 +54,7 @@ def plan_path(
     resolution: float,
     *,
     max_cells: int = 1_000_000,
-) -> tuple[np.ndarray, float]:
+) -> tuple[FloatArray, float]:
     """Shortest-ish collision-free polyline from ``start`` to ``goal``.
 
     Returns ``(waypoints, length)``: waypoints (K, 2) world frame, K >= 2, the first exactly
@@ -97,8 +98,8 @@ def _search_refining(
     c: float,
     res: float,
     max_cells: int,
-    p_start: np.ndarray,
-    p_goal: np.ndarray,
+    p_start: FloatArray,
+    p_goal: FloatArray,
 ) -> tuple[list[tuple[int, int]], float]:
     """A* cells from start to goal and the resolution they are on.
 
@@ -171,7 +172,7 @@ def _check_point(
     obstacles: tuple[Obstacle, ...],
     bounds: tuple[float, float, float, float],
     c: float,
-) -> np.ndarray:
+) -> FloatArray:
     q = np.asarray(p, dtype=np.float64).ravel()
     if q.shape != (2,) or not np.all(np.isfinite(q)):
         raise InvalidInput(f"{field} must be 2 finite numbers [x, y]", field=field)
@@ -224,7 +225,7 @@ def _occupancy(
     res: float,
     nx: int,
     ny: int,
-) -> np.ndarray:
+) -> BoolArray:
     """Blocked cells (ny, nx), indexed [iy, ix].
 
     Each obstacle is only evaluated on the cells within ``clearance`` of its bounding box: the
@@ -254,10 +255,10 @@ def _occupancy(
 
 
 def _entry_cell(
-    p: np.ndarray,
+    p: FloatArray,
     field: str,
-    blocked: np.ndarray,
-    origin: np.ndarray,
+    blocked: BoolArray,
+    origin: FloatArray,
     res: float,
     obstacles: tuple[Obstacle, ...],
     c: float,
@@ -296,7 +297,7 @@ def _entry_cell(
 
 
 def _astar(
-    blocked: np.ndarray, start: tuple[int, int], goal: tuple[int, int]
+    blocked: BoolArray, start: tuple[int, int], goal: tuple[int, int]
 ) -> list[tuple[int, int]] | None:
     """Cells (iy, ix) from ``start`` to ``goal`` inclusive, or None when unreachable.
 
@@ -304,7 +305,7 @@ def _astar(
     (no bounds checks in the inner loop); flat indices and plain Python lists keep the loop
     cheap (numpy scalar access per node would dominate).
     """
-    nx = blocked.shape[1]
+    nx = int(blocked.shape[1])
     w = nx + 2
     free = np.pad(~blocked, 1, constant_values=False).ravel().tolist()
     s = (start[0] + 1) * w + start[1] + 1
@@ -369,17 +370,18 @@ def _unwind(parent: dict[int, int], t: int, w: int) -> list[tuple[int, int]]:
 # ---------------------------------------------------------------- shortening
 
 
-def _turning_points(centres: np.ndarray) -> np.ndarray:
+def _turning_points(centres: FloatArray) -> FloatArray:
     """Keep the first and last centre and every centre where the step direction changes."""
     if len(centres) <= 2:
         return centres
     d = np.diff(centres, axis=0)
     turn = np.any(np.abs(d[1:] - d[:-1]) > 1e-9, axis=1)
     keep = np.concatenate([[True], turn, [True]])
-    return centres[keep]
+    kept: FloatArray = centres[keep]
+    return kept
 
 
-def _shorten(pts: np.ndarray, obstacles: tuple[Obstacle, ...], c: float) -> np.ndarray:
+def _shorten(pts: FloatArray, obstacles: tuple[Obstacle, ...], c: float) -> FloatArray:
     """Greedy farthest-visible thinning of the polyline ``pts`` (first and last kept).
 
     Consecutive points of ``pts`` are grid neighbours along free cells, so when no later
@@ -402,8 +404,8 @@ def _shorten(pts: np.ndarray, obstacles: tuple[Obstacle, ...], c: float) -> np.n
 
 
 def _visible(
-    p: np.ndarray, qs: np.ndarray, obstacles: tuple[Obstacle, ...], c: float
-) -> np.ndarray:
+    p: FloatArray, qs: FloatArray, obstacles: tuple[Obstacle, ...], c: float
+) -> FloatArray:
     """For each q in ``qs`` (N, 2): is every point of segment p-q at distance >= c from all
     obstacles? Exact, assuming p and q are themselves clear (then a segment that crosses no
     edge cannot lie inside a convex shape). A tiny positive floor keeps c = 0 from accepting
@@ -425,10 +427,10 @@ def _visible(
     return ok
 
 
-def _edges(obstacles: tuple[Obstacle, ...]) -> tuple[np.ndarray, np.ndarray]:
+def _edges(obstacles: tuple[Obstacle, ...]) -> tuple[FloatArray, FloatArray]:
     """Boundary edges (E, 2) start / end of every non-circle obstacle."""
-    a: list[np.ndarray] = []
-    b: list[np.ndarray] = []
+    a: list[FloatArray] = []
+    b: list[FloatArray] = []
     for o in obstacles:
         if isinstance(o, Segment):
             a.append(np.asarray([o.a], dtype=np.float64))
@@ -442,17 +444,18 @@ def _edges(obstacles: tuple[Obstacle, ...]) -> tuple[np.ndarray, np.ndarray]:
     return np.vstack(a), np.vstack(b)
 
 
-def _point_segment_distance(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+def _point_segment_distance(x: FloatArray, a: FloatArray, b: FloatArray) -> FloatArray:
     """|x - closest point of segment a-b|, broadcasting over leading axes (last axis = 2)."""
     ab = b - a
     den = np.maximum(np.sum(ab * ab, axis=-1), 1e-300)
     t = np.clip(np.sum((x - a) * ab, axis=-1) / den, 0.0, 1.0)
-    return np.linalg.norm(x - (a + t[..., None] * ab), axis=-1)
+    dist: FloatArray = np.linalg.norm(x - (a + t[..., None] * ab), axis=-1)
+    return dist
 
 
 def _segment_segment_distance(
-    p: np.ndarray, qs: np.ndarray, ea: np.ndarray, eb: np.ndarray
-) -> np.ndarray:
+    p: FloatArray, qs: FloatArray, ea: FloatArray, eb: FloatArray
+) -> FloatArray:
     """Distance (N, E) between segments p-qs[n] and edges ea[e]-eb[e].
 
     Zero when they cross; otherwise the smallest of the four end-point-to-segment distances
@@ -462,7 +465,7 @@ def _segment_segment_distance(
     P1 = qs[:, None, :]
     Q0, Q1 = ea[None, :, :], eb[None, :, :]
 
-    def orient(a: np.ndarray, b: np.ndarray, x: np.ndarray) -> np.ndarray:
+    def orient(a: FloatArray, b: FloatArray, x: FloatArray) -> FloatArray:
         return (b[..., 0] - a[..., 0]) * (x[..., 1] - a[..., 1]) - (b[..., 1] - a[..., 1]) * (
             x[..., 0] - a[..., 0]
         )

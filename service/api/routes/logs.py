@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import APIRouter, File, Response, UploadFile, status
 
@@ -13,7 +13,7 @@ from service.logs import ingest_logs
 
 router = APIRouter(prefix="/v1/logs", tags=["logs"])
 
-_ERRORS = {
+_ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorBody},
     413: {"model": ErrorBody},
     422: {"model": ErrorBody, "description": "bad log; the message names the column or row"},

@@ -7,6 +7,7 @@ from typing import Any
 import numpy as np
 from fastapi import APIRouter, Response, status
 
+from service.api import convert
 from service.api.deps import ModelCacheDep, StoreDep
 from service.api.schemas import ErrorBody, ModelList, ModelPublic, PredictBody, PredictOut
 from service.errors import InvalidInput
@@ -58,9 +59,8 @@ def predict(model_id: str, body: PredictBody, store: StoreDep, cache: ModelCache
     """Roll the model out from ``state`` under ``commands`` (one per model step ``dt``)."""
     meta = store.get_model_meta(model_id)
     model = cache.get(store, model_id)
-    s = body.state
-    state = np.array([s.px, s.py, s.yaw, s.vx, s.vy, s.wz, np.nan if s.phase is None else s.phase])
-    out = predict_world(model, state, np.asarray(body.commands, dtype=np.float64))
+    out = predict_world(model, convert.state_vector(body.state),
+                        np.asarray(body.commands, dtype=np.float64))
     states = np.asarray(out["states"], dtype=np.float64)
     bad = np.flatnonzero(~np.isfinite(states).all(axis=1))
     if bad.size:
@@ -71,7 +71,7 @@ def predict(model_id: str, body: PredictBody, store: StoreDep, cache: ModelCache
             "this model (values must stay far below 1e300)",
             field="state" if bad[0] == 0 else "commands",
         )
-    phase = out.get("phase")
+    phase = out["phase"]
     rows = []
     for i, row in enumerate(states):
         ph = None if phase is None else float(phase[i])

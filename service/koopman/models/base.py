@@ -33,6 +33,7 @@ from typing import Any, ClassVar
 import numpy as np
 from numpy.typing import NDArray
 
+from service.arrays import FloatArray
 from service.errors import InvalidInput
 from service.koopman.dataset import WindowSet
 from service.koopman.edmd import NamedSums
@@ -40,7 +41,6 @@ from service.koopman.observables import Lifting
 from service.koopman.spec import ModelSpec
 from service.koopman.trajectory import PHASE_FEATURES, STATE_COLUMNS, model_state_dim
 
-Array = NDArray[np.float64]
 #: progress callback: (fraction in [0, 1], message)
 Progress = Callable[[float, str], None]
 #: rates a candidate model (lower is better), e.g. ``metrics.rollout_score`` on training data
@@ -120,10 +120,10 @@ class DynamicsModel(ABC):
         return None
 
     @abstractmethod
-    def rollout(self, x0: Array, U: Array) -> Array:
+    def rollout(self, x0: FloatArray, U: FloatArray) -> FloatArray:
         """Predict (N, H + 1, n) states from x0 (N, n) under commands U (N, H, 3)."""
 
-    def local_state(self, state: Array) -> Array:
+    def local_state(self, state: FloatArray) -> FloatArray:
         """The world state (7,: px, py, yaw, vx, vy, wz, phase) in its own frame: pose 0, body
         velocities kept, phase as [sin 2 pi c, cos 2 pi c] when the model uses it (section
         V-B: the frame the model was fitted in). Raises InvalidInput for a missing phase."""
@@ -139,18 +139,18 @@ class DynamicsModel(ABC):
 
     # ------------------------------------------------------------ the MPC's view
 
-    def local_rollout(self, x0: Array, U: Array) -> Array:
+    def local_rollout(self, x0: FloatArray, U: FloatArray) -> FloatArray:
         """Physical states x_1..x_H (H, 6) from one local state x0 (n,) under U (H, 3)."""
         H = U.shape[0]
         return self.rollout(x0[None], np.asarray(U, dtype=np.float64).reshape(1, H, 3))[
             0, 1:, :N_PHYSICAL]
 
-    def predict_local(self, x0: Array, U: Array) -> Array:
+    def predict_local(self, x0: FloatArray, U: FloatArray) -> FloatArray:
         """The MPC's true prediction X (H, 6); kinds with their own recursion override it so
         that X and :meth:`linearize`'s Jacobian come from the same arithmetic."""
         return self.local_rollout(x0, U)
 
-    def linearize(self, x0: Array, U: Array) -> tuple[Array, Array]:
+    def linearize(self, x0: FloatArray, U: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(X (H, 6), J = dX/dU (H, 6, 3H)) at U (H, 3); here by forward differences through
         one batched rollout (kinds with an exact Jacobian override it)."""
         U = np.asarray(U, dtype=np.float64)
@@ -163,12 +163,12 @@ class DynamicsModel(ABC):
         J = np.moveaxis((Xp - X[None]) / eps, 0, -1)
         return X, J
 
-    def condensed(self, x0: Array, horizon: int) -> tuple[Array, Array] | None:
+    def condensed(self, x0: FloatArray, horizon: int) -> tuple[FloatArray, FloatArray] | None:
         """(c (H, 6), G (H, 6, 3H)) with X = c + G U exactly, for kinds whose prediction is
         affine in the commands; None otherwise."""
         return None
 
-    def casadi_initial(self, x0: Array) -> Array:
+    def casadi_initial(self, x0: FloatArray) -> FloatArray:
         """The NLP's initial shooting state S_0 for the local state x0 (here x0 itself)."""
         return np.asarray(x0, dtype=np.float64).copy()
 
@@ -180,13 +180,13 @@ class DynamicsModel(ABC):
     # ------------------------------------------------------------ (de)serialisation
 
     @abstractmethod
-    def params(self) -> dict[str, Array]:
+    def params(self) -> dict[str, FloatArray]:
         """The numeric parameters, enough to rebuild the model with :meth:`from_params`."""
 
     @classmethod
     @abstractmethod
     def from_params(
-        cls, spec: ModelSpec, dt: float, params: dict[str, Array], extra: dict[str, Any]
+        cls, spec: ModelSpec, dt: float, params: dict[str, FloatArray], extra: dict[str, Any]
     ) -> DynamicsModel: ...
 
     def extra(self) -> dict[str, Any]:
@@ -214,7 +214,7 @@ class DynamicsModel(ABC):
         out[META_KEY] = np.array(json.dumps(meta))
         return out
 
-    def _check_inputs(self, x0: Array, U: Array) -> tuple[Array, Array]:
+    def _check_inputs(self, x0: FloatArray, U: FloatArray) -> tuple[FloatArray, FloatArray]:
         x0 = np.asarray(x0, dtype=np.float64)
         U = np.asarray(U, dtype=np.float64)
         if x0.ndim != 2 or x0.shape[1] != self.state_dim:

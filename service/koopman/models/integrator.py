@@ -13,9 +13,10 @@ from typing import Any
 
 import numpy as np
 
+from service.arrays import FloatArray
 from service.koopman.dataset import WindowSet
 from service.koopman.frames import rotate, rotate_sx, rotation_and_derivative
-from service.koopman.models.base import Array, DynamicsModel, Progress, Score
+from service.koopman.models.base import DynamicsModel, Progress, Score
 from service.koopman.spec import ModelSpec
 
 
@@ -33,7 +34,7 @@ class IntegratorModel(DynamicsModel):
         """Nothing to fit: only the step ``dt`` of the data."""
         return cls(spec, train.dt)
 
-    def rollout(self, x0: Array, U: Array) -> Array:
+    def rollout(self, x0: FloatArray, U: FloatArray) -> FloatArray:
         x0, U = self._check_inputs(x0, U)
         out = np.empty((x0.shape[0], U.shape[1] + 1, 6))
         out[:, 0] = x = x0
@@ -47,7 +48,7 @@ class IntegratorModel(DynamicsModel):
             out[:, k + 1] = x
         return out
 
-    def linearize(self, x0: Array, U: Array) -> tuple[Array, Array]:
+    def linearize(self, x0: FloatArray, U: FloatArray) -> tuple[FloatArray, FloatArray]:
         """The recursion above differentiated in forward mode (an exact Jacobian)."""
         H, dt = U.shape[0], self.dt
         N = 3 * H
@@ -67,7 +68,7 @@ class IntegratorModel(DynamicsModel):
             J[k, :3], J[k, 3:] = dpose, dv
         return X, J
 
-    def predict_local(self, x0: Array, U: Array) -> Array:
+    def predict_local(self, x0: FloatArray, U: FloatArray) -> FloatArray:
         return self.linearize(x0, U)[0]
 
     def casadi_step(self, s: Any, u: Any) -> Any:
@@ -76,11 +77,11 @@ class IntegratorModel(DynamicsModel):
         xy = s[:2] + self.dt * rotate_sx(s[2], s[3:5])
         return ca.vertcat(xy, s[2] + self.dt * s[5], u)
 
-    def params(self) -> dict[str, Array]:
+    def params(self) -> dict[str, FloatArray]:
         return {}
 
     @classmethod
     def from_params(
-        cls, spec: ModelSpec, dt: float, params: dict[str, Array], extra: dict[str, Any]
+        cls, spec: ModelSpec, dt: float, params: dict[str, FloatArray], extra: dict[str, Any]
     ) -> DynamicsModel:
         return cls(spec, dt)

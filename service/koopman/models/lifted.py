@@ -20,6 +20,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from service.arrays import FloatArray
 from service.koopman.clipping import ClipReport, eig_pairs, spectral_clip
 from service.koopman.dataset import WindowSet
 from service.koopman.edmd import GramAccumulator, NamedSums
@@ -28,7 +29,6 @@ from service.koopman.models.base import (
     N_COMMANDS,
     N_PHYSICAL,
     STATE_NAMES,
-    Array,
     DynamicsModel,
     Progress,
     Score,
@@ -69,9 +69,9 @@ class LiftedLinearModel(SumsModel):
         self,
         spec: ModelSpec,
         dt: float,
-        A: Array,
-        B: Array,
-        A_raw: Array | None = None,
+        A: FloatArray,
+        B: FloatArray,
+        A_raw: FloatArray | None = None,
         clip: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(spec, dt)
@@ -114,9 +114,9 @@ class LiftedLinearModel(SumsModel):
         cls,
         spec: ModelSpec,
         dt: float,
-        K: Array,
+        K: FloatArray,
         p: int,
-        scale: Array | None = None,
+        scale: FloatArray | None = None,
         score: Score | None = None,
     ) -> LiftedLinearModel:
         """Split K = [A B], clip A when asked, build the model.
@@ -142,10 +142,10 @@ class LiftedLinearModel(SumsModel):
     def lift_dim(self) -> int | None:
         return int(self.A.shape[0]) + N_COMMANDS
 
-    def lift(self, x: Array) -> Array:
+    def lift(self, x: FloatArray) -> FloatArray:
         return self.lifting.transform(x)
 
-    def rollout(self, x0: Array, U: Array) -> Array:
+    def rollout(self, x0: FloatArray, U: FloatArray) -> FloatArray:
         x0, U = self._check_inputs(x0, U)
         n = self.state_dim
         phi = self.lift(x0)
@@ -157,7 +157,7 @@ class LiftedLinearModel(SumsModel):
             out[:, k + 1] = phi[:, :n]
         return out
 
-    def condensed(self, x0: Array, horizon: int) -> tuple[Array, Array]:
+    def condensed(self, x0: FloatArray, horizon: int) -> tuple[FloatArray, FloatArray]:
         """phi_k = A^k phi_0 + sum_{j<k} A^{k-1-j} B u_j, so with E the projection on the first
         6 lifted entries x_k = E A^k phi_0 + sum_j E A^{k-1-j} B u_j: X = c + G U exactly,
         whatever the linearisation point."""
@@ -176,13 +176,14 @@ class LiftedLinearModel(SumsModel):
                 G[k - 1, :, 3 * j : 3 * j + 3] = TB[k - 1 - j]
         return c, G
 
-    def linearize(self, x0: Array, U: Array) -> tuple[Array, Array]:
+    def linearize(self, x0: FloatArray, U: FloatArray) -> tuple[FloatArray, FloatArray]:
         c, G = self.condensed(x0, U.shape[0])
         return c + G @ np.asarray(U, dtype=np.float64).reshape(-1), G
 
-    def casadi_initial(self, x0: Array) -> Array:
+    def casadi_initial(self, x0: FloatArray) -> FloatArray:
         """S = phi: the paper's lifted states as decision variables."""
-        return self.lift(np.asarray(x0, dtype=np.float64)[None])[0]
+        phi0: FloatArray = self.lift(np.asarray(x0, dtype=np.float64)[None])[0]
+        return phi0
 
     def casadi_step(self, s: Any, u: Any) -> Any:
         import casadi as ca  # optional: only the NLP path needs it
@@ -191,7 +192,7 @@ class LiftedLinearModel(SumsModel):
 
     # ------------------------------------------------------------ (de)serialisation
 
-    def params(self) -> dict[str, Array]:
+    def params(self) -> dict[str, FloatArray]:
         return {"A": self.A, "B": self.B, "A_raw": self.A_raw}
 
     def extra(self) -> dict[str, Any]:
@@ -199,7 +200,7 @@ class LiftedLinearModel(SumsModel):
 
     @classmethod
     def from_params(
-        cls, spec: ModelSpec, dt: float, params: dict[str, Array], extra: dict[str, Any]
+        cls, spec: ModelSpec, dt: float, params: dict[str, FloatArray], extra: dict[str, Any]
     ) -> DynamicsModel:
         return cls(spec, dt, params["A"], params["B"], params.get("A_raw"), extra.get("clipping"))
 
@@ -254,14 +255,14 @@ class ComponentLinearModel(LiftedLinearModel):
                         score: Score | None) -> DynamicsModel:
         """Block-structured least squares, one named regression per axis block."""
 
-        def solve(features: list[str], targets: list[str]) -> Array:
+        def solve(features: list[str], targets: list[str]) -> FloatArray:
             return sums.solve(features, targets, spec.ridge)
 
         return solve_component_linear(solve, spec, dt)
 
 
 def accumulate_lifted(
-    lifting: Lifting, n: int, chunks: Iterable[tuple[Array, Array]],
+    lifting: Lifting, n: int, chunks: Iterable[tuple[FloatArray, FloatArray]],
     acc: GramAccumulator | None = None,
 ) -> GramAccumulator:
     """Sums for EDMD over window chunks: features [phi(x_k); u_k], targets phi(x_{k+1})."""
@@ -280,7 +281,7 @@ def accumulate_lifted(
 
 
 def solve_component_linear(
-    solve: Callable[[list[str], list[str]], Array], spec: ModelSpec, dt: float
+    solve: Callable[[list[str], list[str]], FloatArray], spec: ModelSpec, dt: float
 ) -> LiftedLinearModel:
     """Block-structured least squares; ``solve(features, targets)`` regresses by feature name."""
     A = np.zeros((6, 6))

@@ -14,9 +14,10 @@ from typing import Any
 
 import numpy as np
 
+from service.arrays import FloatArray
 from service.errors import FitError
 from service.koopman.dataset import WindowSet
-from service.koopman.models.base import Array, DynamicsModel, Progress, Score, phase_tag
+from service.koopman.models.base import DynamicsModel, Progress, Score, phase_tag
 from service.koopman.spec import ModelSpec
 
 
@@ -24,7 +25,7 @@ class MLPModel(DynamicsModel):
     kind = "mlp"
     nlp_only = True
 
-    def __init__(self, spec: ModelSpec, dt: float, params: dict[str, Array]) -> None:
+    def __init__(self, spec: ModelSpec, dt: float, params: dict[str, FloatArray]) -> None:
         super().__init__(spec, dt)
         self._params = {k: np.asarray(v, dtype=np.float64) for k, v in params.items()}
         self.n_layers = sum(1 for k in self._params if k.startswith("W"))
@@ -55,7 +56,7 @@ class MLPModel(DynamicsModel):
             seed=seed, progress=progress,
         )
 
-    def _forward(self, xu: Array) -> Array:
+    def _forward(self, xu: FloatArray) -> FloatArray:
         p = self._params
         h = (xu - p["in_mean"]) / p["in_std"]
         for i in range(self.n_layers):
@@ -64,7 +65,7 @@ class MLPModel(DynamicsModel):
                 h = np.maximum(h, 0.0)
         return h * p["out_std"] + p["out_mean"]
 
-    def rollout(self, x0: Array, U: Array) -> Array:
+    def rollout(self, x0: FloatArray, U: FloatArray) -> FloatArray:
         x0, U = self._check_inputs(x0, U)
         out = np.empty((x0.shape[0], U.shape[1] + 1, self.state_dim))
         out[:, 0] = x = x0
@@ -86,12 +87,12 @@ class MLPModel(DynamicsModel):
                 h = ca.fmax(h, 0)
         return s + h * ca.DM(p["out_std"]) + ca.DM(p["out_mean"])
 
-    def params(self) -> dict[str, Array]:
+    def params(self) -> dict[str, FloatArray]:
         return dict(self._params)
 
     @classmethod
     def from_params(
-        cls, spec: ModelSpec, dt: float, params: dict[str, Array], extra: dict[str, Any]
+        cls, spec: ModelSpec, dt: float, params: dict[str, FloatArray], extra: dict[str, Any]
     ) -> DynamicsModel:
         return cls(spec, dt, params)
 
@@ -124,7 +125,7 @@ def _adam(net: Any, X: Any, Yt: Any, spec: ModelSpec, seed: int,
                 idx = perm[b : b + spec.batch_size]
                 opt.zero_grad()
                 loss = torch.mean((net(X[idx]) - Yt[idx]) ** 2)
-                loss.backward()  # type: ignore[no-untyped-call]
+                loss.backward()  # type: ignore[no-untyped-call]  # torch leaves it unannotated
                 opt.step()
             if progress is not None and (epoch % 10 == 0 or epoch == spec.epochs - 1):
                 progress((epoch + 1) / spec.epochs, f"MLP epoch {epoch + 1}/{spec.epochs}")
@@ -134,9 +135,9 @@ def _adam(net: Any, X: Any, Yt: Any, spec: ModelSpec, seed: int,
 def train_mlp(
     spec: ModelSpec,
     dt: float,
-    x: Array,
-    u: Array,
-    x_next: Array,
+    x: FloatArray,
+    u: FloatArray,
+    x_next: FloatArray,
     *,
     seed: int = 0,
     progress: Progress | None = None,
@@ -165,7 +166,7 @@ def train_mlp(
     loss = _adam(net, X, Yt, spec, seed, progress)
     if not torch.isfinite(loss):
         raise FitError("MLP training diverged (non-finite loss)")
-    params: dict[str, Array] = {
+    params: dict[str, FloatArray] = {
         "in_mean": in_mean, "in_std": in_std, "out_mean": out_mean, "out_std": out_std,
     }
     linear = [m for m in net if isinstance(m, torch.nn.Linear)]

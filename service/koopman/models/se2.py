@@ -25,6 +25,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from service.arrays import FloatArray
 from service.koopman.clipping import eig_pairs, spectral_clip
 from service.koopman.dataset import WindowSet
 from service.koopman.edmd import GramAccumulator, NamedSums
@@ -32,7 +33,6 @@ from service.koopman.frames import rotate, rotate_sx, rotation_and_derivative
 from service.koopman.models.base import (
     COMMAND_NAMES,
     N_COMMANDS,
-    Array,
     DynamicsModel,
     Progress,
     Score,
@@ -53,7 +53,7 @@ def heading_free_dim(phase: bool) -> int:
     return model_state_dim(phase) - 3
 
 
-def body_displacement(x: Array) -> Array:
+def body_displacement(x: FloatArray) -> FloatArray:
     """d_t = [R(-yaw_t) (p_{t+1} - p_t), yaw_{t+1} - yaw_t] for states x (..., L, >=3)."""
     dp = x[..., 1:, :2] - x[..., :-1, :2]
     yaw = x[..., :-1, 2]
@@ -69,11 +69,11 @@ class SE2KoopmanModel(SumsModel):
         self,
         spec: ModelSpec,
         dt: float,
-        A: Array,
-        B: Array,
-        C: Array,
-        D: Array,
-        A_raw: Array | None = None,
+        A: FloatArray,
+        B: FloatArray,
+        C: FloatArray,
+        D: FloatArray,
+        A_raw: FloatArray | None = None,
         clip: dict[str, Any] | None = None,
     ) -> None:
         super().__init__(spec, dt)
@@ -128,10 +128,10 @@ class SE2KoopmanModel(SumsModel):
     def lift_dim(self) -> int | None:
         return int(self.A.shape[0]) + N_COMMANDS
 
-    def lift(self, x: Array) -> Array:
+    def lift(self, x: FloatArray) -> FloatArray:
         return self.lifting.transform(x[:, 3 : 3 + self.h_dim])
 
-    def rollout(self, x0: Array, U: Array) -> Array:
+    def rollout(self, x0: FloatArray, U: FloatArray) -> FloatArray:
         x0, U = self._check_inputs(x0, U)
         z = self.lift(x0)
         pose = x0[:, :3].copy()
@@ -151,7 +151,7 @@ class SE2KoopmanModel(SumsModel):
             out[:, k + 1, 3:] = z[:, :h]
         return out
 
-    def linearize(self, x0: Array, U: Array) -> tuple[Array, Array]:
+    def linearize(self, x0: FloatArray, U: FloatArray) -> tuple[FloatArray, FloatArray]:
         """z_{k+1} = A z_k + B u_k, d_k = C z_k + D u_k, p_{k+1} = p_k + R(yaw_k) d_k[:2],
         differentiated along the recursion (forward mode)."""
         H = U.shape[0]
@@ -177,10 +177,10 @@ class SE2KoopmanModel(SumsModel):
             J[k, :3], J[k, 3:] = dpose, dz[:3]
         return X, J
 
-    def predict_local(self, x0: Array, U: Array) -> Array:
+    def predict_local(self, x0: FloatArray, U: FloatArray) -> FloatArray:
         return self.linearize(x0, U)[0]
 
-    def casadi_initial(self, x0: Array) -> Array:
+    def casadi_initial(self, x0: FloatArray) -> FloatArray:
         """S = [pose; z], the pose starting at the local origin."""
         return np.concatenate([np.zeros(3), self.lift(np.asarray(x0, dtype=np.float64)[None])[0]])
 
@@ -195,7 +195,7 @@ class SE2KoopmanModel(SumsModel):
 
     # ------------------------------------------------------------ (de)serialisation
 
-    def params(self) -> dict[str, Array]:
+    def params(self) -> dict[str, FloatArray]:
         return {"A": self.A, "B": self.B, "C": self.C, "D": self.D, "A_raw": self.A_raw}
 
     def extra(self) -> dict[str, Any]:
@@ -203,7 +203,7 @@ class SE2KoopmanModel(SumsModel):
 
     @classmethod
     def from_params(
-        cls, spec: ModelSpec, dt: float, params: dict[str, Array], extra: dict[str, Any]
+        cls, spec: ModelSpec, dt: float, params: dict[str, FloatArray], extra: dict[str, Any]
     ) -> DynamicsModel:
         return cls(spec, dt, params["A"], params["B"], params["C"], params["D"],
                    params.get("A_raw"), extra.get("clipping"))
@@ -223,7 +223,7 @@ class SE2KoopmanModel(SumsModel):
 
 
 def accumulate_se2(
-    lifting: Lifting, h_dim: int, chunks: Iterable[tuple[Array, Array]],
+    lifting: Lifting, h_dim: int, chunks: Iterable[tuple[FloatArray, FloatArray]],
     acc: GramAccumulator | None = None,
 ) -> GramAccumulator:
     """Sums over transitions: features [z_k; u_k], targets [z_{k+1}; d_k]."""
@@ -246,9 +246,9 @@ def accumulate_se2(
 def finish_se2(
     spec: ModelSpec,
     dt: float,
-    K_z: Array,
-    K_d: Array,
-    scale: Array | None = None,
+    K_z: FloatArray,
+    K_d: FloatArray,
+    scale: FloatArray | None = None,
     score: Score | None = None,
 ) -> SE2KoopmanModel:
     """Split the regressions [A B] (z rows) and [C D] (displacement rows); clip A if asked."""

@@ -20,9 +20,7 @@ import threading
 from collections.abc import Iterator, Mapping
 from typing import Any, Protocol
 
-import numpy as np
-from numpy.typing import NDArray
-
+from service.arrays import FloatArray
 from service.errors import InvalidInput
 from service.mpc.qp import QP, Solution
 
@@ -30,7 +28,7 @@ from service.mpc.qp import QP, Solution
 class SolveFn(Protocol):
     """The one signature every backend's ``solve`` has (see the module docstring)."""
 
-    def __call__(self, qp: QP, warm: NDArray[np.float64] | None, time_limit: float | None,
+    def __call__(self, qp: QP, warm: FloatArray | None, time_limit: float | None,
                  *, workspace: dict[str, Any] | None = None) -> Solution: ...
 
 

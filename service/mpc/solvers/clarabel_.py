@@ -13,10 +13,11 @@ import clarabel
 import numpy as np
 import scipy.sparse as sp
 
+from service.arrays import FloatArray
 from service.mpc.qp import QP, Solution
 
 
-def solve(qp: QP, warm: np.ndarray | None, time_limit: float | None,
+def solve(qp: QP, warm: FloatArray | None, time_limit: float | None,
           *, workspace: dict[str, Any] | None = None) -> Solution:
     t0 = time.perf_counter()
     A, lo, hi = qp.stacked()

@@ -13,13 +13,14 @@ from typing import Any
 import daqp
 import numpy as np
 
+from service.arrays import FloatArray
 from service.mpc.qp import QP, Solution
 
 _INF = 1e30  # DAQP's infinity
 _STATUS = {1: "optimal", 2: "optimal", -1: "infeasible", -4: "max_iter", -3: "error"}
 
 
-def solve(qp: QP, warm: np.ndarray | None, time_limit: float | None,
+def solve(qp: QP, warm: FloatArray | None, time_limit: float | None,
           *, workspace: dict[str, Any] | None = None) -> Solution:
     t0 = time.perf_counter()
     n = qp.n

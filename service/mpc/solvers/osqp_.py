@@ -16,6 +16,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
+from service.arrays import FloatArray
 from service.mpc.qp import QP, Solution, refine_active_set
 
 _MAJOR = int(str(getattr(osqp, "__version__", "0.6")).split(".")[0])
@@ -32,7 +33,7 @@ SETTINGS: dict[str, Any] = {
 
 
 @lru_cache(maxsize=64)
-def _triu_pattern(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+def _triu_pattern(n: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
     """CSC indices/indptr of a dense upper triangle, and the (row, col) to gather its data."""
     rows = np.concatenate([np.arange(j + 1) for j in range(n)]) if n else np.zeros(0, int)
     cols = np.concatenate([np.full(j + 1, j) for j in range(n)]) if n else np.zeros(0, int)
@@ -40,13 +41,13 @@ def _triu_pattern(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarra
     return rows, cols, rows.astype(np.int64), indptr.astype(np.int64)
 
 
-def _P_csc(P: np.ndarray) -> sp.csc_matrix:
+def _P_csc(P: FloatArray) -> sp.csc_matrix:
     rows, cols, indices, indptr = _triu_pattern(P.shape[0])
     n = P.shape[0]
     return sp.csc_matrix((P[rows, cols], indices, indptr), shape=(n, n))
 
 
-def _A_csc(A: np.ndarray) -> sp.csc_matrix:
+def _A_csc(A: FloatArray) -> sp.csc_matrix:
     m, n = A.shape
     indices = np.tile(np.arange(m, dtype=np.int64), n)
     indptr = np.arange(0, m * n + 1, max(m, 1), dtype=np.int64)[: n + 1] if m else \
@@ -69,7 +70,7 @@ def _status(info: Any) -> tuple[bool, str]:
     return False, "error"
 
 
-def solve(qp: QP, warm: np.ndarray | None, time_limit: float | None,
+def solve(qp: QP, warm: FloatArray | None, time_limit: float | None,
           *, workspace: dict[str, Any] | None = None) -> Solution:
     t0 = time.perf_counter()
     A, lo, hi = qp.stacked()

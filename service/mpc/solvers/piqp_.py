@@ -8,12 +8,13 @@ from typing import Any
 import numpy as np
 import piqp
 
+from service.arrays import FloatArray
 from service.mpc.qp import QP, Solution
 
 _INF = 1e30
 
 
-def solve(qp: QP, warm: np.ndarray | None, time_limit: float | None,
+def solve(qp: QP, warm: FloatArray | None, time_limit: float | None,
           *, workspace: dict[str, Any] | None = None) -> Solution:
     t0 = time.perf_counter()
     try:
