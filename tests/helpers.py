@@ -11,7 +11,7 @@ import socket
 import subprocess
 import sys
 import time
-from collections.abc import Iterator
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -81,7 +81,8 @@ def csv_bytes(
 
 
 def npz_bytes(cols: dict[str, np.ndarray] | Trajectory) -> bytes:
-    """Encode log columns as an NPZ archive (``numpy.savez``, one array per column)."""
+    """Encode arrays (log columns, model arrays) as an NPZ archive (``numpy.savez``, one array
+    per name; object arrays are written with pickle, as ``savez`` does by default)."""
     if isinstance(cols, Trajectory):
         cols = cols.to_arrays()
     buf = io.BytesIO()
@@ -209,7 +210,7 @@ def obstacle_json(obs: Obstacle) -> dict[str, Any]:
     return {"type": "segment", "a": list(obs.a), "b": list(obs.b)}
 
 
-def polyline_min_distance(obstacles: list[Obstacle], waypoints: np.ndarray,
+def polyline_min_distance(obstacles: Sequence[Obstacle], waypoints: np.ndarray,
                           step: float = 0.005) -> float:
     """Smallest signed distance to the obstacles along a polyline, sampled every ``step`` m."""
     from service.geometry import min_signed_distance

@@ -5,11 +5,12 @@ from __future__ import annotations
 import importlib.util
 import json
 from pathlib import Path
+from types import ModuleType
 
 ROOT = Path(__file__).resolve().parents[2]
 
 
-def _gen_module():  # type: ignore[no-untyped-def]
+def _gen_module() -> ModuleType:
     spec = importlib.util.spec_from_file_location("gen_openapi", ROOT / "scripts/gen_openapi.py")
     assert spec and spec.loader
     mod = importlib.util.module_from_spec(spec)

@@ -5,6 +5,7 @@ from service.errors import InvalidInput
 from service.geometry import (
     Box,
     Circle,
+    Obstacle,
     Polygon,
     Segment,
     distance_and_gradient,
@@ -36,7 +37,7 @@ def test_segment_distance_and_corner_gradient() -> None:
 
 def test_gradient_matches_finite_differences() -> None:
     rng = np.random.default_rng(0)
-    shapes = [Circle((0.3, 0.1), 0.4), Box((0.0, 0.5), (1.0, 0.3), 0.7),
+    shapes: list[Obstacle] = [Circle((0.3, 0.1), 0.4), Box((0.0, 0.5), (1.0, 0.3), 0.7),
               Polygon(((0, 0), (1, 0), (0.5, 1))), Segment((-1.0, 0.0), (0.0, 1.0))]
     for s in shapes:
         p = rng.uniform(-2, 2, size=(50, 2))

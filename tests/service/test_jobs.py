@@ -101,7 +101,7 @@ def test_killed_worker_fails_job_and_pool_recovers(store: Store) -> None:
             time.sleep(0.05)
         pool = manager._pool
         assert pool is not None
-        for proc in list(pool._processes.values()):  # type: ignore[attr-defined]
+        for proc in list(pool._processes.values()):
             proc.kill()
         while store.get_job(job["id"])["status"] == "running":
             assert time.monotonic() < deadline, "dead worker not noticed"

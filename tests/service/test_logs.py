@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -85,11 +84,9 @@ def _csv_cell(cols: dict[str, np.ndarray], name: str, row: int, text: str) -> by
 
 
 def _object_npz(cols: dict[str, np.ndarray]) -> bytes:
-    buf = io.BytesIO()
     c = dict(cols)
     c["vx"] = np.array([{"a": 1}] * len(cols["t"]), dtype=object)
-    np.savez(buf, **c)  # allow_pickle defaults to True on save
-    return buf.getvalue()
+    return npz_bytes(c)  # allow_pickle defaults to True on save
 
 
 def _drop_row(cols: dict[str, np.ndarray], row: int) -> dict[str, np.ndarray]:

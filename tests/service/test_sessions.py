@@ -7,6 +7,7 @@ The model is a real (tiny) Koopman fit on synthetic walking data; the controller
 from __future__ import annotations
 
 import threading
+from typing import Any
 
 import numpy as np
 import pytest
@@ -14,6 +15,7 @@ import pytest
 from service.errors import LimitExceeded, NotFound, PlanningError
 from service.geometry import Circle
 from service.koopman.fitting import run_fit
+from service.koopman.models import DynamicsModel
 from service.koopman.spec import DatasetSpec, ModelSpec
 from service.mpc.problem import FootprintCircle
 from service.sessions import SessionConfig, SessionManager, _advance
@@ -26,7 +28,7 @@ GOAL = (3.5, 1.5)
 
 
 @pytest.fixture(scope="module")
-def model():  # type: ignore[no-untyped-def]
+def model() -> DynamicsModel:
     trajs = [synthetic_trajectory(s, duration=30.0) for s in (1, 2)]
     spec = ModelSpec(kind="koopman", poly_degree=2, phase=False)
     return run_fit(trajs, spec, DatasetSpec(window=8, rollout_horizon=4)).model
@@ -40,7 +42,7 @@ class Clock:
         return self.t
 
 
-def _config(model, **kw) -> SessionConfig:  # type: ignore[no-untyped-def]
+def _config(model: DynamicsModel, **kw: Any) -> SessionConfig:
     base = {"model_id": "mdl_000000000001", "model": model, "bounds": BOUNDS, "goal": GOAL,
             "obstacles": (OBSTACLE,), "footprint": (FootprintCircle((0.0, 0.0), 0.2),),
             "horizon": 6, "resolution": 0.05}
@@ -51,7 +53,7 @@ def _state(x: float, y: float, yaw: float = 0.0) -> np.ndarray:
     return np.array([x, y, yaw, 0.0, 0.0, 0.0, np.nan])
 
 
-def test_session_drives_to_the_goal_around_the_obstacle(model) -> None:  # type: ignore[no-untyped-def]
+def test_session_drives_to_the_goal_around_the_obstacle(model: DynamicsModel) -> None:
     mgr = SessionManager(4, 60.0)
     s = mgr.create(_config(model), start=START)
     assert s.waypoints is not None and len(s.waypoints) >= 3  # a detour around the circle
@@ -79,7 +81,7 @@ def test_session_drives_to_the_goal_around_the_obstacle(model) -> None:  # type:
     assert sess.progress > 0  # passed waypoints were dropped from the reference
 
 
-def test_lazy_planning_from_the_first_state(model) -> None:  # type: ignore[no-untyped-def]
+def test_lazy_planning_from_the_first_state(model: DynamicsModel) -> None:
     mgr = SessionManager(4, 60.0)
     s = mgr.create(_config(model))
     assert s.waypoints is None
@@ -89,7 +91,7 @@ def test_lazy_planning_from_the_first_state(model) -> None:  # type: ignore[no-u
     assert mgr.get(s.id).waypoints is not None
 
 
-def test_lazy_planning_blames_the_state(model) -> None:  # type: ignore[no-untyped-def]
+def test_lazy_planning_blames_the_state(model: DynamicsModel) -> None:
     mgr = SessionManager(4, 60.0)
     s = mgr.create(_config(model))
     with pytest.raises(PlanningError) as err:
@@ -97,14 +99,14 @@ def test_lazy_planning_blames_the_state(model) -> None:  # type: ignore[no-untyp
     assert err.value.field == "state" and "inside obstacles[0]" in err.value.message
 
 
-def test_create_with_a_blocked_start_makes_no_session(model) -> None:  # type: ignore[no-untyped-def]
+def test_create_with_a_blocked_start_makes_no_session(model: DynamicsModel) -> None:
     mgr = SessionManager(4, 60.0)
     with pytest.raises(PlanningError) as err:
         mgr.create(_config(model), start=(2.0, 1.5))
     assert err.value.field == "start" and len(mgr) == 0
 
 
-def test_cap_retry_after_and_idle_expiry(model) -> None:  # type: ignore[no-untyped-def]
+def test_cap_retry_after_and_idle_expiry(model: DynamicsModel) -> None:
     clock = Clock()
     mgr = SessionManager(2, 30.0, clock=clock)
     a = mgr.create(_config(model))
@@ -120,7 +122,7 @@ def test_cap_retry_after_and_idle_expiry(model) -> None:  # type: ignore[no-unty
     mgr.create(_config(model))  # room again
 
 
-def test_delete(model) -> None:  # type: ignore[no-untyped-def]
+def test_delete(model: DynamicsModel) -> None:
     mgr = SessionManager(2, 30.0)
     s = mgr.create(_config(model))
     mgr.delete(s.id)
@@ -132,7 +134,7 @@ def test_delete(model) -> None:  # type: ignore[no-untyped-def]
         mgr.step("ses_nope", _state(*START))
 
 
-def test_concurrent_steps_of_one_session_are_serialised(model) -> None:  # type: ignore[no-untyped-def]
+def test_concurrent_steps_of_one_session_are_serialised(model: DynamicsModel) -> None:
     mgr = SessionManager(2, 30.0)
     s = mgr.create(_config(model), start=START)
     errors: list[BaseException] = []
@@ -166,7 +168,7 @@ def _square(side: float, laps: int, origin: tuple[float, float] = (0.0, 0.0)) ->
     return np.vstack([np.tile(corners, (laps, 1)), corners[:1]])
 
 
-def test_path_session_drives_every_lap_of_a_closed_loop(model) -> None:  # type: ignore[no-untyped-def]
+def test_path_session_drives_every_lap_of_a_closed_loop(model: DynamicsModel) -> None:
     """A given path is followed as it is: the goal (= the start of a closed loop) is reached only
     after the last lap, and progress never skips to a later lap at the shared corners."""
     path = _square(1.5, 2)

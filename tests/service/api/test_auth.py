@@ -33,7 +33,7 @@ def test_settings_split_comma_separated_env(monkeypatch: pytest.MonkeyPatch) -> 
     monkeypatch.delenv("KOOPNAV_TOKEN")
     assert Settings().tokens == ()
     with pytest.raises(ValidationError, match="16 characters"):
-        Settings(tokens=["short"])
+        Settings(tokens=("short",))
 
 
 def test_header_parsing_and_compare() -> None:

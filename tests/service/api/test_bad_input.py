@@ -7,7 +7,6 @@ limit cases are cheap to trigger.
 
 from __future__ import annotations
 
-import io
 import json
 from collections.abc import Iterator
 from typing import Any
@@ -194,7 +193,8 @@ def test_poly_degree_beyond_cap(client: httpx.Client, log_id: str) -> None:
 
 def test_lift_dim_beyond_cap(client: httpx.Client, log_id: str) -> None:
     jobs_before = len(client.get("/v1/jobs").json()["items"])
-    body = {"logs": [log_id], "model": {"kind": "koopman"}}  # Poly3+Cross+Trig PA: 72 > 40
+    # Poly3+Cross+Trig PA: 72 > 40
+    body: dict[str, Any] = {"logs": [log_id], "model": {"kind": "koopman"}}
     d = _check(client.post("/v1/fits", json=body), 422, "model.poly_degree")
     assert "72" in d["message"] and str(MAX_LIFT) in d["message"], d
     # the sweep's grid contains that model, whatever its base
@@ -202,9 +202,11 @@ def test_lift_dim_beyond_cap(client: httpx.Client, log_id: str) -> None:
     _check(client.post("/v1/sweeps", json=body), 422, "model.poly_degree")
     # refused before anything is queued; a fit under the cap passes the check
     assert len(client.get("/v1/jobs").json()["items"]) == jobs_before
-    body = {"logs": [log_id], "model": {"kind": "koopman", "poly_degree": 1, "trig": False,
-                                        "cross": False}, "dt": 0.1, "window": 4,
-            "validation_fraction": 0}
+    body = {
+        "logs": [log_id],
+        "model": {"kind": "koopman", "poly_degree": 1, "trig": False, "cross": False},
+        "dt": 0.1, "window": 4, "validation_fraction": 0,
+    }
     assert client.post("/v1/fits", json=body).status_code == 202
 
 
@@ -227,8 +229,7 @@ def test_refused_uploads_store_nothing(client: httpx.Client) -> None:
     cols = _small_log(20)
     dup = {k: v.copy() for k, v in cols.items()}
     dup["t"][7] = dup["t"][6]
-    pickled = io.BytesIO()
-    np.savez(pickled, **{**cols, "vx": np.array([object()] * len(cols["t"]), dtype=object)})
+    pickled = npz_bytes({**cols, "vx": np.array([object()] * len(cols["t"]), dtype=object)})
     big = _small_log(21, duration=MAX_SAMPLES / 50.0)  # MAX_SAMPLES + 1 samples
     cases: list[tuple[str, bytes, int, str, str | None]] = [
         ("empty.csv", b"", 422, "file", "empty"),
@@ -236,7 +237,7 @@ def test_refused_uploads_store_nothing(client: httpx.Client) -> None:
         ("latin1.csv", csv_bytes(cols).replace(b"t,px", b"t\xe9,px", 1), 422, "file", "UTF-8"),
         ("dup.csv", csv_bytes(dup), 422, "t", "row 8"),
         ("dup.npz", npz_bytes(dup), 422, "t", "row 8"),
-        ("pickle.npz", pickled.getvalue(), 422, "vx", "object"),
+        ("pickle.npz", pickled, 422, "vx", "object"),
         ("big.npz", npz_bytes(big), 422, "file", f"at most {MAX_SAMPLES}"),
         ("junk.npz", b"PK\x03\x04" + b"\x00" * 100, 422, "file", "NPZ"),
         ("binary.csv", b"t,px\n\x00\x01\x02", 422, "file", None),

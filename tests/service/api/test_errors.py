@@ -6,6 +6,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from fastapi import FastAPI
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
 
@@ -28,13 +29,19 @@ def test_field_path() -> None:
     assert field_path(()) is None
 
 
+def _app(client: TestClient) -> FastAPI:
+    """The application behind a test client (typed as any ASGI app by Starlette)."""
+    assert isinstance(client.app, FastAPI)
+    return client.app
+
+
 def test_unexpected_exception_is_generic_500(
     app_client: TestClient, monkeypatch: pytest.MonkeyPatch
 ) -> None:
     def boom() -> None:
         raise RuntimeError("secret path /etc/x")
 
-    monkeypatch.setattr(app_client.app.state.store, "list_logs", boom)  # type: ignore[attr-defined]
+    monkeypatch.setattr(_app(app_client).state.store, "list_logs", boom)
     r = app_client.get("/v1/logs")
     assert r.status_code == 500
     assert r.json()["detail"]["code"] == "internal_error"
@@ -47,7 +54,7 @@ def test_limit_exceeded_sets_retry_after(
     def full() -> None:
         raise LimitExceeded("queue full", retry_after=7)
 
-    monkeypatch.setattr(app_client.app.state.jobs, "check_capacity", full)  # type: ignore[attr-defined]
+    monkeypatch.setattr(_app(app_client).state.jobs, "check_capacity", full)
     log = app_client.post("/v1/logs", files={"file": ("a.csv", _tiny_csv())}).json()["id"]
     r = app_client.post("/v1/fits", json={"logs": [log]})
     assert r.status_code == 429 and r.headers["retry-after"] == "7"

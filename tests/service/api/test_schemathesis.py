@@ -60,5 +60,6 @@ def test_no_server_errors_and_responses_conform(server: str, tmp_path: Path) -> 
             env={**os.environ, "NO_COLOR": "1"},
         )
     except subprocess.TimeoutExpired as exc:
-        pytest.fail(f"schemathesis ran past {HARD_TIMEOUT_S} s:\n{(exc.stdout or '')[-4000:]}")
+        out = exc.stdout.decode(errors="replace") if isinstance(exc.stdout, bytes) else exc.stdout
+        pytest.fail(f"schemathesis ran past {HARD_TIMEOUT_S} s:\n{(out or '')[-4000:]}")
     assert proc.returncode == 0, proc.stdout[-12000:] + proc.stderr[-2000:]

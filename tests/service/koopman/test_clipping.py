@@ -94,6 +94,7 @@ def test_ill_conditioned_basis_uses_schur_and_bounds_the_change() -> None:
     assert rep.eigvec_condition > 1e4
     assert rep.route == "schur"
     assert np.max(np.abs(np.linalg.eigvals(Ac))) <= 1 + 1e-9
+    assert rep.eigen_route_frobenius_change is not None
     assert rep.frobenius_change <= rep.eigen_route_frobenius_change
 
 
@@ -103,7 +104,11 @@ def test_score_picks_the_route_that_damages_the_model_least() -> None:
     As = clip_schur(A)
     # A score that prefers whichever candidate is closer to the Schur result, then the eigen.
     for target, route in ((As, "schur"), (Ae, "eigen")):
-        out, rep = spectral_clip(A, score=lambda M, t=target: float(np.linalg.norm(M - t)))
+
+        def closer(M: np.ndarray, t: np.ndarray = target) -> float:
+            return float(np.linalg.norm(M - t))
+
+        out, rep = spectral_clip(A, score=closer)
         assert rep.route == route
         assert rep.score_schur is not None and rep.score_eigen is not None
         assert np.max(np.abs(np.linalg.eigvals(out))) <= 1 + 1e-9

@@ -30,6 +30,7 @@ def test_windows_start_at_origin_in_local_frame_and_keep_body_velocities() -> No
     c, s = np.cos(-yaw0), np.sin(-yaw0)
     np.testing.assert_allclose(x[10, 1, :2], [c * d[0] - s * d[1], s * d[0] + c * d[1]])
     np.testing.assert_allclose(x[10, 1, 3:6], raw[35, 3:6])
+    assert traj.phase is not None
     ang = 2 * np.pi * traj.phase[35]
     np.testing.assert_allclose(x[10, 1, 6:], [np.sin(ang), np.cos(ang)])
     assert u.shape == (x.shape[0], 3, 3)

@@ -13,11 +13,11 @@ from service.koopman.fitting import (
     run_fit,
     run_sweep,
 )
-from service.koopman.models import label, uses_phase
+from service.koopman.models import LiftedLinearModel, label, uses_phase
 from service.koopman.observables import paper_lifting
 from service.koopman.spec import MODEL_KINDS, DatasetSpec, ModelSpec
 from service.koopman.trajectory import Trajectory, model_state_dim
-from tests.helpers import synthetic_trajectory
+from tests.helpers import npz_bytes, synthetic_trajectory
 
 DS = DatasetSpec(window=13, window_stride=5, validation_fraction=0.25, seed=1)
 
@@ -39,9 +39,7 @@ def test_every_kind_fits_scores_and_round_trips_through_npz(kind: str, trajs) ->
     assert len(m["rollout_rmse_pos"]) == 12 and len(m["rollout_rmse_phys_std"]) == 12
     assert all(np.isfinite(v) for v in m["rmse"].values())
     assert res.transitions["validation"] == m["transitions"] > 0
-    buf = io.BytesIO()
-    np.savez(buf, **res.model.to_arrays())
-    buf.seek(0)
+    buf = io.BytesIO(npz_bytes(res.model.to_arrays()))
     with np.load(buf, allow_pickle=False) as f:
         loaded = model_from_arrays(dict(f))
     x0 = np.zeros((2, res.model.state_dim))
@@ -72,6 +70,7 @@ def test_linear_ab_equal_numpy_lstsq(trajs) -> None:
     res = run_fit(trajs, spec, ds)
     psi, nxt = _lifted_rows(trajs, ds, spec)
     K = np.linalg.lstsq(psi, nxt, rcond=None)[0].T
+    assert isinstance(res.model, LiftedLinearModel)
     np.testing.assert_allclose(np.hstack([res.model.A, res.model.B]), K, atol=1e-8)
 
 
@@ -81,6 +80,7 @@ def test_koopman_ab_agree_with_numpy_lstsq_on_the_same_lifted_data(trajs) -> Non
     res = run_fit(trajs, spec, ds)
     psi, nxt = _lifted_rows(trajs, ds, spec)
     K = np.linalg.lstsq(psi, nxt, rcond=None)[0].T
+    assert isinstance(res.model, LiftedLinearModel)
     ours = np.hstack([res.model.A, res.model.B])
     # The paper's closed form goes through the Gram matrix Y, whose condition number is the
     # square of the lifted data's (here ~1e6 -> ~1e12), so K itself agrees only where it is
@@ -154,6 +154,8 @@ def test_sweep_covers_the_grid_sorted_and_matches_single_fits(trajs) -> None:
         swept = next(r for r in results if r.label == label(spec))
         # Same regression, summed in another order: K agrees to the Gram's conditioning and
         # the predictions (what the metrics measure) agree much more tightly.
+        assert isinstance(swept.model, LiftedLinearModel)
+        assert isinstance(single.model, LiftedLinearModel)
         np.testing.assert_allclose(swept.model.A, single.model.A, rtol=1e-3, atol=1e-2)
         assert swept.metrics["rmse_phys"] == pytest.approx(single.metrics["rmse_phys"], rel=1e-6)
     rows = leaderboard(results)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from service.errors import InvalidInput, PlanningError
-from service.geometry import Box, Circle, Polygon, Segment
+from service.geometry import Box, Circle, Obstacle, Polygon, Segment
 from service.planning import plan_path
 from tests.helpers import MAZE_BOUNDS, MAZE_GOAL, MAZE_START, maze, polyline_min_distance
 
@@ -37,7 +37,7 @@ def test_open_map_is_one_straight_segment() -> None:
 
 
 def test_every_obstacle_kind_is_avoided() -> None:
-    obstacles = [
+    obstacles: list[Obstacle] = [
         Circle((2.0, 2.0), 0.6),
         Box((4.0, 1.0), (0.8, 0.4), yaw=0.5),
         Polygon(((5.5, 3.0), (6.5, 3.2), (6.0, 4.2))),
@@ -118,7 +118,7 @@ def test_end_point_near_an_obstacle_snaps_to_a_free_cell() -> None:
 def test_large_map_completes() -> None:
     """Performance sanity (no timing assert): 20 m x 20 m at 5 cm = 160k cells, 200 obstacles."""
     rng = np.random.default_rng(3)
-    obstacles = [Circle((float(x), float(y)), float(r)) for x, y, r in
+    obstacles: list[Obstacle] = [Circle((float(x), float(y)), float(r)) for x, y, r in
                  zip(rng.uniform(1, 19, 120), rng.uniform(1, 19, 120), rng.uniform(0.1, 0.5, 120),
                      strict=True)]
     obstacles += [Box((float(x), float(y)), (1.0, 0.2), float(a)) for x, y, a in
@@ -133,6 +133,6 @@ def test_a_passage_narrower_than_the_grid_is_found_by_refining() -> None:
     # A 46 cm gap with 0.213 m clearance leaves a 3.4 cm free band: no 5 cm cell centre lies in
     # it at the requested resolution, so the planner must refine the grid to find the path.
     # Gap y in [1.217, 1.677]: free band [1.430, 1.464] holds no cell centre (x.x25 / x.x75).
-    walls = [Box((2.0, 0.6085), (0.4, 1.217)), Box((2.0, 2.3385), (0.4, 1.323))]
+    walls: list[Obstacle] = [Box((2.0, 0.6085), (0.4, 1.217)), Box((2.0, 2.3385), (0.4, 1.323))]
     waypoints, _ = plan_path((0, 0, 4, 3), walls, (0.5, 1.447), (3.5, 1.447), 0.213, 0.05)
     assert polyline_min_distance(walls, waypoints) >= 0.213 - 0.05 / 8

@@ -2,9 +2,9 @@ from itertools import combinations
 from typing import Any
 
 import numpy as np
+import osqp
 import pytest
 
-import service.mpc.solvers.osqp_ as osqp_backend
 from service.errors import InvalidInput
 from service.mpc.qp import QP
 from service.mpc.solvers import SOLVERS, available, get_solver
@@ -84,12 +84,12 @@ def test_backends_agree_with_each_other(a: str, b: str) -> None:
 def test_osqp_reuses_its_workspace(monkeypatch: pytest.MonkeyPatch) -> None:
     setups: list[int] = []
 
-    class CountingOSQP(osqp_backend.osqp.OSQP):  # type: ignore[misc]  # osqp has no stubs
+    class CountingOSQP(osqp.OSQP):  # the class the OSQP backend instantiates
         def setup(self, *args: Any, **kwargs: Any) -> Any:
             setups.append(1)
             return super().setup(*args, **kwargs)
 
-    monkeypatch.setattr(osqp_backend.osqp, "OSQP", CountingOSQP)
+    monkeypatch.setattr(osqp, "OSQP", CountingOSQP)
     qp = _qp()
     ws: dict[str, Any] = {}
     a = SOLVERS["osqp"](qp, None, None, workspace=ws)
