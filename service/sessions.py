@@ -60,7 +60,7 @@ def run_mpc(req: MPCRequest) -> MPCResult:
     except KoopnavError:
         raise
     except Exception as exc:  # a backend blew up: report it as such, leak no internals
-        raise SolverError(f"the {getattr(req, 'solver', 'MPC')} solver failed: "
+        raise SolverError(f"the {req.solver} solver failed: "
                           f"{type(exc).__name__}") from exc
 
 

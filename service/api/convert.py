@@ -26,7 +26,8 @@ from service.arrays import FloatArray
 from service.core.config import Settings
 from service.errors import InvalidInput, NotFound, SolverError
 from service.geometry import Box, Circle, Obstacle, Polygon, Segment, validate
-from service.mpc.problem import FootprintCircle
+from service.koopman.models import DynamicsModel
+from service.mpc.problem import FootprintCircle, MPCResult
 
 
 def obstacles(bodies: Sequence[ObstacleBody], settings: Settings) -> tuple[Obstacle, ...]:
@@ -52,7 +53,8 @@ def obstacles(bodies: Sequence[ObstacleBody], settings: Settings) -> tuple[Obsta
     return tuple(out)
 
 
-def footprint(bodies: Sequence[FootprintCircleBody], settings: Settings) -> tuple[Any, ...]:
+def footprint(bodies: Sequence[FootprintCircleBody], settings: Settings
+              ) -> tuple[FootprintCircle, ...]:
     """Footprint circles as ``service.mpc.problem.FootprintCircle`` (body frame)."""
     if len(bodies) > settings.max_footprint_circles:
         raise InvalidInput(
@@ -83,7 +85,7 @@ def state_vector(s: RobotState) -> FloatArray:
     return np.array([s.px, s.py, s.yaw, s.vx, s.vy, s.wz, np.nan if s.phase is None else s.phase])
 
 
-def load_model(store: Store, cache: ModelCache, model_id: str) -> Any:
+def load_model(store: Store, cache: ModelCache, model_id: str) -> DynamicsModel:
     """The model for ``model_id``; a 404 names ``model_id`` (the store's own error says ``id``)."""
     try:
         return cache.get(store, model_id)
@@ -95,7 +97,7 @@ def _finite_or_none(x: float) -> float | None:
     return float(x) if math.isfinite(float(x)) else None
 
 
-def mpc_result(result: Any) -> dict[str, Any]:
+def mpc_result(result: MPCResult) -> dict[str, Any]:
     """``MPCResult`` -> the JSON of ``MPCOut``.
 
     Non-finite commands or predictions cannot be sent as JSON and are no safe answer either:
@@ -104,7 +106,7 @@ def mpc_result(result: Any) -> dict[str, Any]:
     commands = np.asarray(result.commands, dtype=np.float64).reshape(-1, 3)
     predicted = np.asarray(result.predicted, dtype=np.float64).reshape(-1, 3)
     if not (np.all(np.isfinite(commands)) and np.all(np.isfinite(predicted))):
-        raise SolverError(f"the {getattr(result, 'solver', 'MPC')} solver returned non-finite "
+        raise SolverError(f"the {result.solver} solver returned non-finite "
                           "commands or predictions")
     return {
         "status": result.status,
@@ -113,7 +115,7 @@ def mpc_result(result: Any) -> dict[str, Any]:
         "solve_ms": float(result.solve_ms),
         "iterations": int(result.iterations),
         "min_clearance": _finite_or_none(result.min_clearance),
-        "violation": float(getattr(result, "violation", 0.0)),
-        "solver": str(getattr(result, "solver", "")),
-        "message": str(getattr(result, "message", "")),
+        "violation": float(result.violation),
+        "solver": str(result.solver),
+        "message": str(result.message),
     }
