@@ -94,6 +94,10 @@ def jsonable(obj: Any) -> Any:
     return obj
 
 
+def _missing(kind: str, item_id: str, name: str) -> CorruptObject:
+    return CorruptObject(f"{_NOUN[kind]} {item_id} is corrupt: {name} is missing")
+
+
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
@@ -193,9 +197,7 @@ class Store:
         try:
             data = path.read_bytes()
         except FileNotFoundError:
-            raise CorruptObject(
-                f"{_NOUN[kind]} {item_id} is corrupt: {name} is missing"
-            ) from None
+            raise _missing(kind, item_id, name) from None
         if expected is None or _sha256(data) != expected:
             raise CorruptObject(
                 f"{_NOUN[kind]} {item_id} is corrupt: checksum mismatch in {name}"
@@ -210,9 +212,7 @@ class Store:
         try:
             st = path.stat()
         except FileNotFoundError:
-            raise CorruptObject(
-                f"{_NOUN[kind]} {item_id} is corrupt: {name} is missing"
-            ) from None
+            raise _missing(kind, item_id, name) from None
         with self._lock:
             if self._verified.get(path) == (st.st_mtime_ns, st.st_size):
                 return

@@ -21,7 +21,6 @@ from typing import Any, ClassVar
 import numpy as np
 
 from service.arrays import FloatArray
-from service.koopman.clipping import ClipReport, eig_pairs, spectral_clip
 from service.koopman.dataset import WindowSet
 from service.koopman.edmd import GramAccumulator, NamedSums
 from service.koopman.models.base import (
@@ -32,9 +31,9 @@ from service.koopman.models.base import (
     DynamicsModel,
     Progress,
     Score,
-    SumsModel,
     phase_tag,
 )
+from service.koopman.models.clipped import ClippedStateModel, clip_state_matrix
 from service.koopman.observables import Identity, Lifting, paper_lifting
 from service.koopman.spec import ModelSpec
 from service.koopman.trajectory import model_state_dim
@@ -60,7 +59,7 @@ def dictionary_label(spec: ModelSpec) -> str:
     return "+".join(parts)
 
 
-class LiftedLinearModel(SumsModel):
+class LiftedLinearModel(ClippedStateModel):
     """phi_{t+1} = A phi_t + B u_t, with A spectrally clipped when the spec asks for it."""
 
     sums_family: ClassVar[str] = "lifted"
@@ -76,10 +75,7 @@ class LiftedLinearModel(SumsModel):
     ) -> None:
         super().__init__(spec, dt)
         self.lifting = type(self).fit_lifting(spec)
-        self.A = np.asarray(A, dtype=np.float64)
-        self.B = np.asarray(B, dtype=np.float64)
-        self.A_raw = self.A if A_raw is None else np.asarray(A_raw, dtype=np.float64)
-        self.clip = clip
+        self._set_state_matrices(A, B, A_raw, clip)
 
     # ------------------------------------------------------------ the spec
 
@@ -119,28 +115,17 @@ class LiftedLinearModel(SumsModel):
         scale: FloatArray | None = None,
         score: Score | None = None,
     ) -> LiftedLinearModel:
-        """Split K = [A B], clip A when asked, build the model.
-
-        ``scale`` and ``score`` are passed to :func:`spectral_clip` (``score`` rates a candidate
-        *model*; lower is better).
-        """
+        """Split K = [A B], clip A when asked (:func:`clip_state_matrix`), build the model."""
         A_raw, B = K[:, :p], K[:, p:]
-        report: ClipReport | None = None
-        A = A_raw
-        if spec.spectral_clipping:
-            rate = None if score is None else (lambda Ac: score(cls(spec, dt, Ac, B)))
-            A, report = spectral_clip(A_raw, scale=scale, score=rate)
-        return cls(spec, dt, A, B, A_raw, None if report is None else report.to_dict())
+        A, clip = clip_state_matrix(spec, A_raw, scale=scale, score=score,
+                                    candidate=lambda Ac: cls(spec, dt, Ac, B))
+        return cls(spec, dt, A, B, A_raw, clip)
 
     # ------------------------------------------------------------ prediction
 
     @property
     def names(self) -> list[str]:
         return self.lifting.feature_names(STATE_NAMES[: self.state_dim])
-
-    @property
-    def lift_dim(self) -> int | None:
-        return int(self.A.shape[0]) + N_COMMANDS
 
     def lift(self, x: FloatArray) -> FloatArray:
         return self.lifting.transform(x)
@@ -195,9 +180,6 @@ class LiftedLinearModel(SumsModel):
     def params(self) -> dict[str, FloatArray]:
         return {"A": self.A, "B": self.B, "A_raw": self.A_raw}
 
-    def extra(self) -> dict[str, Any]:
-        return {"clipping": self.clip}
-
     @classmethod
     def from_params(
         cls, spec: ModelSpec, dt: float, params: dict[str, FloatArray], extra: dict[str, Any]
@@ -205,15 +187,7 @@ class LiftedLinearModel(SumsModel):
         return cls(spec, dt, params["A"], params["B"], params.get("A_raw"), extra.get("clipping"))
 
     def info(self) -> dict[str, Any]:
-        return {
-            "state_dim": self.state_dim,
-            "lift_dim": self.lift_dim,
-            "feature_names": self.names,
-            "A": self.A.tolist(),
-            "B": self.B.tolist(),
-            "eigenvalues": {"before": eig_pairs(self.A_raw), "after": eig_pairs(self.A)},
-            "clipping": self.clip,
-        }
+        return self._matrix_info(self.names)
 
 
 class KoopmanModel(LiftedLinearModel):

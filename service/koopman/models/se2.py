@@ -26,7 +26,6 @@ from typing import Any, ClassVar
 import numpy as np
 
 from service.arrays import FloatArray
-from service.koopman.clipping import eig_pairs, spectral_clip
 from service.koopman.dataset import WindowSet
 from service.koopman.edmd import GramAccumulator, NamedSums
 from service.koopman.frames import rotate, rotate_sx, rotation_and_derivative
@@ -36,9 +35,9 @@ from service.koopman.models.base import (
     DynamicsModel,
     Progress,
     Score,
-    SumsModel,
     phase_tag,
 )
+from service.koopman.models.clipped import ClippedStateModel, clip_state_matrix
 from service.koopman.models.lifted import dictionary_label
 from service.koopman.observables import Lifting, paper_lifting
 from service.koopman.spec import ModelSpec
@@ -61,7 +60,7 @@ def body_displacement(x: FloatArray) -> FloatArray:
     return np.stack([dx, dy, x[..., 1:, 2] - x[..., :-1, 2]], axis=-1)
 
 
-class SE2KoopmanModel(SumsModel):
+class SE2KoopmanModel(ClippedStateModel):
     kind = "se2_koopman"
     sums_family: ClassVar[str] = "se2"
 
@@ -78,9 +77,8 @@ class SE2KoopmanModel(SumsModel):
     ) -> None:
         super().__init__(spec, dt)
         self.lifting = self.fit_lifting(spec)
-        self.A, self.B, self.C, self.D = (np.asarray(m, dtype=np.float64) for m in (A, B, C, D))
-        self.A_raw = self.A if A_raw is None else np.asarray(A_raw, dtype=np.float64)
-        self.clip = clip
+        self._set_state_matrices(A, B, A_raw, clip)
+        self.C, self.D = (np.asarray(m, dtype=np.float64) for m in (C, D))
 
     # ------------------------------------------------------------ the spec
 
@@ -123,10 +121,6 @@ class SE2KoopmanModel(SumsModel):
     @property
     def h_dim(self) -> int:
         return heading_free_dim(self.uses_phase)
-
-    @property
-    def lift_dim(self) -> int | None:
-        return int(self.A.shape[0]) + N_COMMANDS
 
     def lift(self, x: FloatArray) -> FloatArray:
         return self.lifting.transform(x[:, 3 : 3 + self.h_dim])
@@ -198,9 +192,6 @@ class SE2KoopmanModel(SumsModel):
     def params(self) -> dict[str, FloatArray]:
         return {"A": self.A, "B": self.B, "C": self.C, "D": self.D, "A_raw": self.A_raw}
 
-    def extra(self) -> dict[str, Any]:
-        return {"clipping": self.clip}
-
     @classmethod
     def from_params(
         cls, spec: ModelSpec, dt: float, params: dict[str, FloatArray], extra: dict[str, Any]
@@ -209,17 +200,8 @@ class SE2KoopmanModel(SumsModel):
                    params.get("A_raw"), extra.get("clipping"))
 
     def info(self) -> dict[str, Any]:
-        return {
-            "state_dim": self.state_dim,
-            "lift_dim": self.lift_dim,
-            "feature_names": self.lifting.feature_names(HEADING_FREE_NAMES[: self.h_dim]),
-            "A": self.A.tolist(),
-            "B": self.B.tolist(),
-            "C": self.C.tolist(),
-            "D": self.D.tolist(),
-            "eigenvalues": {"before": eig_pairs(self.A_raw), "after": eig_pairs(self.A)},
-            "clipping": self.clip,
-        }
+        names = self.lifting.feature_names(HEADING_FREE_NAMES[: self.h_dim])
+        return self._matrix_info(names, C=self.C, D=self.D)
 
 
 def accumulate_se2(
@@ -255,11 +237,6 @@ def finish_se2(
     q = K_z.shape[0]
     A_raw, B = K_z[:, :q], K_z[:, q:]
     C, D = K_d[:, :q], K_d[:, q:]
-    A, clip = A_raw, None
-    if spec.spectral_clipping:
-        rate = None if score is None else (
-            lambda Ac: score(SE2KoopmanModel(spec, dt, Ac, B, C, D))
-        )
-        A, report = spectral_clip(A_raw, scale=scale, score=rate)
-        clip = report.to_dict()
+    A, clip = clip_state_matrix(spec, A_raw, scale=scale, score=score,
+                                candidate=lambda Ac: SE2KoopmanModel(spec, dt, Ac, B, C, D))
     return SE2KoopmanModel(spec, dt, A, B, C, D, A_raw, clip)

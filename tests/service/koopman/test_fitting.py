@@ -64,24 +64,28 @@ def _lifted_rows(trajs, ds, spec: ModelSpec) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(rows_psi), np.concatenate(rows_next)
 
 
-def test_linear_ab_equal_numpy_lstsq(trajs) -> None:
-    spec = ModelSpec(kind="linear", phase=True, spectral_clipping=False)
+def _fit_and_lstsq(
+    trajs: list[Trajectory], spec: ModelSpec
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Our [A B] of an unclipped fit on all logs, numpy's lstsq K on the same lifted rows,
+    and those rows (psi, next)."""
     ds = replace(DS, validation_fraction=0.0)
     res = run_fit(trajs, spec, ds)
     psi, nxt = _lifted_rows(trajs, ds, spec)
     K = np.linalg.lstsq(psi, nxt, rcond=None)[0].T
     assert isinstance(res.model, LiftedLinearModel)
-    np.testing.assert_allclose(np.hstack([res.model.A, res.model.B]), K, atol=1e-8)
+    return np.hstack([res.model.A, res.model.B]), K, psi, nxt
+
+
+def test_linear_ab_equal_numpy_lstsq(trajs) -> None:
+    ours, K, _, _ = _fit_and_lstsq(trajs, ModelSpec(kind="linear", phase=True,
+                                                    spectral_clipping=False))
+    np.testing.assert_allclose(ours, K, atol=1e-8)
 
 
 def test_koopman_ab_agree_with_numpy_lstsq_on_the_same_lifted_data(trajs) -> None:
-    spec = ModelSpec(kind="koopman", phase=False, spectral_clipping=False)
-    ds = replace(DS, validation_fraction=0.0)
-    res = run_fit(trajs, spec, ds)
-    psi, nxt = _lifted_rows(trajs, ds, spec)
-    K = np.linalg.lstsq(psi, nxt, rcond=None)[0].T
-    assert isinstance(res.model, LiftedLinearModel)
-    ours = np.hstack([res.model.A, res.model.B])
+    ours, K, psi, nxt = _fit_and_lstsq(trajs, ModelSpec(kind="koopman", phase=False,
+                                                        spectral_clipping=False))
     # The paper's closed form goes through the Gram matrix Y, whose condition number is the
     # square of the lifted data's (here ~1e6 -> ~1e12), so K itself agrees only where it is
     # well determined; the fitted values and the residual agree to that precision.
