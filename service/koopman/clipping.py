@@ -193,10 +193,8 @@ def spectral_clip(
     f_eigen = float(np.linalg.norm(Ae - A)) if eigen_valid else float("inf")
     use_eigen, why, scores = _choose_route(As, Ae if eigen_valid else None, cond, f_schur,
                                            f_eigen, score, cond_limit)
-    out, route = (Ae, "eigen") if use_eigen else (As, "schur")
-    if use_eigen:
-        margin = 0.0
-    elif margin > 0:
+    out, route, margin = (Ae, "eigen", 0.0) if use_eigen else (As, "schur", margin)
+    if not use_eigen and margin > 0:
         why += f"; clipped eigenvalues placed at radius 1 - {margin:g} (defective block)"
     return out, ClipReport(
         route=route,
@@ -209,6 +207,6 @@ def spectral_clip(
         eigen_route_frobenius_change=f_eigen if eigen_valid else None,
         reason=f"{route} route: {why}",
         margin=margin,
-        score_schur=None if scores is None else scores[0],
-        score_eigen=None if scores is None else scores[1],
+        score_schur=scores[0] if scores else None,
+        score_eigen=scores[1] if scores else None,
     )
