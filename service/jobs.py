@@ -10,6 +10,7 @@ would copy in an undefined state, and torch (MLP training) is not fork-safe.
 from __future__ import annotations
 
 import contextlib
+import functools
 import logging
 import multiprocessing
 import os
@@ -20,10 +21,14 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import replace
 from typing import Any
 
-from models_store import Store
+from threadpoolctl import threadpool_limits
+
+from models_store import ObjectNotFound, Store, StoreError
 from service.errors import InvalidInput, KoopnavError, LimitExceeded, NotFound
-from service.koopman.spec import DatasetSpec, ModelSpec, lift_dim
-from service.logs import ingest_logs
+from service.koopman.fitting import leaderboard, run_fit, run_sweep
+from service.koopman.models import label, lift_dim
+from service.koopman.spec import DatasetSpec, ModelSpec
+from service.logs import ingest_logs, load_trajectory
 
 log = logging.getLogger("koopnav.jobs")
 
@@ -43,14 +48,13 @@ def _lower_priority(increment: int) -> None:
     with contextlib.suppress(OSError, AttributeError):
         os.nice(increment)
     # BLAS threads of a worker would otherwise compete with the server for both cores.
-    from threadpoolctl import threadpool_limits
-
     threadpool_limits(1)
 
 
 def error_message(exc: BaseException) -> str:
-    """The text a failed job reports: our own messages verbatim, anything else labelled."""
-    if isinstance(exc, KoopnavError):
+    """The text a failed job reports: our own messages (and the store's) verbatim, anything
+    else labelled."""
+    if isinstance(exc, KoopnavError | StoreError):
         return exc.message
     return f"internal error: {type(exc).__name__}: {exc}"
 
@@ -90,22 +94,19 @@ def run_job(store_root: str, job_id: str) -> None:
     try:
         _run_job(store, job_id)
     except Exception as exc:  # any failure belongs to this job, not to the pool
-        if not isinstance(exc, KoopnavError):
+        if not isinstance(exc, KoopnavError | StoreError):
             log.exception("job %s failed", job_id)
         store.update_job(job_id, status="failed", error=error_message(exc), message="failed")
 
 
 def _run_job(store: Store, job_id: str) -> None:
-    # Imported here: the HTTP process never needs the fitting code (nor torch behind it).
-    from service.koopman.fitting import leaderboard, run_fit, run_sweep
-
     record = store.get_job(job_id)
     if record["status"] != "queued":
         return  # already failed (e.g. marked interrupted) or picked up twice
     request = record["request"]
     store.update_job(job_id, status="running", message="loading logs", progress=0.0)
     log_ids: list[str] = list(request["logs"])
-    trajs = [store.load_log(i) for i in log_ids]
+    trajs = [load_trajectory(store, i) for i in log_ids]
     dataset = DatasetSpec(**request.get("dataset", {}))
 
     last = 0.0
@@ -268,7 +269,7 @@ class JobManager:
                 fut = self._pool.submit(run_job, str(self.store.root), job_id)
             self._futures[job_id] = fut
             self._attempts[job_id] = self._attempts.get(job_id, 0) + 1
-        fut.add_done_callback(lambda f, j=job_id: self._on_done(j, f))
+        fut.add_done_callback(functools.partial(self._on_done, job_id))
 
     def _on_done(self, job_id: str, fut: Future[None]) -> None:
         with self._lock:
@@ -336,7 +337,7 @@ def check_lift_dim(spec: ModelSpec, kind: str, max_lift_dim: int) -> None:
     if dim is not None and dim > max_lift_dim:
         what = "the sweep's largest model" if kind == "sweep" else "this model"
         raise InvalidInput(
-            f"{what} ({spec.label()}) has lifted dimension {dim}, above the limit of "
+            f"{what} ({label(spec)}) has lifted dimension {dim}, above the limit of "
             f"{max_lift_dim} (KOOPNAV_MAX_LIFT_DIM); lower poly_degree or drop cross/trig",
             field="model.poly_degree",
         )
@@ -376,7 +377,7 @@ def build_request(
         seen[log_id] = i
         try:
             store.get_log_meta(log_id)
-        except NotFound:
+        except ObjectNotFound:
             raise NotFound(
                 f"logs[{i}]: no log with id {log_id[:80]!r}", field=f"logs[{i}]"
             ) from None

@@ -19,7 +19,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from service.errors import LogFormatError
+from models_store import Arrays
+from service.arrays import FloatArray
+from service.errors import CorruptData, LogFormatError
 from service.koopman.trajectory import OPTIONAL_COLUMNS, REQUIRED_COLUMNS, Trajectory
 
 #: a sample interval may differ from the median interval by this fraction before the rate is
@@ -53,7 +55,7 @@ def parse_log(data: bytes, filename: str | None, *, max_samples: int) -> Traject
 # --------------------------------------------------------------------------- CSV
 
 
-def _read_csv(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
+def _read_csv(data: bytes, max_samples: int) -> dict[str, FloatArray]:
     try:
         # utf-8-sig drops a leading byte-order mark (spreadsheet exports write one).
         text = data.decode("utf-8-sig")
@@ -118,7 +120,7 @@ def _column_index(header: list[str]) -> dict[str, int]:
     return {c: seen[c] for c in _USED_COLUMNS if c in seen}
 
 
-def _csv_slow(body: list[str], header: list[str]) -> np.ndarray:
+def _csv_slow(body: list[str], header: list[str]) -> FloatArray:
     out = np.empty((len(body), len(header)))
     for r, fields in enumerate(csv.reader(body)):
         row = r + 1
@@ -145,7 +147,8 @@ def _csv_slow(body: list[str], header: list[str]) -> np.ndarray:
 # --------------------------------------------------------------------------- NPZ
 
 
-def _read_npz(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
+def _open_npz(data: bytes) -> tuple[Any, dict[str, int]]:
+    """The archive (``NpzFile``) and the uncompressed size of each member."""
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
         sizes = {info.filename: info.file_size for info in archive.infolist()}
@@ -158,6 +161,40 @@ def _read_npz(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
         ) from None
     if not isinstance(npz, np.lib.npyio.NpzFile):
         raise LogFormatError("expected an .npz archive of named columns", field="file")
+    return npz, sizes
+
+
+def _npz_column(npz: Any, name: str, size: int, max_samples: int) -> FloatArray:
+    """Column ``name`` as float64, refused unless a 1-D real array within the sample cap."""
+    # Guard against zip bombs: a member's uncompressed size bounds its array size.
+    if size > max_samples * 8 + 4096:
+        raise LogFormatError(
+            f"column {name!r} holds more than {max_samples} samples", field=name
+        )
+    try:
+        arr = npz[name]
+    except Exception:
+        # allow_pickle=False turns object arrays into a ValueError here.
+        raise LogFormatError(
+            f"column {name!r} is not a plain numeric array (object arrays are refused)",
+            field=name,
+        ) from None
+    if arr.dtype.kind not in "fiu":
+        raise LogFormatError(
+            f"column {name!r} has dtype {arr.dtype}; expected a real number type",
+            field=name,
+        )
+    if arr.ndim != 1:
+        raise LogFormatError(
+            f"column {name!r} must be one-dimensional, got shape {list(arr.shape)}",
+            field=name,
+        )
+    col: FloatArray = arr.astype(np.float64)
+    return col
+
+
+def _read_npz(data: bytes, max_samples: int) -> dict[str, FloatArray]:
+    npz, sizes = _open_npz(data)
     with npz:
         missing = [c for c in REQUIRED_COLUMNS if c not in npz.files]
         if missing:
@@ -166,35 +203,8 @@ def _read_npz(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
                 f"arrays named {', '.join(REQUIRED_COLUMNS)} and optionally phase",
                 field=missing[0],
             )
-        # Guard against zip bombs: a member's uncompressed size bounds its array size.
-        limit = max_samples * 8 + 4096
-        cols: dict[str, np.ndarray] = {}
-        for name in _USED_COLUMNS:
-            if name not in npz.files:
-                continue
-            if sizes.get(f"{name}.npy", 0) > limit:
-                raise LogFormatError(
-                    f"column {name!r} holds more than {max_samples} samples", field=name
-                )
-            try:
-                arr = npz[name]
-            except Exception:
-                # allow_pickle=False turns object arrays into a ValueError here.
-                raise LogFormatError(
-                    f"column {name!r} is not a plain numeric array (object arrays are refused)",
-                    field=name,
-                ) from None
-            if arr.dtype.kind not in "fiu":
-                raise LogFormatError(
-                    f"column {name!r} has dtype {arr.dtype}; expected a real number type",
-                    field=name,
-                )
-            if arr.ndim != 1:
-                raise LogFormatError(
-                    f"column {name!r} must be one-dimensional, got shape {list(arr.shape)}",
-                    field=name,
-                )
-            cols[name] = arr.astype(np.float64)
+        cols = {name: _npz_column(npz, name, sizes.get(f"{name}.npy", 0), max_samples)
+                for name in _USED_COLUMNS if name in npz.files}
     n = cols["t"].shape[0]
     for name, arr in cols.items():
         if arr.shape[0] != n:
@@ -211,7 +221,7 @@ def _read_npz(data: bytes, max_samples: int) -> dict[str, np.ndarray]:
 # --------------------------------------------------------------------------- checks
 
 
-def _validate(cols: dict[str, np.ndarray], max_samples: int) -> Trajectory:
+def _validate(cols: dict[str, FloatArray], max_samples: int) -> Trajectory:
     n = cols["t"].shape[0]
     if n > max_samples:
         raise LogFormatError(
@@ -284,7 +294,7 @@ def ingest_logs(
     stored: list[dict[str, Any]] = []
     try:
         for traj, (_, filename) in zip(trajs, uploads, strict=True):
-            stored.append(store.put_log(traj, filename))
+            stored.append(store_log(store, traj, filename))
     except BaseException:
         for meta in stored:  # a disk error midway must not leave half of the batch
             with contextlib.suppress(Exception):
@@ -294,8 +304,39 @@ def ingest_logs(
 
 
 class LogSink(Protocol):
-    """What :func:`ingest_logs` needs from the store."""
+    """What :func:`ingest_logs` needs from the store (``models_store.Store``)."""
 
-    def put_log(self, traj: Trajectory, filename: str | None) -> dict[str, Any]: ...
+    def put_log(self, columns: Arrays, meta: dict[str, Any]) -> dict[str, Any]: ...
 
     def delete_log(self, log_id: str) -> None: ...
+
+
+class LogSource(Protocol):
+    """What :func:`load_trajectory` needs from the store (``models_store.Store``)."""
+
+    def load_log_arrays(self, log_id: str) -> Arrays: ...
+
+
+def log_meta(traj: Trajectory, filename: str | None) -> dict[str, Any]:
+    """The sidecar of a stored log (what ``GET /v1/logs/{id}`` shows, besides the id)."""
+    return {
+        "samples": traj.samples,
+        "rate_hz": traj.rate_hz,
+        "duration_s": traj.duration_s,
+        "has_phase": traj.has_phase,
+        "filename": filename,
+    }
+
+
+def store_log(store: LogSink, traj: Trajectory, filename: str | None) -> dict[str, Any]:
+    """Store a validated trajectory as its column arrays; returns its metadata (with the id)."""
+    return store.put_log(traj.to_arrays(), log_meta(traj, filename))
+
+
+def load_trajectory(store: LogSource, log_id: str) -> Trajectory:
+    """The stored log ``log_id`` as a :class:`Trajectory` (the store checks the checksum)."""
+    columns = store.load_log_arrays(log_id)
+    try:
+        return Trajectory.from_arrays(columns)
+    except (KeyError, ValueError, TypeError):
+        raise CorruptData(f"log {log_id} is corrupt: undecodable arrays", field="id") from None

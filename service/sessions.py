@@ -1,4 +1,4 @@
-"""MPC sessions: plan once, then a robot sends only its state each tick (issue 4).
+"""MPC sessions: plan once, then a robot sends only its state each tick.
 
 A session holds everything the controller needs besides the state: the model, the obstacles,
 the footprint, the waypoints to the goal (from A*, or a ``path`` given by the client, e.g. the
@@ -34,8 +34,13 @@ from typing import Any
 
 import numpy as np
 
+from service.arrays import FloatArray
 from service.errors import KoopnavError, LimitExceeded, NotFound, PlanningError, SolverError
 from service.geometry import Obstacle
+from service.koopman.models import DynamicsModel
+from service.mpc.controller import solve_mpc
+from service.mpc.problem import DEFAULT_FOOTPRINT, FootprintCircle, MPCRequest, MPCResult
+from service.mpc.solvers import get_solver
 from service.planning import plan_path
 
 __all__ = ["Session", "SessionConfig", "SessionManager", "StepResult", "run_mpc"]
@@ -44,20 +49,18 @@ __all__ = ["Session", "SessionConfig", "SessionManager", "StepResult", "run_mpc"
 LOOKAHEAD_M = 1.0
 
 
-def run_mpc(req: Any) -> Any:
+def run_mpc(req: MPCRequest) -> MPCResult:
     """``service.mpc.controller.solve_mpc`` with the error contract of the HTTP API.
 
     The controller reports infeasibility in ``status`` and bad input as ``KoopnavError``; any
     other exception is a solver failure and becomes ``SolverError`` (503), never a bare 500.
     """
-    from service.mpc.controller import solve_mpc  # the controller is optional at import time
-
     try:
         return solve_mpc(req)
     except KoopnavError:
         raise
     except Exception as exc:  # a backend blew up: report it as such, leak no internals
-        raise SolverError(f"the {getattr(req, 'solver', 'MPC')} solver failed: "
+        raise SolverError(f"the {req.solver} solver failed: "
                           f"{type(exc).__name__}") from exc
 
 
@@ -66,12 +69,12 @@ class SessionConfig:
     """What a session is created with (already validated by the caller)."""
 
     model_id: str
-    model: Any  # service.koopman.models DynamicsModel
+    model: DynamicsModel
     #: None only with ``path`` (nothing to plan)
     bounds: tuple[float, float, float, float] | None
     goal: tuple[float, float]
     obstacles: tuple[Obstacle, ...] = ()
-    footprint: tuple[Any, ...] = ()  # service.mpc.problem.FootprintCircle; () = its default
+    footprint: tuple[FootprintCircle, ...] = ()  # () = MPCRequest's default
     horizon: int = 4
     speed: float = 0.4
     cbf_gamma: float | None = None
@@ -88,14 +91,8 @@ class SessionConfig:
     def plan_clearance(self) -> float:
         if self.clearance is not None:
             return self.clearance
-        circles = self.footprint or _default_footprint()
+        circles = self.footprint or DEFAULT_FOOTPRINT
         return max(math.hypot(*fc.offset) + fc.radius for fc in circles) + self.margin
-
-
-def _default_footprint() -> tuple[Any, ...]:
-    from service.mpc.problem import FootprintCircle
-
-    return (FootprintCircle((0.0, 0.0), 0.2),)
 
 
 @dataclass
@@ -104,14 +101,14 @@ class Session:
     config: SessionConfig
     created: float
     last_access: float
-    waypoints: np.ndarray | None = None  # (K, 2) world
+    waypoints: FloatArray | None = None  # (K, 2) world
     length: float | None = None
     #: cumulative arc length (K,) at the waypoints
-    arc: np.ndarray | None = None
+    arc: FloatArray | None = None
     #: index of the waypoint the current path segment starts at
     progress: int = 0
-    warm_start: np.ndarray | None = None  # (H, 3)
-    last_command: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    warm_start: FloatArray | None = None  # (H, 3)
+    last_command: FloatArray = field(default_factory=lambda: np.zeros(3))
     steps: int = 0
     goal_reached: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
@@ -119,10 +116,10 @@ class Session:
 
 @dataclass(frozen=True)
 class StepResult:
-    result: Any  # service.mpc.problem.MPCResult
+    result: MPCResult
     goal_reached: bool
     distance_to_goal: float
-    waypoints: np.ndarray
+    waypoints: FloatArray
     #: arc length (m) from the robot's nearest point on the path to the path's end
     path_remaining: float
 
@@ -173,15 +170,13 @@ class SessionManager:
         The solver name is checked here too, so a typo fails the create, not the first step.
         """
         if config.solver != "ipopt":  # IPOPT is the NLP path, not a registered QP backend
-            from service.mpc.solvers import get_solver
-
             get_solver(config.solver)  # InvalidInput(field="solver") listing the valid names
         with self._lock:
             now = self._clock()
             self._sweep(now)
             if len(self._sessions) >= self.max_sessions:
                 raise self._full_error(now)
-        waypoints: np.ndarray | None = None
+        waypoints: FloatArray | None = None
         length: float | None = None
         if config.path is not None:
             waypoints = np.asarray(config.path, dtype=np.float64).reshape(-1, 2)
@@ -220,13 +215,13 @@ class SessionManager:
 
     # ------------------------------------------------------------ control
 
-    def _plan(self, config: SessionConfig, start: tuple[float, float]) -> tuple[np.ndarray, float]:
+    def _plan(self, config: SessionConfig, start: tuple[float, float]) -> tuple[FloatArray, float]:
         assert config.bounds is not None  # the API requires bounds unless a path is given
         return plan_path(config.bounds, config.obstacles, start, config.goal,
                          config.plan_clearance(), config.resolution,
                          max_cells=self.max_grid_cells)
 
-    def step(self, session_id: str, state: np.ndarray) -> StepResult:
+    def step(self, session_id: str, state: FloatArray) -> StepResult:
         """One control tick from ``state`` (7,: px, py, yaw, vx, vy, wz, phase or nan)."""
         session = self.get(session_id)
         state = np.asarray(state, dtype=np.float64)
@@ -268,9 +263,8 @@ class SessionManager:
             session.last_access = self._clock()
             return StepResult(result, reached, dist, wps, max(0.0, remaining))
 
-    def _request(self, session: Session, state: np.ndarray, reference: np.ndarray) -> Any:
-        from service.mpc.problem import MPCRequest
-
+    def _request(self, session: Session, state: FloatArray, reference: FloatArray
+                 ) -> MPCRequest:
         cfg = session.config
         kwargs: dict[str, Any] = {
             "model": cfg.model,
@@ -293,19 +287,19 @@ class SessionManager:
         return MPCRequest(**kwargs)
 
 
-def _arc(wps: np.ndarray) -> np.ndarray:
+def _arc(wps: FloatArray) -> FloatArray:
     """Cumulative arc length (K,) at the vertices of the polyline ``wps`` (K, 2)."""
     return np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(wps, axis=0), axis=1))])
 
 
-def _window_end(arc: np.ndarray, start: int, reach: float) -> int:
+def _window_end(arc: FloatArray, start: int, reach: float) -> int:
     """Slice end of the waypoints within ``reach`` of arc length after vertex ``start``, plus
     the first one beyond it (so the window always holds >= 2 points when the path does)."""
     beyond = int(np.searchsorted(arc, arc[start] + reach, side="right"))
     return min(len(arc), max(beyond + 1, start + 2))
 
 
-def _along(seg: np.ndarray, pos: np.ndarray) -> float:
+def _along(seg: FloatArray, pos: FloatArray) -> float:
     """Arc length of ``pos``'s projection onto the segment ``seg`` (2, 2) from its start."""
     if len(seg) < 2:
         return 0.0
@@ -316,7 +310,7 @@ def _along(seg: np.ndarray, pos: np.ndarray) -> float:
     return float(np.clip((pos - seg[0]) @ d / n2, 0.0, 1.0)) * math.sqrt(n2)
 
 
-def _advance(wps: np.ndarray, progress: int, pos: np.ndarray) -> int:
+def _advance(wps: FloatArray, progress: int, pos: FloatArray) -> int:
     """Index of the first waypoint of the segment nearest to ``pos``, at or after ``progress``.
 
     Never past the last segment, so the reference always keeps the goal (and >= 2 points).

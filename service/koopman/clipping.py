@@ -27,6 +27,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import scipy.linalg
 
+from service.arrays import ComplexArray, FloatArray
+
 
 @dataclass(frozen=True)
 class ClipReport:
@@ -51,7 +53,7 @@ class ClipReport:
         }
 
 
-def eig_pairs(A: np.ndarray) -> list[list[float]]:
+def eig_pairs(A: FloatArray) -> list[list[float]]:
     """Eigenvalues as [re, im] pairs, sorted by modulus (largest first), for JSON."""
     lam = np.linalg.eigvals(A) if A.size else np.zeros(0, complex)
     lam = lam[np.argsort(-np.abs(lam), kind="stable")]
@@ -61,12 +63,13 @@ def eig_pairs(A: np.ndarray) -> list[list[float]]:
 _MARGINS: tuple[float, ...] = (0.0, 1e-8, 1e-7, 1e-6, 1e-5, 1e-4, 1e-3)
 
 
-def _clip_values(lam: np.ndarray) -> np.ndarray:
+def _clip_values(lam: ComplexArray) -> ComplexArray:
     mag = np.abs(lam)
-    return np.where(mag > 1.0, lam / np.where(mag > 0, mag, 1.0), lam)
+    clipped: ComplexArray = np.where(mag > 1.0, lam / np.where(mag > 0, mag, 1.0), lam)
+    return clipped
 
 
-def clip_eigen(A: np.ndarray) -> tuple[np.ndarray, float]:
+def clip_eigen(A: FloatArray) -> tuple[FloatArray, float]:
     """The paper's route: V diag(clip(lambda)) V^-1. Returns (A_clipped, cond(V))."""
     lam, V = np.linalg.eig(A)
     cond = float(np.linalg.cond(V))
@@ -76,7 +79,7 @@ def clip_eigen(A: np.ndarray) -> tuple[np.ndarray, float]:
     return np.real_if_close(Ac, tol=1e6).real.astype(np.float64), cond
 
 
-def clip_schur(A: np.ndarray, radius: float = 1.0) -> np.ndarray:
+def clip_schur(A: FloatArray, radius: float = 1.0) -> FloatArray:
     """Clip in the real Schur basis (see module docstring) onto the circle of ``radius``."""
     T, Z = scipy.linalg.schur(A, output="real")
     T = T.copy()
@@ -95,10 +98,11 @@ def clip_schur(A: np.ndarray, radius: float = 1.0) -> np.ndarray:
             if abs(T[i, i]) > 1.0:
                 T[i, i] = np.sign(T[i, i]) * radius
             i += 1
-    return Z @ T @ Z.T
+    clipped: FloatArray = Z @ T @ Z.T
+    return clipped
 
 
-def _schur_with_margin(A_s: np.ndarray, s: np.ndarray, tol: float) -> tuple[np.ndarray, float]:
+def _schur_with_margin(A_s: FloatArray, s: FloatArray, tol: float) -> tuple[FloatArray, float]:
     """Schur-route clipping of the scaled matrix A_s = S^-1 A S, returned unscaled (S A_s S^-1).
 
     The margin (see :func:`spectral_clip`) is checked on the unscaled result, whose computed
@@ -112,18 +116,49 @@ def _schur_with_margin(A_s: np.ndarray, s: np.ndarray, tol: float) -> tuple[np.n
     return out, _MARGINS[-1]
 
 
-def _radius(M: np.ndarray) -> float:
+def _schur_route(A: FloatArray, scale: FloatArray | None, tol: float
+                 ) -> tuple[FloatArray, float]:
+    """The Schur route in the coordinates equilibrated by ``scale`` (see :func:`spectral_clip`),
+    with its margin."""
+    s = np.ones(A.shape[0]) if scale is None else np.asarray(scale, dtype=np.float64)
+    s = np.where(s > 0, s, 1.0)
+    A_s = A * (1.0 / s)[:, None] * s[None, :]
+    return _schur_with_margin(A_s, s, tol)
+
+
+def _radius(M: FloatArray) -> float:
     return float(np.max(np.abs(np.linalg.eigvals(M)))) if M.size else 0.0
 
 
+def _choose_route(
+    As: FloatArray, Ae: FloatArray | None, cond: float, f_schur: float, f_eigen: float,
+    score: Callable[[FloatArray], float] | None, cond_limit: float,
+) -> tuple[bool, str, tuple[float, float] | None]:
+    """Whether to take the eigen route (``Ae``; None when it is not valid), why, and the two
+    scores when ``score`` was given (see :func:`spectral_clip`)."""
+    eigen_valid = Ae is not None
+    scores: tuple[float, float] | None = None
+    if score is not None:
+        scores = (score(As), score(Ae) if Ae is not None else float("inf"))
+        use_eigen = eigen_valid and scores[1] <= scores[0]
+        why = (f"score on training data {scores[1]:.4g} (eigen) vs {scores[0]:.4g} (Schur)")
+    else:
+        use_eigen = eigen_valid and cond <= cond_limit and f_eigen <= 10.0 * max(f_schur, 1e-12)
+        why = (f"Frobenius change {f_eigen:.3g} (eigen) vs {f_schur:.3g} (Schur), "
+               f"cond(V) = {cond:.3g} (limit {cond_limit:.3g})")
+    if not eigen_valid:
+        why += "; the eigenbasis is defective or too ill-conditioned to clip through V"
+    return use_eigen, why, scores
+
+
 def spectral_clip(
-    A: np.ndarray,
+    A: FloatArray,
     *,
-    scale: np.ndarray | None = None,
-    score: Callable[[np.ndarray], float] | None = None,
+    scale: FloatArray | None = None,
+    score: Callable[[FloatArray], float] | None = None,
     cond_limit: float = 1e4,
     tol: float = 1e-9,
-) -> tuple[np.ndarray, ClipReport]:
+) -> tuple[FloatArray, ClipReport]:
     """Clip every eigenvalue of ``A`` with |lambda| > 1 onto the unit circle.
 
     Both routes are computed (see the module docstring). ``scale`` (one positive entry per
@@ -151,29 +186,15 @@ def spectral_clip(
     if n_out == 0:
         return A.copy(), ClipReport("none", 0, rho, rho, float("nan"), 0.0, 0.0, None,
                                     "spectral radius <= 1: nothing to clip")
-    s = np.ones(A.shape[0]) if scale is None else np.asarray(scale, dtype=np.float64)
-    s = np.where(s > 0, s, 1.0)
-    A_s = A * (1.0 / s)[:, None] * s[None, :]
-    As, margin = _schur_with_margin(A_s, s, tol)
+    As, margin = _schur_route(A, scale, tol)
     Ae, cond = clip_eigen(A)
     eigen_valid = bool(np.all(np.isfinite(Ae))) and _radius(Ae) <= 1.0 + tol
     f_schur = float(np.linalg.norm(As - A))
     f_eigen = float(np.linalg.norm(Ae - A)) if eigen_valid else float("inf")
-    scores: tuple[float, float] | None = None
-    if score is not None:
-        scores = (score(As), score(Ae) if eigen_valid else float("inf"))
-        use_eigen = eigen_valid and scores[1] <= scores[0]
-        why = (f"score on training data {scores[1]:.4g} (eigen) vs {scores[0]:.4g} (Schur)")
-    else:
-        use_eigen = eigen_valid and cond <= cond_limit and f_eigen <= 10.0 * max(f_schur, 1e-12)
-        why = (f"Frobenius change {f_eigen:.3g} (eigen) vs {f_schur:.3g} (Schur), "
-               f"cond(V) = {cond:.3g} (limit {cond_limit:.3g})")
-    if not eigen_valid:
-        why += "; the eigenbasis is defective or too ill-conditioned to clip through V"
-    out, route = (Ae, "eigen") if use_eigen else (As, "schur")
-    if use_eigen:
-        margin = 0.0
-    elif margin > 0:
+    use_eigen, why, scores = _choose_route(As, Ae if eigen_valid else None, cond, f_schur,
+                                           f_eigen, score, cond_limit)
+    out, route, margin = (Ae, "eigen", 0.0) if use_eigen else (As, "schur", margin)
+    if not use_eigen and margin > 0:
         why += f"; clipped eigenvalues placed at radius 1 - {margin:g} (defective block)"
     return out, ClipReport(
         route=route,
@@ -186,6 +207,6 @@ def spectral_clip(
         eigen_route_frobenius_change=f_eigen if eigen_valid else None,
         reason=f"{route} route: {why}",
         margin=margin,
-        score_schur=None if scores is None else scores[0],
-        score_eigen=None if scores is None else scores[1],
+        score_schur=scores[0] if scores else None,
+        score_eigen=scores[1] if scores else None,
     )

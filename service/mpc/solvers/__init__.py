@@ -9,23 +9,30 @@ sequential QPs of one MPC solve (OSQP updates its matrices instead of setting up
 sparsity pattern is unchanged). Backends never leak their package's exceptions: a crash becomes
 ``Solution(found=False, status="error")``.
 
-``SOLVERS`` only lists backends whose package imports; a missing optional package is skipped.
+``SOLVERS`` only lists backends whose package imports (tried at first use, so importing the
+service imports no solver package); a missing optional package is skipped.
 """
 
 from __future__ import annotations
 
 import importlib
-from collections.abc import Callable
-from typing import Any
+import threading
+from collections.abc import Iterator, Mapping
+from typing import Any, Protocol
 
-import numpy as np
-
+from service.arrays import FloatArray
 from service.errors import InvalidInput
 from service.mpc.qp import QP, Solution
 
-SolveFn = Callable[..., Solution]
 
-#: backend name -> module under service.mpc.solvers (imported lazily at first use of SOLVERS)
+class SolveFn(Protocol):
+    """The one signature every backend's ``solve`` has (see the module docstring)."""
+
+    def __call__(self, qp: QP, warm: FloatArray | None, time_limit: float | None,
+                 *, workspace: dict[str, Any] | None = None) -> Solution: ...
+
+
+#: backend name -> module under service.mpc.solvers
 _BACKENDS: dict[str, str] = {
     "osqp": "osqp_",
     "daqp": "daqp_",
@@ -34,18 +41,39 @@ _BACKENDS: dict[str, str] = {
 }
 
 
-def _load() -> dict[str, SolveFn]:
-    found: dict[str, SolveFn] = {}
-    for name, module in _BACKENDS.items():
-        try:
-            mod = importlib.import_module(f"{__name__}.{module}")
-        except ImportError:  # the optional package is not installed: skip the backend
-            continue
-        found[name] = mod.solve
-    return found
+class _Registry(Mapping[str, SolveFn]):
+    """name -> ``solve`` of the backends whose package imports, found at first use (so that
+    importing the service does not import every optional solver package)."""
+
+    def __init__(self, backends: dict[str, str]) -> None:
+        self._backends = backends
+        self._found: dict[str, SolveFn] | None = None
+        self._lock = threading.Lock()
+
+    def _solvers(self) -> dict[str, SolveFn]:
+        with self._lock:
+            if self._found is None:
+                found: dict[str, SolveFn] = {}
+                for name, module in self._backends.items():
+                    try:
+                        mod = importlib.import_module(f"{__name__}.{module}")
+                    except ImportError:  # the optional package is not installed: skip it
+                        continue
+                    found[name] = mod.solve
+                self._found = found
+            return self._found
+
+    def __getitem__(self, name: str) -> SolveFn:
+        return self._solvers()[name]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self._solvers())
+
+    def __len__(self) -> int:
+        return len(self._solvers())
 
 
-SOLVERS: dict[str, SolveFn] = _load()
+SOLVERS: Mapping[str, SolveFn] = _Registry(_BACKENDS)
 
 
 def available() -> list[str]:
@@ -65,11 +93,4 @@ def get_solver(name: str) -> SolveFn:
         ) from None
 
 
-def solve_qp(name: str, qp: QP, warm: np.ndarray | None = None,
-             time_limit: float | None = None, workspace: dict[str, Any] | None = None
-             ) -> Solution:
-    """Solve ``qp`` with the backend ``name``."""
-    return get_solver(name)(qp, warm, time_limit, workspace=workspace)
-
-
-__all__ = ["SOLVERS", "SolveFn", "available", "get_solver", "solve_qp"]
+__all__ = ["SOLVERS", "SolveFn", "available", "get_solver"]

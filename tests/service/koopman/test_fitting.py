@@ -13,10 +13,11 @@ from service.koopman.fitting import (
     run_fit,
     run_sweep,
 )
+from service.koopman.models import LiftedLinearModel, label, uses_phase
 from service.koopman.observables import paper_lifting
 from service.koopman.spec import MODEL_KINDS, DatasetSpec, ModelSpec
-from service.koopman.trajectory import Trajectory
-from tests.helpers import synthetic_trajectory
+from service.koopman.trajectory import Trajectory, model_state_dim
+from tests.helpers import npz_bytes, synthetic_trajectory
 
 DS = DatasetSpec(window=13, window_stride=5, validation_fraction=0.25, seed=1)
 
@@ -38,9 +39,7 @@ def test_every_kind_fits_scores_and_round_trips_through_npz(kind: str, trajs) ->
     assert len(m["rollout_rmse_pos"]) == 12 and len(m["rollout_rmse_phys_std"]) == 12
     assert all(np.isfinite(v) for v in m["rmse"].values())
     assert res.transitions["validation"] == m["transitions"] > 0
-    buf = io.BytesIO()
-    np.savez(buf, **res.model.to_arrays())
-    buf.seek(0)
+    buf = io.BytesIO(npz_bytes(res.model.to_arrays()))
     with np.load(buf, allow_pickle=False) as f:
         loaded = model_from_arrays(dict(f))
     x0 = np.zeros((2, res.model.state_dim))
@@ -52,10 +51,10 @@ def test_every_kind_fits_scores_and_round_trips_through_npz(kind: str, trajs) ->
 
 
 def _lifted_rows(trajs, ds, spec: ModelSpec) -> tuple[np.ndarray, np.ndarray]:
-    n = 8 if spec.uses_phase else 6
+    n = model_state_dim(uses_phase(spec))
     lift = paper_lifting(spec.poly_degree, spec.cross, spec.trig) if spec.kind == "koopman" \
         else paper_lifting(1, False, False, constant=False)
-    ws = build_windows(trajs, ds, phase=spec.uses_phase)
+    ws = build_windows(trajs, ds, phase=uses_phase(spec))
     rows_psi, rows_next = [], []
     for x, u in ws.iter_chunks(4096):
         w, L = x.shape[:2]
@@ -65,22 +64,28 @@ def _lifted_rows(trajs, ds, spec: ModelSpec) -> tuple[np.ndarray, np.ndarray]:
     return np.concatenate(rows_psi), np.concatenate(rows_next)
 
 
-def test_linear_ab_equal_numpy_lstsq(trajs) -> None:
-    spec = ModelSpec(kind="linear", phase=True, spectral_clipping=False)
+def _fit_and_lstsq(
+    trajs: list[Trajectory], spec: ModelSpec
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Our [A B] of an unclipped fit on all logs, numpy's lstsq K on the same lifted rows,
+    and those rows (psi, next)."""
     ds = replace(DS, validation_fraction=0.0)
     res = run_fit(trajs, spec, ds)
     psi, nxt = _lifted_rows(trajs, ds, spec)
     K = np.linalg.lstsq(psi, nxt, rcond=None)[0].T
-    np.testing.assert_allclose(np.hstack([res.model.A, res.model.B]), K, atol=1e-8)
+    assert isinstance(res.model, LiftedLinearModel)
+    return np.hstack([res.model.A, res.model.B]), K, psi, nxt
+
+
+def test_linear_ab_equal_numpy_lstsq(trajs) -> None:
+    ours, K, _, _ = _fit_and_lstsq(trajs, ModelSpec(kind="linear", phase=True,
+                                                    spectral_clipping=False))
+    np.testing.assert_allclose(ours, K, atol=1e-8)
 
 
 def test_koopman_ab_agree_with_numpy_lstsq_on_the_same_lifted_data(trajs) -> None:
-    spec = ModelSpec(kind="koopman", phase=False, spectral_clipping=False)
-    ds = replace(DS, validation_fraction=0.0)
-    res = run_fit(trajs, spec, ds)
-    psi, nxt = _lifted_rows(trajs, ds, spec)
-    K = np.linalg.lstsq(psi, nxt, rcond=None)[0].T
-    ours = np.hstack([res.model.A, res.model.B])
+    ours, K, psi, nxt = _fit_and_lstsq(trajs, ModelSpec(kind="koopman", phase=False,
+                                                        spectral_clipping=False))
     # The paper's closed form goes through the Gram matrix Y, whose condition number is the
     # square of the lifted data's (here ~1e6 -> ~1e12), so K itself agrees only where it is
     # well determined; the fitted values and the residual agree to that precision.
@@ -150,9 +155,11 @@ def test_sweep_covers_the_grid_sorted_and_matches_single_fits(trajs) -> None:
     for spec in (ModelSpec(kind="koopman", phase=False, poly_degree=2, trig=True, cross=True),
                  ModelSpec(kind="linear", phase=True), ModelSpec(kind="component_linear")):
         single = run_fit(trajs, spec, DS)
-        swept = next(r for r in results if r.label == spec.label())
+        swept = next(r for r in results if r.label == label(spec))
         # Same regression, summed in another order: K agrees to the Gram's conditioning and
         # the predictions (what the metrics measure) agree much more tightly.
+        assert isinstance(swept.model, LiftedLinearModel)
+        assert isinstance(single.model, LiftedLinearModel)
         np.testing.assert_allclose(swept.model.A, single.model.A, rtol=1e-3, atol=1e-2)
         assert swept.metrics["rmse_phys"] == pytest.approx(single.metrics["rmse_phys"], rel=1e-6)
     rows = leaderboard(results)
