@@ -1,6 +1,6 @@
-"""Real-time factor of G1 data collection, and the paper-size dataset's wall time (issue 3).
+"""Real-time factor of G1 data collection, and the paper-size dataset's wall time.
 
-RTF = simulated robot-seconds per wall second of a whole ``sim_client.collect.collect`` run
+RTF = simulated robot-seconds per wall second of a whole ``sim_client.data.collect.collect`` run
 (worker start-up, policy loading and CSV writing included). Each case runs ``workers x
 batch_size`` trajectories so every worker gets exactly one batch. The extrapolation to the
 paper's dataset (section V-B: 150 trajectories x 150 s at 50 Hz, plus our 1 s settle each) is
@@ -31,7 +31,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 
 def run_case(workers: int, batch_size: int, duration_s: float, assets: str | None) -> dict:
-    from sim_client.collect import CollectConfig, collect
+    from sim_client.data.collect import CollectConfig, collect
 
     cfg = CollectConfig(
         trajectories=workers * batch_size,
@@ -65,7 +65,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--assets", default=None, help="assets dir (default: $KOOPNAV_G1_ASSETS)")
     args = p.parse_args(argv)
 
-    from sim_client.collect import CollectConfig
+    from sim_client.data.collect import CollectConfig
 
     settle = CollectConfig(trajectories=1, duration_s=1.0).settle_s
     paper_robot_s = PAPER_TRAJECTORIES * (PAPER_DURATION_S + settle)

@@ -1,4 +1,4 @@
-"""Load benchmark: many clients at 10 Hz against a real server on 127.0.0.1 (issue 6).
+"""Load benchmark: many clients at 10 Hz against a real server on 127.0.0.1.
 
     python benchmarks/bench_load.py --out load.json [--duration 20] [--clients 5,10,20,40]
 

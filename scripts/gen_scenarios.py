@@ -2,7 +2,7 @@
 
 Run from the repository root: ``.venv/bin/python scripts/gen_scenarios.py`` (rewrites the JSON
 and ``docs/img/scenario_*.png``). The JSON files are the source of truth that
-``sim_client.scenarios.load`` reads; this script only documents how they were laid out.
+``sim_client.nav.scenarios.load`` reads; this script only documents how they were laid out.
 """
 
 from __future__ import annotations
@@ -10,7 +10,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from sim_client import scenarios as S
+from sim_client.nav import scenarios as S
 
 ROOT = Path(__file__).resolve().parents[1]
 WALL = 0.1  # maze wall thickness, m

@@ -12,6 +12,7 @@ which column or row). Transport failures (connection refused, timeouts) become a
 
 from __future__ import annotations
 
+import contextlib
 import os
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -102,17 +103,24 @@ class ServiceClient:
 
     # --- transport ------------------------------------------------------------------------
 
-    def _request(self, method: str, path: str, *, retries: int = 5, **kw: Any) -> Any:
+    def _request(self, method: str, path: str, *, retries: int = 5,
+                 timeout: float | None = None, **kw: Any) -> Any:
         """One request; JSON body of a 2xx answer, :class:`ServiceError` otherwise.
 
-        429 (too many jobs in flight) is retried after ``Retry-After`` (capped) a few times,
-        as the service asks; everything else is reported at once.
+        429 (too many jobs in flight) is retried after ``Retry-After`` (capped) up to
+        ``retries`` times, as the service asks; everything else is reported at once.
+        ``timeout`` (s) bounds this request instead of the client's default.
         """
+        if timeout is not None:
+            kw["timeout"] = timeout
         for attempt in range(retries + 1):
             try:
                 resp = self._http.request(method, path, **kw)
             except httpx.TimeoutException as exc:
-                raise ServiceUnavailable(f"{method} {self.base_url}{path} timed out") from exc
+                after = f" after {timeout:.2f} s" if timeout is not None else ""
+                raise ServiceUnavailable(
+                    f"{method} {self.base_url}{path} timed out{after}"
+                ) from exc
             except httpx.HTTPError as exc:
                 raise ServiceUnavailable(
                     f"cannot reach the service at {self.base_url}: {exc}"
@@ -222,3 +230,25 @@ class ServiceClient:
         """``POST /v1/models/{id}/predict``: H + 1 world-frame states for H body commands."""
         body = {"state": state, "commands": [list(map(float, c)) for c in commands]}
         return self._request("POST", f"/v1/models/{model_id}/predict", json=body)["states"]
+
+    # --- MPC sessions (the closed loop, docs/navigation.md) ---------------------------------
+    # No 429 retries here: the loop has a deadline per request and its own backoff.
+
+    def create_session(self, body: dict[str, Any], timeout: float = 10.0) -> str:
+        """``POST /v1/sessions`` (body as docs/planning.md); returns the session id."""
+        return str(self._request("POST", "/v1/sessions", retries=0, timeout=timeout,
+                                 json=body)["id"])
+
+    def step(self, session_id: str, state: dict[str, float | None],
+             timeout: float) -> dict[str, Any]:
+        """``POST /v1/sessions/{id}/step`` with the robot's state, within ``timeout`` seconds."""
+        answer: dict[str, Any] = self._request(
+            "POST", f"/v1/sessions/{session_id}/step", retries=0, timeout=timeout,
+            json={"state": state})
+        return answer
+
+    def delete_session(self, session_id: str, timeout: float = 1.0) -> None:
+        """``DELETE /v1/sessions/{id}``, best effort: an idle session expires on the server
+        anyway, so a failure here is not reported."""
+        with contextlib.suppress(SimClientError):
+            self._request("DELETE", f"/v1/sessions/{session_id}", retries=0, timeout=timeout)

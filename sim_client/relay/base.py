@@ -1,7 +1,7 @@
 """The hardware-side contracts of the relay: a pose source and a command backend.
 
-They are deliberately smaller than the loop's :class:`sim_client.navigate.StateSource` /
-:class:`~sim_client.navigate.CommandSink`: hardware gives *samples* with a receive time (which
+They are deliberately smaller than the loop's :class:`sim_client.nav.loop.StateSource` /
+:class:`~sim_client.nav.loop.CommandSink`: hardware gives *samples* with a receive time (which
 may be old) and takes commands with a time-to-live. :class:`sim_client.relay.watchdog.Watchdog`
 adapts them to the loop's interfaces and adds the staleness checks.
 """

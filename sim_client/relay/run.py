@@ -1,7 +1,7 @@
 """``koopnav-sim relay``: the shared navigation loop in wall-clock time against a real robot.
 
 Wiring only: build the pose source and the backend, wrap them in a :class:`Watchdog`, run
-:func:`sim_client.navigate.run_episode` and stop the robot in ``finally`` whatever happened.
+:func:`sim_client.nav.loop.run_episode` and stop the robot in ``finally`` whatever happened.
 """
 
 from __future__ import annotations
@@ -10,12 +10,19 @@ import logging
 import sys
 from contextlib import ExitStack
 from dataclasses import dataclass, field
-from typing import Any
+from datetime import UTC, datetime
+from typing import TYPE_CHECKING, Any
 
-from sim_client.navigate import NavConfig, SessionClient, run_episode
+from sim_client.client import ServiceClient
+from sim_client.nav.loop import Episode, NavConfig, run_episode
+from sim_client.nav.scenarios import load
 from sim_client.relay.base import Backend, PoseSource, RelayError
+from sim_client.relay.homie import HomieBackend
+from sim_client.relay.mocap import MocapSource
 from sim_client.relay.watchdog import DryRunBackend, Limits, Watchdog, sigterm_as_interrupt
-from sim_client.scenarios import load
+
+if TYPE_CHECKING:
+    from sim_client.relay.unitree import DdsDomain
 
 log = logging.getLogger("koopnav.relay")
 
@@ -49,11 +56,45 @@ class RelayRun:
     mocap_body: str = "g1"
 
 
-def _domain(run: RelayRun) -> Any:
+def _domain(run: RelayRun) -> DdsDomain:
+    # Imported here: the Unitree modules need the optional cyclonedds at import time.
     from sim_client.relay.unitree import DdsDomain, dds_config
 
     config = dds_config(run.interface, run.peers) if (run.interface or run.peers) else None
     return DdsDomain(run.domain, config)
+
+
+def _pose_source(run: RelayRun, domain: DdsDomain | None) -> PoseSource:
+    """The ``--pose`` source (odometry needs the DDS domain)."""
+    if run.pose == "odom":
+        from sim_client.relay.odom import UnitreeOdometry  # needs the optional cyclonedds
+
+        assert domain is not None  # relay() opens it whenever the pose is odom
+        return UnitreeOdometry(domain)
+    if run.pose == "mocap":
+        return MocapSource(run.mocap_system, run.mocap_host, run.mocap_body)
+    raise RelayError(f"unknown pose source {run.pose!r} (odom | mocap)")
+
+
+def _backend(run: RelayRun, domain: DdsDomain | None, stack: ExitStack) -> Backend:
+    """The ``--backend`` (or the dry run); a real backend is closed by ``stack``."""
+    if run.dry_run:
+        return DryRunBackend(sys.stdout)
+    if run.backend == "unitree":
+        from sim_client.relay.unitree import UnitreeLoco  # needs the optional cyclonedds
+
+        assert domain is not None  # relay() opens it whenever the backend is unitree
+        loco = UnitreeLoco(domain)
+        stack.callback(loco.close)
+        if run.set_fsm is not None:
+            loco.set_fsm(run.set_fsm)
+        log.info("loco FSM id %d", loco.get_fsm())
+        return loco
+    if run.backend == "homie":
+        homie = HomieBackend(run.lcm_url, height=run.height)
+        stack.callback(homie.close)
+        return homie
+    raise RelayError(f"unknown backend {run.backend!r} (unitree | homie)")
 
 
 def relay(run: RelayRun) -> dict[str, Any]:
@@ -63,43 +104,14 @@ def relay(run: RelayRun) -> dict[str, Any]:
     cfg = NavConfig(model_id=run.model_id, solver=run.solver, margin=run.margin,
                     replan_hz=run.replan_hz, deadline_s=run.request_deadline_s)
     with ExitStack() as stack:
-        domain = _domain(run) if "unitree" in (run.backend,) or run.pose == "odom" else None
-        source: PoseSource
-        if run.pose == "odom":
-            from sim_client.relay.odom import UnitreeOdometry
-
-            source = UnitreeOdometry(domain)
-        elif run.pose == "mocap":
-            from sim_client.relay.mocap import MocapSource
-
-            source = MocapSource(run.mocap_system, run.mocap_host, run.mocap_body)
-        else:
-            raise RelayError(f"unknown pose source {run.pose!r} (odom | mocap)")
+        domain = _domain(run) if run.backend == "unitree" or run.pose == "odom" else None
+        source = _pose_source(run, domain)
         stack.callback(source.close)
-        backend: Backend
-        if run.dry_run:
-            backend = DryRunBackend(sys.stdout)
-        elif run.backend == "unitree":
-            from sim_client.relay.unitree import UnitreeLoco
-
-            loco = UnitreeLoco(domain)
-            stack.callback(loco.close)
-            if run.set_fsm is not None:
-                loco.set_fsm(run.set_fsm)
-            log.info("loco FSM id %d", loco.get_fsm())
-            backend = loco
-        elif run.backend == "homie":
-            from sim_client.relay.homie import HomieBackend
-
-            backend = HomieBackend(run.lcm_url, height=run.height)
-            stack.callback(backend.close)
-        else:
-            raise RelayError(f"unknown backend {run.backend!r} (unitree | homie)")
+        backend = _backend(run, domain, stack)
         wd = Watchdog(source, backend, run.limits, run.deadline_s)
-        client = SessionClient(run.server)
-        stack.callback(client.close)
+        client = stack.enter_context(ServiceClient(run.server))
         outcome = "interrupted"
-        ep = None
+        ep: Episode | None = None
         try:
             with sigterm_as_interrupt():
                 ep = run_episode(sc, cfg, client, wd, wd, goal)
@@ -121,7 +133,5 @@ def relay(run: RelayRun) -> dict[str, Any]:
 
 def _stamped(incidents: list[dict[str, Any]], wall0: float) -> list[dict[str, Any]]:
     """The loop's incidents (relay time ``t`` only) with a wall-clock timestamp added."""
-    from datetime import UTC, datetime
-
     return [{"time": datetime.fromtimestamp(wall0 + i["t"], UTC).isoformat(
         timespec="milliseconds"), **i} for i in incidents]

@@ -1,7 +1,7 @@
 """Client-side safety between the shared navigation loop and a real robot backend.
 
-:class:`Watchdog` is the loop's :class:`~sim_client.navigate.StateSource` *and*
-:class:`~sim_client.navigate.CommandSink` on hardware:
+:class:`Watchdog` is the loop's :class:`~sim_client.nav.loop.StateSource` *and*
+:class:`~sim_client.nav.loop.CommandSink` on hardware:
 
 * ``read()`` returns the pose source's latest sample with ``t`` = wall-clock seconds since the
   relay started (so the loop's robot time is wall time);
@@ -32,7 +32,7 @@ from datetime import UTC, datetime
 from types import FrameType
 from typing import Any, TextIO
 
-from sim_client.navigate import RobotState
+from sim_client.nav.loop import RobotState
 from sim_client.relay.base import Backend, PoseSource, RelayError
 
 log = logging.getLogger("koopnav.relay")
@@ -61,7 +61,6 @@ class DryRunBackend:
         self.out = out
         self.clock = clock
         self.t0 = clock()
-        self.wall0 = time.time()  # wall-clock time of t0, to timestamp the loop's incidents
 
     def send(self, vx: float, vy: float, wz: float, ttl: float) -> None:
         print(f"dry-run t={self.clock() - self.t0:7.3f} send vx={vx:+.3f} vy={vy:+.3f} "
@@ -96,6 +95,7 @@ class Watchdog:
         self.clock = clock
         self.sleep = sleep
         self.t0 = clock()
+        self.wall0 = time.time()  # wall-clock time of t0, to timestamp the loop's incidents
         self.incidents: list[dict[str, Any]] = []
         self.sent: list[tuple[float, tuple[float, float, float]]] = []  # (t, clamped cmd)
         self._lock = threading.RLock()  # backend calls from the loop and the guard thread

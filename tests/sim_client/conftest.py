@@ -12,6 +12,9 @@ from pathlib import Path
 
 import pytest
 
+from sim_client.errors import AssetsError
+from sim_client.g1.assets import check, problems
+
 
 def _missing_modules() -> list[str]:
     return [m for m in ("mujoco", "torch") if importlib.util.find_spec(m) is None]
@@ -26,8 +29,6 @@ def assets_dir() -> Path:
     env = os.environ.get("KOOPNAV_G1_ASSETS")
     if not env:
         pytest.skip("set KOOPNAV_G1_ASSETS to the G1 assets directory (e.g. ../shared/g1)")
-    from sim_client.assets import check
-    from sim_client.errors import AssetsError
 
     try:
         return check(env)
@@ -41,8 +42,6 @@ def raw_assets_dir() -> Path:
     env = os.environ.get("KOOPNAV_G1_ASSETS")
     if not env or not Path(env).is_dir():
         pytest.skip("set KOOPNAV_G1_ASSETS to the G1 assets directory (e.g. ../shared/g1)")
-    from sim_client.assets import problems
-
     bad = problems(Path(env))
     if bad:
         pytest.skip(f"G1 assets in {env} do not verify: {bad[:3]}")

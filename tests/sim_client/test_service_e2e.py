@@ -1,4 +1,4 @@
-"""sim_client against a live service on 127.0.0.1 (issue 3): client errors, fit, bench-predict.
+"""sim_client against a live service on 127.0.0.1: client errors, fit, bench-predict.
 
 The server is ``python -m service`` in a subprocess on a free port with a temporary store, so
 the tests go through real HTTP exactly as a deployment would; every wait is bounded.

@@ -19,7 +19,7 @@ import pytest
 lcm = pytest.importorskip("lcm")
 
 from sim_client.relay.base import PoseSample  # noqa: E402
-from sim_client.relay.homie import decode_command, encode_command  # noqa: E402
+from sim_client.relay.homie import HomieBackend, decode_command, encode_command  # noqa: E402
 from sim_client.relay.watchdog import Limits, Watchdog  # noqa: E402
 
 
@@ -51,8 +51,6 @@ class FreshPose:
 
 
 def test_lcm_subscriber_sees_commands_then_zeros() -> None:
-    from sim_client.relay.homie import HomieBackend
-
     url = f"udpm://239.255.76.67:{random.randint(20000, 60000)}?ttl=0"
     got: list[tuple[float, tuple[float, ...]]] = []
     sub = lcm.LCM(url)

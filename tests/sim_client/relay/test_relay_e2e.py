@@ -1,9 +1,10 @@
 """The relay end to end on loopback: live service -> relay (subprocess) -> DDS -> fake G1.
 
-One test, phases in sequence (one service, fake robot and relay start-up, ~10 s in all):
-normal driving (rate and clamping), the service hanging (SIGSTOP), the pose stream stopping
-(SIGUSR1 to the fake G1), SIGINT to the relay. "Stopped" = the fake G1's commanded target
-became zero, by a zero request or by the SetVelocity duration running out.
+Two tests. The first runs phases in sequence (one service, fake robot and relay start-up, ~10 s
+in all): normal driving (rate and clamping), the service hanging (SIGSTOP), the pose stream
+stopping (SIGUSR1 to the fake G1), SIGINT to the relay. "Stopped" = the fake G1's commanded
+target became zero, by a zero request or by the SetVelocity duration running out. The second
+lets an episode end normally (goal reached) and checks the exit status and the summary.
 """
 
 from __future__ import annotations
@@ -15,13 +16,17 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
+from typing import Any
 
 import pytest
 
 pytest.importorskip("cyclonedds")
 
-from tests.sim_client.test_navigate import _integrator_model, _start_server, _stop
+from tests.helpers import stop_server
+from tests.sim_client.helpers import integrator_model, start_service
 
 REPO = Path(__file__).resolve().parents[3]
 HERE = Path(__file__).resolve().parent
@@ -36,17 +41,20 @@ SCENARIO = {
 }
 
 
-def _events(log: Path) -> list[dict]:
+Event = dict[str, Any]
+
+
+def _events(log: Path) -> list[Event]:
     if not log.exists():
         return []
     return [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
 
 
-def _moving(e: dict) -> bool:
+def _moving(e: Event) -> bool:
     return e.get("api") == 7105 and any(e["v"])
 
 
-def _wait_for(log: Path, pred, after: float, timeout: float) -> dict:
+def _wait_for(log: Path, pred: Callable[[Event], bool], after: float, timeout: float) -> Event:
     end = time.monotonic() + timeout
     while time.monotonic() < end:
         for e in _events(log):
@@ -58,34 +66,69 @@ def _wait_for(log: Path, pred, after: float, timeout: float) -> dict:
 
 def _first_stop(log: Path, after: float) -> float:
     e = _wait_for(log, lambda e: e.get("event") == "stopped", after, 3.0)
-    return e["t"] - after
+    return float(e["t"]) - after
+
+
+class _Rig:
+    """A live service with an integrator model, the fake G1 on a random DDS domain, and the
+    relay subprocesses started against them."""
+
+    def __init__(self, tmp: Path, server: subprocess.Popen[bytes], url: str) -> None:
+        self.tmp, self.server, self.url = tmp, server, url
+        self.model = integrator_model(url, tmp)
+        self.domain = random.randint(1, 200)
+        self.log = tmp / "g1.jsonl"
+        self.procs: list[subprocess.Popen[str]] = []
+        self.g1 = subprocess.Popen([sys.executable, str(HERE / "fake_g1.py"), "--domain",
+                                    str(self.domain), "--log", str(self.log)], cwd=REPO,
+                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+        self.procs.append(self.g1)
+        assert self.g1.stdout is not None and self.g1.stdout.readline().strip() == "ready"
+        self.scenario = tmp / "open.json"
+        self.scenario.write_text(json.dumps(SCENARIO))
+        self.err_path = tmp / "relay.err"
+
+    def relay(self, *flags: str) -> subprocess.Popen[str]:
+        """``koopnav-sim relay`` (unitree backend, odometry) with ``flags`` added; its stderr
+        goes to :attr:`err_path`."""
+        with self.err_path.open("w") as err:
+            p = subprocess.Popen(
+                [sys.executable, "-m", "sim_client.cli", "relay", "--server", self.url,
+                 "--model", self.model, "--scenario", str(self.scenario), "--backend",
+                 "unitree", "--pose", "odom", "--domain", str(self.domain), "--interface",
+                 "lo", "--peer", "127.0.0.1", "--deadline", str(DEADLINE), *flags],
+                cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True,
+                env={**os.environ, "OMP_NUM_THREADS": "1"})
+        self.procs.append(p)
+        return p
+
+
+@contextmanager
+def _rig(tmp: Path) -> Iterator[_Rig]:
+    store = tmp / "store"
+    store.mkdir()
+    server, url = start_service(store)
+    rig: _Rig | None = None
+    try:
+        rig = _Rig(tmp, server, url)
+        yield rig
+    finally:
+        for p in rig.procs if rig else []:
+            if p.poll() is None:
+                p.terminate()
+                try:
+                    p.wait(5)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+        if server.poll() is None:
+            os.kill(server.pid, signal.SIGCONT)
+        stop_server(server)
 
 
 def test_relay_drives_the_fake_g1_and_stops_it(tmp_path: Path) -> None:
-    store = tmp_path / "store"
-    store.mkdir()
-    server, url = _start_server(store)
-    procs: list[subprocess.Popen] = []
-    try:
-        model = _integrator_model(url, tmp_path)
-        domain = random.randint(1, 200)
-        log = tmp_path / "g1.jsonl"
-        g1 = subprocess.Popen([sys.executable, str(HERE / "fake_g1.py"), "--domain",
-                               str(domain), "--log", str(log)], cwd=REPO,
-                              stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
-        procs.append(g1)
-        assert g1.stdout is not None and g1.stdout.readline().strip() == "ready"
-        scen = tmp_path / "open.json"
-        scen.write_text(json.dumps(SCENARIO))
-        err = (tmp_path / "relay.err").open("w")
-        relay = subprocess.Popen(
-            [sys.executable, "-m", "sim_client.cli", "relay", "--server", url, "--model", model,
-             "--scenario", str(scen), "--backend", "unitree", "--pose", "odom",
-             "--goal", "8.5,1.5", "--domain", str(domain), "--interface", "lo",
-             "--peer", "127.0.0.1", "--vx=-0.2,0.3", "--deadline", str(DEADLINE)],
-            cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True,
-            env={**os.environ, "OMP_NUM_THREADS": "1"})
-        procs.append(relay)
+    with _rig(tmp_path) as rig:
+        server, g1, log = rig.server, rig.g1, rig.log
+        relay = rig.relay("--goal", "8.5,1.5", "--vx=-0.2,0.3")
 
         # 1. normal driving: ~10 Hz SetVelocity, vx clamped to 0.3
         first = _wait_for(log, _moving, 0.0, 20.0)
@@ -127,17 +170,22 @@ def test_relay_drives_the_fake_g1_and_stops_it(tmp_path: Path) -> None:
         assert _first_stop(log, t) <= DEADLINE + SLACK
         last = [e for e in _events(log) if e.get("api") == 7105][-1]
         assert last["v"] == [0.0, 0.0, 0.0]
-        err.close()
-        text = (tmp_path / "relay.err").read_text()
+        text = rig.err_path.read_text()
         assert "no planner answer" in text or "unavailable" in text, text[-2000:]
         assert "pose is" in text and "interrupted" in text, text[-2000:]
-    finally:
-        for p in procs:
-            if p.poll() is None:
-                p.terminate()
-                try:
-                    p.wait(5)
-                except subprocess.TimeoutExpired:
-                    p.kill()
-        os.kill(server.pid, signal.SIGCONT) if server.poll() is None else None
-        _stop(server)
+
+
+def test_relay_episode_ends_at_the_goal(tmp_path: Path) -> None:
+    """A normal end (goal reached): exit 0, the summary on stdout, the robot told to stop."""
+    with _rig(tmp_path) as rig:
+        relay = rig.relay("--goal", "1.3,1.5")
+        out, _ = relay.communicate(timeout=60)
+        text = rig.err_path.read_text()
+        assert relay.returncode == 0, text[-2000:]
+        summary = json.loads(out.strip().splitlines()[-1])
+        assert summary["outcome"] == "goal_reached" and summary["goal"] == [1.3, 1.5]
+        assert 0.0 < summary["t_end"] < 30.0
+        assert summary["commands_sent"] > 0 and summary["replans"] > 0
+        assert "episode ended: goal_reached" in text
+        last = [e for e in _events(rig.log) if e.get("api") == 7105][-1]
+        assert last["v"] == [0.0, 0.0, 0.0]

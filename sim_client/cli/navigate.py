@@ -1,0 +1,51 @@
+"""``koopnav-sim navigate``: one closed-loop navigation episode (section VI-D)."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from sim_client.cli.args import (
+    LATENCY_HELP,
+    add_assets,
+    add_command,
+    add_server,
+    optional_path,
+)
+from sim_client.nav.navigate import NavRun, navigate
+
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
+    n = add_command(sub, "navigate", "one closed-loop navigation episode (section VI-D)")
+    add_server(n)
+    n.add_argument("--model", required=True, help="model id (GET /v1/models)")
+    n.add_argument("--scenario", required=True, help="built-in name or scenario JSON file")
+    n.add_argument("--seed", type=int, default=0, help="draws the start/goal and joint noise")
+    n.add_argument("--out", help="directory for summary.json, trajectory.csv, replans.csv "
+                   "(default: none written)")
+    n.add_argument("--footprint", default="paper",
+                   help="paper (the scenario's) or a built-in name, e.g. g1_measured")
+    n.add_argument("--margin", type=float, default=0.0, help="MPC safety margin, m")
+    n.add_argument("--solver", default="daqp", help="MPC QP backend (daqp, osqp, ...)")
+    n.add_argument("--replan-hz", type=float, default=10.0, help="replanning rate, robot time")
+    n.add_argument("--deadline", type=float, default=0.25, help="per-request deadline, s")
+    add_assets(n)
+    n.add_argument("--latency", action="store_true", help=LATENCY_HELP)
+    n.set_defaults(run=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    """One episode; the summary JSON on stdout, incidents on stderr; exit 0 on success, else 1."""
+    s = navigate(NavRun(
+        server=args.server, model_id=args.model, scenario=args.scenario, seed=args.seed,
+        out=optional_path(args.out), footprint=args.footprint, margin=args.margin,
+        solver=args.solver, replan_hz=args.replan_hz, deadline_s=args.deadline,
+        assets=args.assets, latency=args.latency,
+    ))
+    for inc in s.pop("incident_log"):
+        print(f"koopnav-sim: t={inc['t']:.2f} s {inc['kind']}: {inc['message']} -> "
+              f"{inc['action']}", file=sys.stderr)
+    s.pop("config", None)
+    print(json.dumps(s))
+    return 0 if s["success"] else 1

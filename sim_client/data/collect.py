@@ -1,0 +1,359 @@
+"""Dataset collection: many G1 trajectories under random command schedules (section V-B).
+
+Each trajectory ``i`` of a run with seed ``K`` draws everything random (command offset, command
+draws, initial joint noise) from ``SeedSequence(K, spawn_key=(i,))``. Trajectories are simulated
+in fixed batches of ``batch_size`` consecutive indices, whatever the number of worker processes,
+so a trajectory always shares its batched policy call with the same neighbours and the logs are
+byte-identical for any ``--workers``.
+
+Per trajectory: reset at the origin facing +x; ``settle_s`` of zero command (the robot starts
+from the default pose slightly above the floor and lands); then ``duration_s`` of logging at
+50 Hz, one row per policy tick: the state read out at the tick, the command the policy sees at
+that tick, and the gait phase of that tick. ``t`` is the simulated time since the reset, so
+``phase == (t mod 0.8) / 0.8`` holds in every row.
+
+Falls: the episode ends at the first tick whose read-out is fallen (``constants.FALL_*``).
+The log keeps only rows more than ``fall_margin_s`` before that tick, so the falling motion
+itself (which starts before the pelvis crosses the height threshold) is not in the data; the
+sidecar JSON says ``"fell": true`` with the time.
+
+Output in ``--out``: ``traj_XXXXX.csv`` (columns of ``service.koopman.trajectory``: t, px, py,
+yaw, vx, vy, wz, cmd_vx, cmd_vy, cmd_wz, phase; yaw unwrapped, i.e. continuous), a sidecar
+``traj_XXXXX.json`` per log, and ``summary.json``.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import multiprocessing as mp
+import os
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim_client.data.commands import (
+    STRATEGIES,
+    CommandConfig,
+    Schedule,
+    check_strategy,
+    make_schedule,
+)
+from sim_client.errors import ConfigError
+from sim_client.g1 import constants as C
+
+LOG_COLUMNS: tuple[str, ...] = (
+    "t",
+    "px",
+    "py",
+    "yaw",
+    "vx",
+    "vy",
+    "wz",
+    "cmd_vx",
+    "cmd_vy",
+    "cmd_wz",
+    "phase",
+)
+LOG_FORMAT_VERSION = 1
+
+
+@dataclass(frozen=True)
+class CollectConfig:
+    """Settings of one collection run.
+
+    Attributes:
+        trajectories: number of trajectories.
+        duration_s: logged length of each (a multiple of the 0.02 s policy period).
+        strategy: "uniform", "linear", "normal", or "all" (trajectory i uses STRATEGIES[i % 3]).
+        seed: run seed K.
+        commands: ranges and strategy parameters.
+        settle_s: unlogged zero-command time after the reset.
+        fall_margin_s: rows dropped before a detected fall.
+        init_noise: half-width (rad) of the initial joint-angle noise.
+        batch_size: robots per batched simulator (fixed batches: see the module doc).
+        min_samples: shorter logs (after a fall) are not written; the sidecar still is.
+    """
+
+    trajectories: int
+    duration_s: float
+    strategy: str = "all"
+    seed: int = 0
+    commands: CommandConfig = field(default_factory=CommandConfig)
+    settle_s: float = 1.0
+    fall_margin_s: float = 0.5
+    init_noise: float = 0.02
+    batch_size: int = 8
+    min_samples: int = 25
+
+    def __post_init__(self) -> None:
+        if self.strategy != "all":
+            check_strategy(self.strategy)
+        if self.trajectories < 0 or self.batch_size < 1:
+            raise ConfigError("trajectories must be >= 0 and batch_size >= 1")
+        for name in ("duration_s", "settle_s", "fall_margin_s"):
+            v = getattr(self, name)
+            ticks = v / C.POLICY_DT
+            if v < 0 or abs(ticks - round(ticks)) > 1e-6:
+                raise ConfigError(f"{name} must be a non-negative multiple of {C.POLICY_DT} s")
+        if self.duration_s <= 0:
+            raise ConfigError("duration_s must be positive")
+
+    def strategy_of(self, index: int) -> str:
+        return STRATEGIES[index % len(STRATEGIES)] if self.strategy == "all" else self.strategy
+
+    def to_json(self) -> dict[str, Any]:
+        d = asdict(self)
+        d["commands"] = {k: v for k, v in asdict(self.commands).items() if not k.startswith("_")}
+        return d
+
+
+@dataclass
+class TrajectoryResult:
+    """One simulated trajectory: its log rows (already truncated) and metadata."""
+
+    index: int
+    rows: np.ndarray  # (samples, 11) in LOG_COLUMNS order
+    meta: dict[str, Any]
+
+
+def _ticks(seconds: float) -> int:
+    return round(seconds / C.POLICY_DT)
+
+
+def plan(cfg: CollectConfig, index: int) -> tuple[str, Schedule, np.random.SeedSequence]:
+    """Strategy, command schedule and reset seed of trajectory ``index`` (deterministic)."""
+    ss = np.random.SeedSequence(cfg.seed, spawn_key=(index,))
+    cmd_ss, reset_ss = ss.spawn(2)
+    strategy = cfg.strategy_of(index)
+    rows = _ticks(cfg.duration_s) + 1
+    sched = make_schedule(strategy, rows, cfg.commands, np.random.default_rng(cmd_ss))  # type: ignore[arg-type]
+    return strategy, sched, reset_ss
+
+
+def batches(cfg: CollectConfig) -> list[list[int]]:
+    """The fixed batches of trajectory indices (independent of the worker count)."""
+    n, b = cfg.trajectories, cfg.batch_size
+    return [list(range(s, min(s + b, n))) for s in range(0, n, b)]
+
+
+def simulate_batch(
+    indices: Sequence[int],
+    cfg: CollectConfig,
+    assets_dir: str | os.PathLike[str] | None = None,
+    policy_weights: dict[str, np.ndarray] | None = None,
+) -> list[TrajectoryResult]:
+    """Simulate the trajectories ``indices`` together in one batched simulator."""
+    from sim_client.g1.policy import BatchedPolicy
+    from sim_client.g1.sim import G1BatchSim
+
+    n = len(indices)
+    policy = BatchedPolicy.from_state_dict(policy_weights, n) if policy_weights else None
+    sim = G1BatchSim(n, assets_dir, policy=policy, init_noise=cfg.init_noise)
+    plans = [plan(cfg, i) for i in indices]
+    for j, (_, _, reset_ss) in enumerate(plans):
+        sim.reset(j, reset_ss)
+
+    settle, rows_n = _ticks(cfg.settle_s), _ticks(cfg.duration_s) + 1
+    total = settle + rows_n
+    zero = np.zeros((n, 3))
+    sched = np.stack([p[1].commands for p in plans])  # (n, rows_n, 3)
+    log = np.full((n, rows_n, len(LOG_COLUMNS)), np.nan)
+    fall_tick = np.full(n, -1, dtype=np.int64)  # tick index of the first fallen read-out
+
+    for k in range(total):
+        r = sim.readout()
+        newly = sim.active & r.fallen
+        if newly.any():
+            fall_tick[newly] = k
+            sim.active[newly] = False
+        if not sim.active.any():
+            break
+        cmd = zero if k < settle else sched[:, k - settle]
+        if k >= settle:
+            row = k - settle
+            log[:, row] = np.column_stack([r.t, r.px, r.py, r.yaw, r.vx, r.vy, r.wz, cmd, r.phase])
+        if k == total - 1:
+            break  # the last row is a read-out only
+        sim.step(cmd)
+
+    out = []
+    margin = _ticks(cfg.fall_margin_s)
+    for j, idx in enumerate(indices):
+        strategy, sch, _ = plans[j]
+        fell = bool(fall_tick[j] >= 0)
+        keep = rows_n if not fell else max(0, int(fall_tick[j]) - settle - margin)
+        rows = log[j, :keep].copy()
+        if keep:
+            rows[:, 3] = np.unwrap(rows[:, 3])  # continuous yaw, no 2 pi jumps
+        meta = {
+            "format_version": LOG_FORMAT_VERSION,
+            "index": int(idx),
+            "seed": int(cfg.seed),
+            "strategy": strategy,
+            "fell": fell,
+            "fall_time_s": round(float(fall_tick[j]) * C.POLICY_DT, 6) if fell else None,
+            "fell_during_settle": bool(fell and fall_tick[j] < settle),
+            "samples": int(keep),
+            "rate_hz": C.POLICY_HZ,
+            "t0_s": cfg.settle_s,
+            "logged_s": round(max(keep - 1, 0) * C.POLICY_DT, 6),
+            "simulated_s": round((int(fall_tick[j]) if fell else total - 1) * C.POLICY_DT, 6),
+            "command_offset_s": round(sch.offset_ticks * C.POLICY_DT, 6),
+            "command_interval_s": cfg.commands.interval_s,
+            "command_ranges": cfg.commands.ranges_dict(),
+            "columns": list(LOG_COLUMNS),
+            "frames": {
+                "px,py,yaw": "world",
+                "vx,vy": "heading (yaw-only) frame",
+                "wz": "world z angular velocity (yaw rate)",
+                "cmd_*": "body frame",
+            },
+            "written": keep >= cfg.min_samples,
+        }
+        out.append(TrajectoryResult(index=int(idx), rows=rows, meta=meta))
+    return out
+
+
+def format_csv(rows: np.ndarray) -> str:
+    """CSV text with a header; fixed formats so identical rows give identical bytes."""
+    buf = io.StringIO()
+    buf.write(",".join(LOG_COLUMNS) + "\n")
+    for r in rows:
+        buf.write(f"{r[0]:.3f}," + ",".join(f"{v:.9g}" for v in r[1:10]) + f",{r[10]:.4f}\n")
+    return buf.getvalue()
+
+
+def log_name(index: int) -> str:
+    return f"traj_{index:05d}"
+
+
+def write_result(out_dir: Path, res: TrajectoryResult) -> None:
+    """Write ``traj_XXXXX.csv`` (if long enough) and ``traj_XXXXX.json``."""
+    stem = out_dir / log_name(res.index)
+    if res.meta["written"]:
+        _write_atomic(stem.with_suffix(".csv"), format_csv(res.rows))
+    _write_atomic(stem.with_suffix(".json"), json.dumps(res.meta, indent=2) + "\n")
+
+
+def _write_atomic(path: Path, text: str) -> None:
+    tmp = path.with_name(path.name + ".part")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+# --- worker processes -------------------------------------------------------------------------
+
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(cfg: CollectConfig, assets_dir: str, weights: dict[str, np.ndarray]) -> None:
+    _WORKER.update(cfg=cfg, assets_dir=assets_dir, weights=weights)
+
+
+def _worker_run(indices: list[int]) -> list[TrajectoryResult]:
+    return simulate_batch(indices, _WORKER["cfg"], _WORKER["assets_dir"], _WORKER["weights"])
+
+
+def _policy_weights(assets_dir: Path) -> dict[str, np.ndarray]:
+    """The policy's weights as numpy arrays, loaded once in the parent (only it imports torch)."""
+    from sim_client.g1.policy import load_weights
+
+    return load_weights(assets_dir / C.POLICY_FILE)
+
+
+def iter_results(
+    cfg: CollectConfig, assets_dir: Path, workers: int = 1
+) -> Iterator[TrajectoryResult]:
+    """Yield every trajectory's result (batch order with 1 worker, completion order otherwise)."""
+    weights = _policy_weights(assets_dir)
+    work = batches(cfg)
+    if workers <= 1:
+        for b in work:
+            yield from simulate_batch(b, cfg, assets_dir, weights)
+        return
+    # One BLAS/OpenMP thread per worker: the workers are the parallelism; oversubscribing two
+    # cores with threaded BLAS only slows the tiny matmuls down. Children inherit os.environ.
+    thread_vars = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+    saved = {k: os.environ.get(k) for k in thread_vars}
+    for k in saved:
+        os.environ[k] = "1"
+    try:
+        ctx = mp.get_context("spawn")
+        with ctx.Pool(workers, _worker_init, (cfg, str(assets_dir), weights)) as pool:
+            for res in pool.imap_unordered(_worker_run, work):
+                yield from res
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
+
+
+def collect(
+    cfg: CollectConfig,
+    out_dir: str | os.PathLike[str],
+    assets_dir: str | os.PathLike[str] | None = None,
+    workers: int = 1,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Run the collection, write logs + sidecars + ``summary.json``; return the summary.
+
+    The real-time factor is simulated robot-seconds (settle included, up to a fall) per wall
+    second of the whole run (process start-up included).
+    """
+    from tqdm import tqdm
+
+    from sim_client.g1.assets import check
+
+    assets = check(assets_dir)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    metas: list[dict[str, Any]] = []
+    bar = tqdm(total=cfg.trajectories, unit="traj", disable=not progress, desc="collect")
+    try:
+        for res in iter_results(cfg, assets, workers):
+            write_result(out, res)
+            metas.append(res.meta)
+            bar.update(1)
+            bar.set_postfix(falls=sum(m["fell"] for m in metas))
+    finally:
+        bar.close()
+    wall = time.perf_counter() - t0
+    metas.sort(key=lambda m: m["index"])
+    summary = summarize(cfg, metas, wall, workers)
+    _write_atomic(out / "summary.json", json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def summarize(
+    cfg: CollectConfig, metas: list[dict[str, Any]], wall_s: float, workers: int
+) -> dict[str, Any]:
+    """Counts, falls, fall rate (per trajectory and per simulated hour), timing."""
+    sim_s = sum(m["simulated_s"] for m in metas)
+    falls = sum(m["fell"] for m in metas)
+    by_strategy = {}
+    for s in sorted({m["strategy"] for m in metas}):
+        ms = [m for m in metas if m["strategy"] == s]
+        by_strategy[s] = {"trajectories": len(ms), "falls": sum(m["fell"] for m in ms)}
+    return {
+        "trajectories": len(metas),
+        "logs_written": sum(m["written"] for m in metas),
+        "falls": falls,
+        "fall_rate": falls / len(metas) if metas else 0.0,
+        "falls_per_hour": falls / (sim_s / 3600.0) if sim_s else 0.0,
+        "fell_indices": [m["index"] for m in metas if m["fell"]],
+        "by_strategy": by_strategy,
+        "logged_s": round(sum(m["logged_s"] for m in metas), 6),
+        "simulated_robot_s": round(sim_s, 6),
+        "wall_s": wall_s,
+        "real_time_factor": sim_s / wall_s if wall_s > 0 else None,
+        "workers": workers,
+        "config": cfg.to_json(),
+    }

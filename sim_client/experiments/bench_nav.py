@@ -1,0 +1,324 @@
+"""The navigation benchmark (paper section VI-D, Table II) over HTTP: ``koopnav-sim bench-nav``.
+
+Protocol (after the paper): for every map, ``pairs`` random start/goal pairs drawn with seeds
+``seed0 .. seed0 + pairs - 1`` (:meth:`sim_client.nav.scenarios.Scenario.sample`, so every model
+meets exactly the same pairs), one closed-loop episode per (footprint, margin, map, pair, model)
+through :func:`sim_client.nav.navigate.navigate`. The paper's maps (``corridor_70``,
+``corridor_55``, ``maze_90``) come first, then the harder ones (``corridor_46``,
+``corridor_offset``, ``corridor_L``).
+
+Models: :data:`DEFAULT_MODELS` (Table II's rows plus the structured one) of the catalogue
+:data:`sim_client.experiments.common.MODELS` (the ``_w2`` variants are asked for by name),
+fitted through the service from one collected dataset
+(:func:`sim_client.experiments.common.collected_dataset`, reused when the config matches) unless
+given as ids (``--model-id KEY=ID``).
+
+A run resumes: fitted model ids are kept in ``OUT/models.json`` and finished episodes (their
+``summary.json``, written last) are reused when their settings match; ``--fresh`` re-runs all.
+
+Outputs in ``OUT``: ``table2.json`` (every episode's summary and the aggregates),
+``table2.md`` (one Table II per footprint x margin, per map and in total, with collision-free
+success and contact ticks), ``paths_<footprint>_m<margin>_<map>.png`` (every episode's pelvis
+path over the map), and ``episodes/<...>/`` (each episode's ``summary.json``,
+``trajectory.csv``, ``replans.csv``). Nothing here imports ``service``.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing as mp
+import sys
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from sim_client.errors import ConfigError
+from sim_client.experiments import paper
+from sim_client.experiments.common import (
+    MODELS,
+    collected_dataset,
+    episode_path,
+    fit_models,
+    label,
+    read_summary,
+)
+from sim_client.experiments.plots import plot_paths
+from sim_client.nav.navigate import NavRun, navigate
+from sim_client.nav.scenarios import Scenario, half_width, load
+
+#: Table II's rows and the structured model (the ``_w2`` variants are asked for by name)
+DEFAULT_MODELS: tuple[str, ...] = ("integrator", "linear_np", "linear_pa", "koopman_pa",
+                                   "se2_koopman")
+PAPER_MAPS: tuple[str, ...] = ("corridor_70", "corridor_55", "maze_90")
+HARD_MAPS: tuple[str, ...] = ("corridor_46", "corridor_offset", "corridor_L")
+
+
+@dataclass(frozen=True)
+class BenchNavConfig:
+    """Settings of one ``koopnav-sim bench-nav`` run."""
+
+    server: str
+    out: Path
+    models: tuple[str, ...] = DEFAULT_MODELS
+    model_ids: dict[str, str] = field(default_factory=dict)
+    maps: tuple[str, ...] = PAPER_MAPS + HARD_MAPS
+    pairs_corridor: int = 20
+    pairs_maze: int = 5
+    seed0: int = 0
+    footprints: tuple[str, ...] = ("paper", "g1_measured")
+    margins: tuple[float, ...] = (0.0,)
+    solver: str = "daqp"
+    replan_hz: float = 10.0
+    logs: Path | None = None
+    trajectories: int = 30
+    duration_s: float = 60.0
+    collect_seed: int = 0
+    workers: int = 2
+    assets: str | None = None
+    progress: bool = True
+    command: str | None = None
+    #: episodes run at once (processes); the service's solver time is on the same machine
+    jobs: int = 1
+    #: re-run episodes whose results are already in ``out`` (default: reuse them)
+    fresh: bool = False
+
+    def pairs(self, scenario: str) -> int:
+        """Pairs per map: the paper's 20 per corridor, 5 per maze (the maze episodes are 5x
+        longer)."""
+        return self.pairs_maze if scenario.startswith("maze") else self.pairs_corridor
+
+
+def _log(msg: str) -> None:
+    print(f"bench-nav: {msg}", file=sys.stderr, flush=True)
+
+
+def dataset_for(cfg: BenchNavConfig) -> Path:
+    """The logs to fit from: ``cfg.logs``, or a dataset collected into ``cfg.out/dataset``."""
+    return collected_dataset(cfg.out, cfg.logs, _log, trajectories=cfg.trajectories,
+                             duration_s=cfg.duration_s, seed=cfg.collect_seed,
+                             workers=cfg.workers, assets=cfg.assets, progress=cfg.progress)
+
+
+def _episode_dir(cfg: BenchNavConfig, fp: str, margin: float, sc: str, seed: int, key: str
+                 ) -> Path:
+    return cfg.out / "episodes" / f"{fp}_m{margin:g}" / sc / f"seed{seed}_{key}"
+
+
+def _with(sc: Scenario, footprint: str) -> Scenario:
+    """The scenario with ``--footprints`` entry ``footprint`` ("paper": its own)."""
+    return sc if footprint == "paper" else sc.with_footprint(footprint)
+
+
+def _finished(run: NavRun) -> dict[str, Any] | None:
+    """The summary of an episode already run with the same settings, or None.
+
+    A long benchmark killed half way resumes where it stopped: an episode's ``summary.json``
+    is written last (after its ``trajectory.csv``), so its presence means the episode is whole.
+    """
+    out = Path(str(run.out))
+    s = read_summary(out)
+    if s is None:
+        return None
+    same = (s.get("model_id") == run.model_id and s.get("seed") == run.seed
+            and s.get("margin") == run.margin and s.get("solver") == run.solver
+            and (s.get("config") or {}).get("replan_hz") == run.replan_hz
+            and s.get("sample_clearance") == run.sample_clearance
+            and (out / "trajectory.csv").exists())
+    return s if same else None
+
+
+def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
+    """Table II's cells for a group of episodes: success rate, mean / max violation, plus
+    collision-free success, contact ticks, falls and median solve time."""
+    n = len(episodes)
+    if n == 0:
+        return {"n": 0}
+    solve = [e["solve_ms_p50"] for e in episodes if e.get("solve_ms_p50") is not None]
+    return {
+        "n": n,
+        "success": sum(e["success"] for e in episodes) / n,
+        "collision_free": sum(e["collision_free_success"] for e in episodes) / n,
+        # The paper's mean violation: mean over episodes of each episode's mean over ticks.
+        "mean_violation": float(np.mean([e["mean_violation"] for e in episodes])),
+        "max_violation": float(np.max([e["max_violation"] for e in episodes])),
+        "contact_ticks": int(sum(e["contacts"] for e in episodes)),
+        "episodes_with_contact": sum(e["contacts"] > 0 for e in episodes),
+        "falls": sum(e["fell"] for e in episodes),
+        "outcomes": {o: sum(e["outcome"] == o for e in episodes)
+                     for o in sorted({e["outcome"] for e in episodes})},
+        "solve_ms_p50": float(np.median(solve)) if solve else None,
+    }
+
+
+def tables(episodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One table per (footprint, margin): rows = models, cells per map and in total."""
+    out = []
+    groups = sorted({(e["footprint_arg"], e["margin"]) for e in episodes},
+                    key=lambda g: (g[0] != "paper", g[0], g[1]))
+    for fp, margin in groups:
+        eps = [e for e in episodes if e["footprint_arg"] == fp and e["margin"] == margin]
+        maps = list(dict.fromkeys(e["scenario"] for e in eps))
+        models = list(dict.fromkeys(e["model_key"] for e in eps))
+        rows = []
+        for key in models:
+            mine = [e for e in eps if e["model_key"] == key]
+            cells = {m: aggregate([e for e in mine if e["scenario"] == m]) for m in maps}
+            paper = [e for e in mine if e["scenario"] in PAPER_MAPS]
+            hard = [e for e in mine if e["scenario"] not in PAPER_MAPS]
+            rows.append({"model": key, "label": label(key),
+                         "maps": cells, "paper_maps": aggregate(paper),
+                         "harder_maps": aggregate(hard), "total": aggregate(mine)})
+        out.append({"footprint": fp, "margin": margin, "maps": maps, "rows": rows})
+    return out
+
+
+def _cell(a: dict[str, Any]) -> str:
+    if not a.get("n"):
+        return "-"
+    return (f"{100 * a['success']:.0f}% ({100 * a['collision_free']:.0f}%) "
+            f"{a['mean_violation']:.4f}/{a['max_violation']:.4f} c{a['contact_ticks']}")
+
+
+def markdown(report: dict[str, Any]) -> str:
+    """Table II per footprint x margin, a legend, and the outcome counts."""
+    lines = ["# Navigation benchmark (paper section VI-D, Table II)", ""]
+    if report.get("command"):
+        lines += ["```", report["command"], "```", ""]
+    lines += [
+        "Cell: success rate (collision-free success rate) mean/max violation depth (m) "
+        "c<contact ticks, 50 Hz, summed over the episodes>. Success = goal reached in the time "
+        "limit without a fall; collision-free also needs no MuJoCo robot-wall contact. Pairs "
+        f"per map: {report['pairs']}. Models: "
+        + ", ".join(f"{label(k)} `{v}`" for k, v in report["model_ids"].items())
+        + ".", "",
+        "Paper (total, paper footprint): " + "; ".join(
+            f"{name} {100 * ok:.0f} %" + (f", mean {mean:.4f} m, max {mx:.4f} m"
+                                          if mean is not None and mx is not None else "")
+            for name, (ok, mean, mx) in paper.TABLE_II_TOTAL.items()) + ".", "",
+    ]
+    for t in report["tables"]:
+        lines += [f"## Footprint `{t['footprint']}`, margin {t['margin']:g} m", ""]
+        head = ["model", *t["maps"], "paper maps", "harder maps", "total"]
+        lines += ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+        for r in t["rows"]:
+            cells = [_cell(r["maps"][m]) for m in t["maps"]]
+            cells += [_cell(r["paper_maps"]), _cell(r["harder_maps"]), _cell(r["total"])]
+            lines.append("| " + " | ".join([r["label"], *cells]) + " |")
+        lines += ["", "Outcomes (total): " + "; ".join(
+            f"{r['label']}: " + ", ".join(f"{k} {v}" for k, v in r["total"]["outcomes"].items())
+            for r in t["rows"]), ""]
+        for m in t["maps"]:
+            name = f"paths_{t['footprint']}_m{t['margin']:g}_{m}.png"
+            lines.append(f"![{m}]({name})")
+        lines.append("")
+    lines.append(f"Wall time {report['wall_s']:.0f} s.")
+    return "\n".join(lines) + "\n"
+
+
+def _plan(cfg: BenchNavConfig, ids: dict[str, str]
+          ) -> tuple[list[tuple[str, float, str, int, str]], list[NavRun]]:
+    """Every episode as (footprint, margin, map, seed, model key), and its :class:`NavRun`."""
+    plan = [(fp, mg, sc, cfg.seed0 + i, key) for fp in cfg.footprints for mg in cfg.margins
+            for sc in cfg.maps for i in range(cfg.pairs(sc)) for key in cfg.models]
+    # Every footprint meets the same start/goal pairs: drawn clear of the widest one.
+    clearance = {m: max(half_width(_with(load(m), fp).footprint) for fp in cfg.footprints)
+                 for m in cfg.maps}
+    runs = [NavRun(server=cfg.server, model_id=ids[key], scenario=sc, seed=seed,
+                   out=_episode_dir(cfg, fp, mg, sc, seed, key), footprint=fp, margin=mg,
+                   solver=cfg.solver, replan_hz=cfg.replan_hz, assets=cfg.assets,
+                   sample_clearance=clearance[sc]) for fp, mg, sc, seed, key in plan]
+    return plan, runs
+
+
+def _run_episodes(cfg: BenchNavConfig, plan: list[tuple[str, float, str, int, str]],
+                  runs: list[NavRun], t0: float) -> list[dict[str, Any]]:
+    """Each episode's summary: reused from ``cfg.out`` (unless ``fresh``) or run, ``cfg.jobs``
+    at a time."""
+    reused = [None if cfg.fresh else _finished(r) for r in runs]
+    _log(f"{len(plan)} episodes ({sum(s is not None for s in reused)} already done in "
+         f"{cfg.out / 'episodes'}, reused), {cfg.jobs} at a time")
+    results: list[dict[str, Any] | None] = list(reused)
+    todo = [i for i, s in enumerate(reused) if s is None]
+
+    def done(i: int, s: dict[str, Any], n: int) -> None:
+        fp, mg, sc, seed, key = plan[i]
+        results[i] = s
+        # One line per episode even without progress bars: a long run must show it is alive.
+        _log(f"[{n}/{len(todo)}] {fp} m{mg:g} {sc} seed {seed} {key}: {s['outcome']} "
+             f"t={s['time_s']:.1f} s viol {s['max_violation']:.3f} contacts {s['contacts']}"
+             f" ({time.perf_counter() - t0:.0f} s)")
+
+    if cfg.jobs <= 1:
+        for n, i in enumerate(todo, 1):
+            done(i, navigate(runs[i]), n)
+    else:
+        # spawn: MuJoCo and the policy are built per episode; nothing is forked mid-state
+        with ProcessPoolExecutor(cfg.jobs, mp_context=mp.get_context("spawn")) as pool:
+            futs = {pool.submit(navigate, runs[i]): i for i in todo}
+            for n, f in enumerate(as_completed(futs), 1):
+                done(futs[f], f.result(), n)
+    out = []
+    for s in results:
+        assert s is not None
+        out.append(s)
+    return out
+
+
+def _table_rows(plan: list[tuple[str, float, str, int, str]], runs: list[NavRun],
+                results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The episodes as Table II aggregates them: summary + model key, footprint, path."""
+    episodes: list[dict[str, Any]] = []
+    for (fp, _mg, _sc, _seed, key), r, s in zip(plan, runs, results, strict=True):
+        s = dict(s)
+        s.pop("incident_log", None)
+        s.pop("config", None)
+        s.update({"model_key": key, "footprint_arg": fp,
+                  "path": episode_path(Path(str(r.out))).round(3).tolist()})
+        episodes.append(s)
+    return episodes
+
+
+def _write(cfg: BenchNavConfig, report: dict[str, Any], episodes: list[dict[str, Any]]
+           ) -> None:
+    """The path figures, ``table2.json`` and ``table2.md``."""
+    for fp in cfg.footprints:
+        for mg in cfg.margins:
+            for sc in cfg.maps:
+                eps = [e for e in episodes
+                       if e["footprint_arg"] == fp and e["margin"] == mg and e["scenario"] == sc]
+                plot_paths(sc, fp, eps, cfg.out / f"paths_{fp}_m{mg:g}_{sc}.png")
+    (cfg.out / "table2.json").write_text(json.dumps({**report, "episodes": [
+        {k: v for k, v in e.items() if k != "path"} for e in episodes]}, indent=1) + "\n")
+    (cfg.out / "table2.md").write_text(markdown(report))
+
+
+def run_bench_nav(cfg: BenchNavConfig) -> dict[str, Any]:
+    """Fit (or take) the models, run every episode, write ``table2.{json,md}`` and the PNGs."""
+    bad = [k for k in cfg.models if k not in MODELS and k not in cfg.model_ids]
+    if bad:
+        raise ConfigError(f"--models: unknown {bad} (one of {', '.join(MODELS)})")
+    for m in cfg.maps:
+        load(m)  # fail before any fitting on a bad map name
+    cfg.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    need_data = any(k not in cfg.model_ids for k in cfg.models)
+    logs_dir = dataset_for(cfg) if need_data else None
+    ids = fit_models(cfg.server, cfg.models, logs_dir, _log, cfg.model_ids, cfg.progress,
+                     cache=cfg.out / "models.json")
+    plan, runs = _plan(cfg, ids)
+    episodes = _table_rows(plan, runs, _run_episodes(cfg, plan, runs, t0))
+    report = {
+        "server": cfg.server,
+        "command": cfg.command,
+        "config": json.loads(json.dumps(asdict(cfg), default=str)),
+        "model_ids": ids,
+        "pairs": {m: cfg.pairs(m) for m in cfg.maps},
+        "tables": tables(episodes),
+        "wall_s": time.perf_counter() - t0,
+    }
+    _write(cfg, report, episodes)
+    return report

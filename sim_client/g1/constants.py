@@ -1,0 +1,97 @@
+"""Every constant of the Unitree G1 simulation and its pretrained policy, written once.
+
+The pattern is mujoco_playground's ``locomotion/g1/g1_constants.py``: the rest of ``sim_client``
+imports these names and never restates a number. The values come from the upstream deploy config
+(unitree_rl_gym ``deploy/deploy_mujoco/configs/g1.yaml``, shipped here as ``deploy_g1.yaml``) and
+the asset README (``../shared/g1/README.md``). They reproduce the robot of the paper's section V-A
+on MuJoCo instead of IsaacGym.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# --- assets (file names as they lie in the assets directory; see assets_manifest.json) ---------
+SCENE_XML = "scene.xml"
+ROBOT_XML = "g1_12dof.xml"
+POLICY_FILE = "policy_motion.pt"
+DEPLOY_CONFIG = "deploy_g1.yaml"
+LICENSE_FILE = "LICENSE"
+MESH_DIR = "meshes"
+
+# --- kinematics ---------------------------------------------------------------------------------
+#: The 12 actuated joints in MJCF order; ``qpos[7:]`` and ``qvel[6:]`` follow this order.
+JOINT_NAMES: tuple[str, ...] = tuple(
+    f"{side}_{j}_joint"
+    for side in ("left", "right")
+    for j in ("hip_pitch", "hip_roll", "hip_yaw", "knee", "ankle_pitch", "ankle_roll")
+)
+NUM_ACTIONS = 12
+ROOT_BODY = "pelvis"
+#: Pelvis height of the MJCF's initial pose (``<body name="pelvis" pos="0 0 0.793">``).
+INITIAL_PELVIS_HEIGHT = 0.793
+
+# --- PD control (tau = kp * (q_target - q) - kd * dq at every physics step) --------------------
+_KP_LEG = (100.0, 100.0, 100.0, 150.0, 40.0, 40.0)
+_KD_LEG = (2.0, 2.0, 2.0, 4.0, 2.0, 2.0)
+_DEFAULT_LEG = (-0.1, 0.0, 0.0, 0.3, -0.2, 0.0)
+KP: np.ndarray = np.array(_KP_LEG * 2, dtype=np.float64)
+KD: np.ndarray = np.array(_KD_LEG * 2, dtype=np.float64)
+DEFAULT_ANGLES: np.ndarray = np.array(_DEFAULT_LEG * 2, dtype=np.float64)
+#: ``q_target = ACTION_SCALE * action + DEFAULT_ANGLES``.
+ACTION_SCALE = 0.25
+
+# --- timing -------------------------------------------------------------------------------------
+SIM_DT = 0.002  # physics step, s (500 Hz)
+DECIMATION = 10  # physics steps per policy step
+POLICY_DT = SIM_DT * DECIMATION  # 0.02 s (50 Hz): also the log's sample period
+POLICY_HZ = 1.0 / POLICY_DT
+PHASE_PERIOD = 0.8  # gait clock period, s
+#: The gait period in physics steps (400). The phase is computed from the integer step counter,
+#: ``(steps mod 400) / 400``, which equals ``(t mod 0.8) / 0.8`` without float round-off (so a
+#: logged phase can never round up to 1.0).
+PHASE_PERIOD_STEPS = round(PHASE_PERIOD / SIM_DT)
+
+# --- observation (47 float32, order as in the README) ------------------------------------------
+ANG_VEL_SCALE = 0.25
+DOF_POS_SCALE = 1.0
+DOF_VEL_SCALE = 0.05
+CMD_SCALE: np.ndarray = np.array((2.0, 2.0, 0.25), dtype=np.float64)
+NUM_OBS = 47
+OBS_SLICES: dict[str, slice] = {
+    "ang_vel": slice(0, 3),
+    "gravity": slice(3, 6),
+    "command": slice(6, 9),
+    "dof_pos": slice(9, 21),
+    "dof_vel": slice(21, 33),
+    "last_action": slice(33, 45),
+    "phase": slice(45, 47),
+}
+
+# --- policy network (TorchScript ``memory`` LSTM + ``actor`` MLP) -------------------------------
+LSTM_HIDDEN = 64
+ACTOR_HIDDEN = 32
+
+# --- training command ranges (upstream legged_robot_config.py ``commands.ranges``) -------------
+TRAIN_COMMAND_RANGE = ((-1.0, 1.0), (-1.0, 1.0), (-1.0, 1.0))
+
+# --- fall detection (ours, not upstream; see docs/sim_client.md) -------------------------------
+FALL_HEIGHT = 0.5  # m: pelvis below this counts as fallen
+#: A fall also when the body z axis tilts more than this from vertical (rad), i.e. when the
+#: projected gravity's z component rises above -cos(FALL_TILT).
+FALL_TILT = 1.0
+
+# --- navigation footprint (ours; sim_client.g1.world.measure_footprint, docs/navigation.md) --
+#: Circles (dx, dy, r) in the pelvis heading frame covering every collision geom of the robot
+#: while walking straight at 0.5 m/s (extent x -0.19..0.37 m: the fixed arms put the hands
+#: 0.37 m ahead; y +-0.19 m), radius = 0.201 m cover + 0.012 m gait sway of the pelvis.
+#: Measured with ``measure_footprint(k=3, walk_s=4.0)``; a sim test re-measures it.
+G1_MEASURED_FOOTPRINT: tuple[tuple[float, float, float], ...] = (
+    (-0.04, 0.0, 0.213),
+    (0.098, 0.0, 0.213),
+    (0.236, 0.0, 0.213),
+)
+
+assert PHASE_PERIOD_STEPS * SIM_DT == PHASE_PERIOD
+assert len(JOINT_NAMES) == NUM_ACTIONS == KP.size == KD.size == DEFAULT_ANGLES.size
+assert OBS_SLICES["phase"].stop == NUM_OBS

@@ -1,0 +1,223 @@
+"""Physical walls for the G1 scene, wall contacts, and the robot's measured footprint.
+
+Section VI-D's maps become MuJoCo geoms so that touching a wall has consequences (the paper:
+"collisions often lead to falling or getting stuck"). The scene is the assets' ``scene.xml``
+edited with ``mujoco.MjSpec``; each obstacle becomes one static geom of the world body, named
+``wall_<i>`` (``i`` = its index in the scenario), ``wall_height`` tall, standing on the floor:
+
+* box: a box geom (same centre, size, yaw);
+* circle: a vertical cylinder;
+* convex polygon: an extruded prism mesh (MuJoCo collides with its convex hull, which is the
+  polygon itself since the API only allows convex polygons);
+* segment: a thin box ``SEGMENT_THICKNESS`` (2 cm) thick centred on the segment. The MPC treats
+  segments as walls without thickness, so a robot can be 1 cm from a segment for the MPC and
+  already touching it physically; scenario files therefore prefer boxes.
+
+World geoms do not collide with each other (same body), so walls only collide with the robot.
+
+The measured footprint (:func:`measure_footprint`): the planar projection of every collision
+geom of the robot (mesh vertices, or the primitive's bounding points) in the pelvis' heading
+frame, over a short straight walk, covered by ``k`` equal circles along the heading; the gait's
+lateral and forward sway of the pelvis about its smoothed path is added to the radius. The
+result is stored in ``constants.G1_MEASURED_FOOTPRINT`` (robot constants live there).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from typing import Any
+
+import numpy as np
+
+from sim_client.g1 import constants as C
+
+SEGMENT_THICKNESS = 0.02  # m: physical thickness of a "segment" wall
+WALL_PREFIX = "wall_"
+
+
+def build_model(
+    obstacles: list[dict[str, Any]],
+    assets_dir: str | os.PathLike[str] | None = None,
+    wall_height: float = 1.2,
+    pd: str = "engine",
+):
+    """The G1 scene with one static geom per obstacle, set up for ``pd`` (see the module doc)."""
+    import mujoco
+
+    from sim_client.g1.assets import resolve_dir
+    from sim_client.g1.sim import configure_model
+
+    spec = mujoco.MjSpec.from_file(str(resolve_dir(assets_dir) / C.SCENE_XML))
+    rgba = [0.55, 0.35, 0.25, 1.0]
+    hz = wall_height / 2.0
+    for i, ob in enumerate(obstacles):
+        name = f"{WALL_PREFIX}{i}"
+        t = ob["type"]
+        if t == "circle":
+            g = spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_CYLINDER,
+                                        size=[float(ob["radius"]), hz, 0.0])
+            g.pos = [*map(float, ob["center"]), hz]
+        elif t in ("box", "segment"):
+            if t == "box":
+                (cx, cy), (w, h) = ob["center"], ob["size"]
+                yaw = float(ob.get("yaw", 0.0))
+            else:
+                a, b = np.asarray(ob["a"], float), np.asarray(ob["b"], float)
+                cx, cy = (a + b) / 2.0
+                w, h = float(np.linalg.norm(b - a)), SEGMENT_THICKNESS
+                yaw = math.atan2(b[1] - a[1], b[0] - a[0])
+            g = spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_BOX,
+                                        size=[w / 2.0, h / 2.0, hz])
+            g.pos = [float(cx), float(cy), hz]
+            g.quat = [math.cos(yaw / 2.0), 0.0, 0.0, math.sin(yaw / 2.0)]
+        elif t == "polygon":
+            v = np.asarray(ob["vertices"], float)
+            verts = np.concatenate([np.c_[v, np.zeros(len(v))], np.c_[v, np.full(len(v),
+                                                                               wall_height)]])
+            mesh = spec.add_mesh(name=f"{name}_mesh")
+            mesh.uservert = verts.ravel().tolist()
+            g = spec.worldbody.add_geom(name=name, type=mujoco.mjtGeom.mjGEOM_MESH,
+                                        meshname=f"{name}_mesh")
+        else:  # validated scenarios never get here
+            raise ValueError(f"obstacles[{i}]: unknown type {t!r}")
+        g.rgba = rgba
+    return configure_model(spec.compile(), pd)  # type: ignore[arg-type]
+
+
+def wall_geoms(model) -> np.ndarray:
+    """Boolean mask over geoms: True for the walls added by :func:`build_model`."""
+    import mujoco
+
+    mask = np.zeros(model.ngeom, dtype=bool)
+    for g in range(model.ngeom):
+        name = mujoco.mj_id2name(model, mujoco.mjtObj.mjOBJ_GEOM, g) or ""
+        mask[g] = name.startswith(WALL_PREFIX)
+    return mask
+
+
+def wall_contacts(model, data, walls: np.ndarray) -> int:
+    """Number of active contacts between a robot geom (any geom of a non-world body) and a wall.
+
+    Read from ``data.contact`` after a step, i.e. the contacts of the last physics step.
+    """
+    n = data.ncon
+    if n == 0:
+        return 0
+    g1 = data.contact.geom1[:n]
+    g2 = data.contact.geom2[:n]
+    robot = model.geom_bodyid > 0
+    hit = (walls[g1] & robot[g2]) | (walls[g2] & robot[g1])
+    return int(np.count_nonzero(hit))
+
+
+# --- the measured footprint -------------------------------------------------------------------
+
+
+def _geom_points(model, data) -> np.ndarray:
+    """World xy of points covering every collision geom of the robot (meshes: their vertices)."""
+    import mujoco
+
+    pts = []
+    for g in range(model.ngeom):
+        if model.geom_bodyid[g] == 0 or (model.geom_contype[g] == 0
+                                         and model.geom_conaffinity[g] == 0):
+            continue  # the floor and walls, and visual-only geoms
+        R = data.geom_xmat[g].reshape(3, 3)
+        p = data.geom_xpos[g]
+        t = model.geom_type[g]
+        if t == mujoco.mjtGeom.mjGEOM_MESH:
+            m = model.geom_dataid[g]
+            a, n = model.mesh_vertadr[m], model.mesh_vertnum[m]
+            local = model.mesh_vert[a:a + n]
+        else:
+            # Corners of the primitive's bounding box: a conservative cover of spheres,
+            # capsules, cylinders and boxes alike.
+            s = model.geom_size[g]
+            if t == mujoco.mjtGeom.mjGEOM_SPHERE:
+                e = np.array([s[0], s[0], s[0]])
+            elif t in (mujoco.mjtGeom.mjGEOM_CAPSULE, mujoco.mjtGeom.mjGEOM_CYLINDER):
+                e = np.array([s[0], s[0], s[1] + (s[0] if t == mujoco.mjtGeom.mjGEOM_CAPSULE
+                                                  else 0.0)])
+            else:
+                e = s[:3]
+            local = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1)
+                              for sz in (-1, 1)]) * e
+        pts.append(local @ R.T + p)
+    return np.concatenate(pts)[:, :2]
+
+
+def _cover(points: np.ndarray, k: int) -> tuple[np.ndarray, float]:
+    """k equal circles with centres on the x axis covering ``points``; a small grid search."""
+    # With centres on the x axis, within one 1 cm column only the point of largest |y| can be
+    # the farthest from every centre: keep those (a few dozen points instead of millions).
+    col = np.floor(points[:, 0] / 0.01).astype(np.int64)
+    order = np.lexsort((-np.abs(points[:, 1]), col))
+    first = np.r_[True, col[order][1:] != col[order][:-1]]
+    points = points[order][first]
+    xmin, xmax = float(points[:, 0].min()), float(points[:, 0].max())
+    best: tuple[float, np.ndarray] = (math.inf, np.zeros((k, 2)))
+    grid = np.linspace(xmin, xmax, 41)
+    for a in grid:
+        for b in grid[grid >= a]:
+            c = np.c_[np.linspace(a, b, k), np.zeros(k)]
+            r = float(np.max(np.min(np.linalg.norm(points[:, None] - c[None], axis=2), axis=1)))
+            if r < best[0]:
+                best = (r, c)
+    return best[1], best[0]
+
+
+def measure_footprint(
+    assets_dir: str | os.PathLike[str] | None = None,
+    k: int = 3,
+    walk_s: float = 4.0,
+    vx: float = 0.5,
+    settle_s: float = 1.0,
+) -> dict[str, Any]:
+    """Circles covering the G1's planar extent while walking (see the module docstring).
+
+    Returns ``{"circles": [(dx, dy, r), ...], "sway": (sx, sy), "extent": [xmin, xmax, ymin,
+    ymax]}`` with the circles in the pelvis heading frame (x forward), radius = cover + sway.
+    """
+    from sim_client.g1.sim import G1BatchSim
+
+    sim = G1BatchSim(1, assets_dir)
+    sim.reset(0)
+    stand = np.zeros((1, 3))
+    for _ in range(round(settle_s / C.POLICY_DT)):
+        sim.step(stand)
+    cmd = np.array([[vx, 0.0, 0.0]])
+    local, pelvis = [], []
+    m, d = sim.model, sim.datas[0]
+    for tick in range(round(walk_s / C.POLICY_DT)):
+        sim.step(cmd)
+        r = sim.readout()
+        pelvis.append((r.px[0], r.py[0], r.yaw[0]))
+        if tick * C.POLICY_DT < 1.0:
+            continue  # the first second accelerates; measure the steady gait
+        c, s = math.cos(r.yaw[0]), math.sin(r.yaw[0])
+        p = _geom_points(m, d) - np.array([r.px[0], r.py[0]])
+        local.append(p @ np.array([[c, -s], [s, c]]))
+    pts = np.concatenate(local)
+    # Sway: the pelvis' deviation from its own path averaged over one gait period, in the
+    # heading frame (the MPC plans the smoothed path; the real body swings about it).
+    pv = np.asarray(pelvis)[round(1.0 / C.POLICY_DT):]
+    win = round(C.PHASE_PERIOD / C.POLICY_DT)
+    kern = np.ones(win) / win
+    sx = np.convolve(pv[:, 0], kern, "valid")
+    sy = np.convolve(pv[:, 1], kern, "valid")
+    off = win // 2
+    dx = pv[off:off + len(sx), 0] - sx
+    dy = pv[off:off + len(sy), 1] - sy
+    yaw = pv[off:off + len(sx), 2]
+    lat = np.abs(-np.sin(yaw) * dx + np.cos(yaw) * dy).max()
+    lon = np.abs(np.cos(yaw) * dx + np.sin(yaw) * dy).max()
+    centres, r = _cover(pts, k)
+    sway = float(max(lat, lon))
+    return {
+        "circles": [(round(float(x), 3), 0.0, round(r + sway, 3)) for x, _ in centres],
+        "sway": (round(float(lon), 4), round(float(lat), 4)),
+        "extent": [round(float(v), 3) for v in (pts[:, 0].min(), pts[:, 0].max(),
+                                                pts[:, 1].min(), pts[:, 1].max())],
+        "cover_radius": round(r, 4),
+    }

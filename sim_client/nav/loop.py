@@ -1,0 +1,380 @@
+"""The closed navigation loop: a robot driven by the service's MPC sessions (section VI-D).
+
+The loop (:func:`run_episode`) only sees three small interfaces, so the simulator
+(:class:`sim_client.nav.sim_robot.SimRobot`) and the physical-robot relay
+(:mod:`sim_client.relay`) use it unchanged; this module imports neither mujoco nor torch:
+
+* :class:`StateSource` ``read() -> RobotState``: the planar state now (px, py, yaw in the world
+  frame; vx, vy, wz in the body/heading frame; gait phase; simulated or wall time ``t``;
+  ``fallen``);
+* :class:`CommandSink` ``apply(command, duration_s)``: hold a body-frame [vx, vy, wz] command
+  for ``duration_s`` (the simulator steps its physics; a robot relay sends and waits);
+* :class:`SessionAPI`: the three session calls of :class:`sim_client.client.ServiceClient`.
+
+Every replanning period (``1 / replan_hz``, default 0.1 s, while the model's step is 0.5 s) it
+reads the state, POSTs it to ``/v1/sessions/{id}/step`` and holds the first returned command
+until the next replan (receding horizon, section IV-B). Time is the robot's: in simulation the
+physics waits for the answer, so a slow answer costs wall time, not simulated time. With
+``latency`` (``--latency``) the simulation is latency-faithful instead: the robot walks on the
+previous command for as long as each answer took (its wall-clock round trip, in whole 20 ms
+ticks), then the new command holds for the rest of the period; an answer slower than the period
+is followed at once by the next request. That is what a real robot would see of a slow solver.
+(A request that fails still stops the robot at once in this mode, as in the default one.)
+
+Client-side safety (the robot must never keep walking on a stale plan):
+
+* every request has a deadline (``deadline_s``, default 0.25 s; the first step of a session
+  gets at least 1 s because the service builds its solver then, measured ~0.25 s);
+* on a timeout, a transport or HTTP error, or a status other than ``optimal``, the command
+  becomes zero at once (the policy stands the robot) and an incident is logged with the robot's
+  time; errors are retried with exponential backoff (0.1 s doubling to 1 s, robot time); a
+  session the service no longer knows (404, e.g. after a restart) is re-created from the
+  current position;
+* after ``give_up_s`` (3 s) without a usable answer the episode ends ("service_unavailable")
+  with the robot standing.
+
+An episode ends on: goal reached (pelvis within the scenario's goal tolerance of the drawn
+goal), fall, time limit, stuck (moved less than 0.1 m in ``stuck_s`` = 5 s), give-up, or
+``rejected`` (a 400/422 answer, e.g. no A* path or an unknown model: retrying cannot help).
+Success = goal reached within the limit without a fall. Metrics per 50 Hz tick: violation depth
+(deepest penetration of a footprint circle into an obstacle,
+:func:`sim_client.nav.scenarios.violation_depth`) and physical robot-wall contacts
+(:func:`sim_client.g1.world.wall_contacts`), recorded by the state source.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Protocol
+
+import numpy as np
+
+from sim_client.client import ServiceError, ServiceUnavailable
+from sim_client.g1 import constants as C
+from sim_client.nav.scenarios import Scenario, half_width
+
+Command = tuple[float, float, float]
+ZERO: Command = (0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True)
+class RobotState:
+    """What the loop reads each replan: the service's state plus time and a fall flag."""
+
+    t: float
+    px: float
+    py: float
+    yaw: float
+    vx: float
+    vy: float
+    wz: float
+    phase: float | None
+    fallen: bool = False
+
+    def as_service_state(self) -> dict[str, float | None]:
+        return {"px": self.px, "py": self.py, "yaw": self.yaw, "vx": self.vx, "vy": self.vy,
+                "wz": self.wz, "phase": self.phase}
+
+
+class StateSource(Protocol):
+    def read(self) -> RobotState: ...
+
+
+class CommandSink(Protocol):
+    def apply(self, command: Command, duration_s: float) -> None: ...
+
+
+class SessionAPI(Protocol):
+    """The session calls the loop makes (:class:`sim_client.client.ServiceClient` has them);
+    failures raise :class:`ServiceUnavailable` (transport, timeout) or :class:`ServiceError`
+    (an HTTP error answer)."""
+
+    def create_session(self, body: dict[str, Any], timeout: float = 10.0) -> str: ...
+
+    def step(self, session_id: str, state: dict[str, float | None],
+             timeout: float) -> dict[str, Any]: ...
+
+    def delete_session(self, session_id: str) -> None: ...
+
+
+@dataclass
+class NavConfig:
+    """Settings of one episode (CLI flags of ``koopnav-sim navigate``)."""
+
+    model_id: str
+    solver: str = "daqp"
+    margin: float = 0.0
+    replan_hz: float = 10.0
+    deadline_s: float = 0.25
+    first_deadline_s: float = 1.0
+    backoff_s: tuple[float, float] = (0.1, 1.0)
+    give_up_s: float = 3.0
+    stuck_s: float = 5.0
+    stuck_dist: float = 0.1
+    cbf_gamma: float | None = None
+    #: latency-faithful simulation: the robot keeps walking on the previous command for as
+    #: long as each answer took (wall time), instead of the physics waiting for it
+    latency: bool = False
+
+
+@dataclass
+class Episode:
+    """What :func:`run_episode` returns: the summary fields plus the logs."""
+
+    summary: dict[str, Any]
+    incidents: list[dict[str, Any]] = field(default_factory=list)
+    replans: list[dict[str, Any]] = field(default_factory=list)
+
+
+def session_body(sc: Scenario, cfg: NavConfig, start: tuple[float, float],
+                 goal: tuple[float, float]) -> dict[str, Any]:
+    """The ``POST /v1/sessions`` body for a scenario (docs/planning.md)."""
+    # A* clearance: the footprint's half *width*, not its circumscribed radius (the robot moves
+    # along the path heading, and the measured footprint is long: 0.45 m circumscribed would
+    # close the 70 cm corridors to the planner), and without the margin: the path is only a
+    # reference, the MPC enforces the margin, and a margin on the path would close the 46 cm
+    # corridor to the planner (0.23 m clearance in a 0.23 m half-gap).
+    return {
+        "model_id": cfg.model_id, "bounds": list(sc.bounds), "obstacles": sc.obstacles,
+        "goal": list(goal), "footprint": sc.footprint, "horizon": sc.horizon,
+        "solver": cfg.solver, "cbf_gamma": cfg.cbf_gamma, "speed": sc.speed,
+        "start": list(start), "clearance": half_width(sc.footprint), "margin": cfg.margin,
+        "goal_tolerance": sc.goal_tolerance,
+    }
+
+
+class _Loop:
+    """The state :func:`run_episode` keeps between replans, and its named steps."""
+
+    def __init__(self, sc: Scenario, cfg: NavConfig, client: SessionAPI, sink: CommandSink,
+                 goal: tuple[float, float], body: dict[str, Any] | None,
+                 clock: Callable[[], float]) -> None:
+        self.sc, self.cfg, self.client, self.sink = sc, cfg, client, sink
+        self.goal, self.body, self.clock = goal, body, clock
+        #: with a given path the goal is the service's ``goal_reached``
+        self.given_path = body is not None and body.get("path") is not None
+        self.service_goal = False
+        self.incidents: list[dict[str, Any]] = []
+        self.replans: list[dict[str, Any]] = []
+        self.history: list[tuple[float, float, float]] = []
+        self.cmd = ZERO
+        self.session: str | None = None
+        self.first_step = True
+        self.next_try = 0.0
+        self.backoff = cfg.backoff_s[0]
+        self.last_ok = 0.0  # robot time of the last answer of the service (any status)
+        self.spent = 0.0  # robot time already simulated in this pass (latency mode)
+
+    def incident(self, t: float, kind: str, message: str) -> None:
+        self.incidents.append({"t": round(t, 3), "kind": kind, "message": message,
+                               "action": "zero velocity (stand)"})
+
+    # --- ending the episode (checked in this order at every replan) ---------------------------
+
+    def end(self, s: RobotState) -> str | None:
+        """The outcome when the episode ends in state ``s``, else ``None``."""
+        if s.fallen:
+            return "fell"
+        if self.arrived(s):
+            return "goal_reached"
+        if s.t >= self.sc.time_limit_s - 1e-9:
+            return "time_limit"
+        if self.stuck(s):
+            return "stuck"
+        if s.t - self.last_ok >= self.cfg.give_up_s:
+            self.incident(s.t, "give_up",
+                          f"no usable answer for {s.t - self.last_ok:.1f} s; stopping")
+            return "service_unavailable"
+        return None
+
+    def arrived(self, s: RobotState) -> bool:
+        if self.given_path:
+            return self.service_goal
+        return math.hypot(s.px - self.goal[0], s.py - self.goal[1]) <= self.sc.goal_tolerance
+
+    def stuck(self, s: RobotState) -> bool:
+        """Moved less than ``stuck_dist`` since ``stuck_s`` ago (robot time)."""
+        past = [h for h in self.history if h[0] <= s.t - self.cfg.stuck_s]
+        return bool(past) and math.hypot(s.px - past[-1][1],
+                                         s.py - past[-1][2]) < self.cfg.stuck_dist
+
+    # --- one replan ---------------------------------------------------------------------------
+
+    def replan(self, s: RobotState) -> str | None:
+        """Ask the service for a command from state ``s``; the outcome when the episode must
+        end (``rejected``), else ``None``. Sets :attr:`cmd` and :attr:`spent`."""
+        self.spent = 0.0
+        held = self.cmd
+        try:
+            resp, rtt = self.request(s)
+            self.walk_during_answer(held, rtt)
+            self.take_answer(s, resp, rtt)
+        except ServiceUnavailable as exc:
+            self.incident(s.t, "unavailable", str(exc))
+            self.cmd = ZERO
+            self.retry_later(s)
+        except ServiceError as exc:
+            self.incident(s.t, "error", f"HTTP {exc.status} {exc.code}: {exc.message}")
+            self.cmd = ZERO
+            if exc.status == 404:
+                self.session = None  # the service lost it (restart/expiry): re-create it
+            elif exc.status in (400, 422):
+                # The request itself is wrong (no path, bad model id): retrying cannot help.
+                return "rejected"
+            self.retry_later(s)
+        return None
+
+    def request(self, s: RobotState) -> tuple[dict[str, Any], float]:
+        """(Open the session if needed and) POST one step; the answer and its round trip (ms)."""
+        if self.session is None:
+            self.session = self.client.create_session(
+                self.body if self.body is not None
+                else session_body(self.sc, self.cfg, (s.px, s.py), self.goal))
+            self.first_step = True
+        t0 = self.clock()
+        deadline = max(self.cfg.deadline_s, self.cfg.first_deadline_s) if self.first_step \
+            else self.cfg.deadline_s
+        resp = self.client.step(self.session, s.as_service_state(), deadline)
+        return resp, (self.clock() - t0) * 1e3
+
+    def walk_during_answer(self, held: Command, rtt_ms: float) -> None:
+        """Latency mode: a real robot walks on while the service computes, so the old command
+        stays in force for the round trip (the first answer is awaited standing)."""
+        if self.cfg.latency and not self.first_step:
+            self.spent = round(rtt_ms / 1e3 / C.POLICY_DT) * C.POLICY_DT  # whole ticks
+            if self.spent > 0:
+                self.sink.apply(held, self.spent)
+
+    def take_answer(self, s: RobotState, resp: dict[str, Any], rtt_ms: float) -> None:
+        """Log the answer; its first command if optimal, else stand (and say so once)."""
+        self.first_step = False
+        self.last_ok = s.t
+        self.replans.append({"t": round(s.t, 3), "status": resp["status"],
+                             "solve_ms": resp.get("solve_ms"), "rtt_ms": rtt_ms,
+                             "min_clearance": resp.get("min_clearance"),
+                             "path_remaining": resp.get("path_remaining")})
+        self.service_goal = bool(resp.get("goal_reached"))
+        if resp["status"] == "optimal" and resp.get("commands"):
+            vx, vy, wz = map(float, resp["commands"][0])
+            self.cmd = (vx, vy, wz)
+            self.backoff = self.cfg.backoff_s[0]
+            return
+        if self.cmd != ZERO or not self.incidents or self.incidents[-1]["kind"] != "status":
+            self.incident(s.t, "status", f"MPC status {resp['status']!r} "
+                          f"(violation {resp.get('violation')}); standing until the next "
+                          "optimal answer")
+        # Keep replanning at the normal rate: standing usually restores feasibility, and a
+        # non-optimal answer still proves the service is up.
+        self.cmd = ZERO
+
+    def retry_later(self, s: RobotState) -> None:
+        """Exponential backoff (robot time) before the next request after a failure."""
+        self.next_try = s.t + self.backoff
+        self.backoff = min(2 * self.backoff, self.cfg.backoff_s[1])
+
+
+def run_episode(sc: Scenario, cfg: NavConfig, client: SessionAPI, source: StateSource,
+                sink: CommandSink, goal: tuple[float, float],
+                body: dict[str, Any] | None = None,
+                clock: Callable[[], float] = time.perf_counter) -> Episode:
+    """Drive the robot to ``goal`` through the service (see the module docstring).
+
+    ``body``: the session to open instead of :func:`session_body`'s. With a ``path`` in it
+    (path tracking) the goal is the service's ``goal_reached`` (the path's end on its last
+    segment: a closed loop ends where it starts), not the distance to ``goal``. ``clock``
+    (wall seconds) times each round trip.
+    """
+    loop = _Loop(sc, cfg, client, sink, goal, body, clock)
+    period = 1.0 / cfg.replan_hz
+    outcome = "time_limit"
+    # Bounded: every pass advances the robot's time by one period, and the loop ends at the
+    # scenario's time limit at the latest.
+    for _ in range(math.ceil(sc.time_limit_s / period) + 2):
+        s = source.read()
+        loop.history.append((s.t, s.px, s.py))
+        end = loop.end(s)
+        if end is not None:
+            outcome = end
+            break
+        spent = 0.0
+        if s.t + 1e-9 >= loop.next_try:
+            rejected = loop.replan(s)
+            if rejected is not None:
+                outcome = rejected
+                break
+            spent = loop.spent
+        if period - spent > 1e-9:
+            sink.apply(loop.cmd, period - spent)
+    if loop.session is not None:
+        client.delete_session(loop.session)
+    final = source.read()
+    return Episode(summary={"outcome": outcome, "t_end": round(final.t, 3)},
+                   incidents=loop.incidents, replans=loop.replans)
+
+
+# --- the episode's summary ----------------------------------------------------------------------
+
+
+def _pct(values: list[float], q: float) -> float | None:
+    return round(float(np.percentile(values, q)), 3) if values else None
+
+
+def fell_and_succeeded(ep: Episode, rows: list[dict[str, float]]) -> tuple[bool, bool]:
+    """(fell, success): a fall ends the episode or shows in a tick row; success is the goal
+    reached without a fall."""
+    fell = ep.summary["outcome"] == "fell" or any(r["fallen"] for r in rows)
+    return fell, ep.summary["outcome"] == "goal_reached" and not fell
+
+
+def summarize(sc: Scenario, ep: Episode, rows: list[dict[str, float]]) -> dict[str, Any]:
+    """An episode's summary JSON (Table II's metrics plus context) from the loop's result and
+    the tick rows."""
+    viol = [r["violation"] for r in rows] or [0.0]
+    contacts = sum(1 for r in rows if r["contacts"] > 0)
+    fell, success = fell_and_succeeded(ep, rows)
+    solve = [r["solve_ms"] for r in ep.replans if r["solve_ms"] is not None]
+    rtt = [r["rtt_ms"] for r in ep.replans]
+    return {
+        "success": success,
+        "time_s": ep.summary["t_end"],
+        "mean_violation": round(float(np.mean(viol)), 5),
+        "max_violation": round(float(np.max(viol)), 5),
+        "contacts": contacts,
+        "fell": fell,
+        "solve_ms_p50": _pct(solve, 50),
+        "solve_ms_p99": _pct(solve, 99),
+        "collision_free_success": success and contacts == 0,
+        "outcome": ep.summary["outcome"],
+        "incidents": len(ep.incidents),
+        "replans": len(ep.replans),
+        "rtt_ms_p50": _pct(rtt, 50),
+        "rtt_ms_p99": _pct(rtt, 99),
+        "scenario": sc.name,
+        "footprint": sc.footprint_name,
+    }
+
+
+def write_outputs(out: Path, summary: dict[str, Any], ep: Episode,
+                  rows: list[dict[str, float]]) -> None:
+    """``summary.json`` (summary + incidents), ``trajectory.csv`` (50 Hz), ``replans.csv``.
+
+    The summary is written last and atomically (temp + rename): its presence marks a complete
+    episode, which ``bench-nav`` relies on to resume.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    for name, table in (("trajectory.csv", rows), ("replans.csv", ep.replans)):
+        with (out / name).open("w", newline="") as fh:
+            if table:
+                w = csv.DictWriter(fh, fieldnames=list(table[0]))
+                w.writeheader()
+                w.writerows(table)
+    tmp = out / "summary.json.tmp"
+    tmp.write_text(json.dumps({**summary, "incident_log": ep.incidents}, indent=1) + "\n")
+    os.replace(tmp, out / "summary.json")

@@ -1,0 +1,116 @@
+"""The navigation loop with fakes (no simulator, no server): its interfaces at work."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import pytest
+
+from sim_client.client import ServiceError
+from sim_client.nav import scenarios as S
+from sim_client.nav.loop import Command, NavConfig, RobotState, run_episode
+
+Answer = dict[str, Any] | Exception
+
+
+class _Point:
+    """A StateSource + CommandSink that integrates the command exactly (a kinematic robot)."""
+
+    def __init__(self) -> None:
+        self.t, self.x, self.y = 0.0, 0.7, 1.5
+        self.applied: list[Command] = []
+
+    def read(self) -> RobotState:
+        return RobotState(self.t, self.x, self.y, 0.0, 0.0, 0.0, 0.0, 0.0)
+
+    def apply(self, command: Command, duration_s: float) -> None:
+        self.applied.append(command)
+        self.x += command[0] * duration_s
+        self.t += duration_s
+
+
+class _FakeClient:
+    """The loop's :class:`~sim_client.nav.loop.SessionAPI`: each step answers ``answers(state)``
+    (raised when it is an exception)."""
+
+    def __init__(self, answers: Callable[[dict[str, float | None]], Answer]) -> None:
+        self.answers = answers
+
+    def create_session(self, body: dict[str, Any], timeout: float = 10.0) -> str:
+        return "ses_fake"
+
+    def step(self, session_id: str, state: dict[str, float | None],
+             timeout: float) -> dict[str, Any]:
+        a = self.answers(state)
+        if isinstance(a, Exception):
+            raise a
+        return a
+
+    def delete_session(self, session_id: str) -> None:
+        pass
+
+
+def test_loop_stands_on_relaxed_and_stops_on_rejection() -> None:
+    sc = S.load("corridor_70")
+
+    def answers(state: dict[str, Any]) -> Answer:
+        ok = {"status": "optimal", "commands": [[0.5, 0.0, 0.0]], "solve_ms": 1.0}
+        return {**ok, "status": "relaxed"} if 2.0 <= state["px"] < 2.1 else ok
+
+    robot = _Point()
+    ep = run_episode(sc, NavConfig(model_id="m"), _FakeClient(answers), robot, robot, (3.0, 1.5))
+    # The fake robot stands forever once relaxed: the loop reports it stuck, having logged it.
+    assert ep.summary["outcome"] == "stuck" and ep.incidents[0]["kind"] == "status"
+    assert robot.applied[-1] == (0.0, 0.0, 0.0)
+
+    robot = _Point()
+    err = ServiceError("no collision-free path", 422, "no_path", "goal")
+    ep = run_episode(sc, NavConfig(model_id="m"), _FakeClient(lambda s: err), robot, robot,
+                     (3.0, 1.5))
+    assert ep.summary["outcome"] == "rejected" and "no_path" in ep.incidents[0]["message"]
+
+
+class _Timed(_Point):
+    """A _Point that also records how long each command was held."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.held: list[tuple[Command, float]] = []
+
+    def apply(self, command: Command, duration_s: float) -> None:
+        self.held.append((command, duration_s))
+        super().apply(command, duration_s)
+
+
+@pytest.mark.parametrize("solve_s", [0.06, 0.3])  # whole 20 ms ticks
+def test_latency_mode_keeps_the_old_command_while_the_service_computes(solve_s: float) -> None:
+    """--latency: each answer's round trip is simulated on the previous command; an answer
+    slower than the period is followed by the next request at once (no extra hold)."""
+    sc = S.load("corridor_70")
+    n = {"calls": 0}
+    wall = [0.0]  # a fake wall clock: each answer takes exactly solve_s
+
+    def answers(state: dict[str, Any]) -> Answer:
+        n["calls"] += 1
+        wall[0] += solve_s
+        return {"status": "optimal", "commands": [[0.1 * n["calls"], 0.0, 0.0]], "solve_ms": 1.0}
+
+    robot = _Timed()
+    cfg = NavConfig(model_id="m", replan_hz=5.0, latency=True, deadline_s=5.0)
+    ep = run_episode(sc, cfg, _FakeClient(answers), robot, robot, (1.5, 1.5),
+                     clock=lambda: wall[0])
+    assert ep.summary["outcome"] == "goal_reached"
+    held = robot.held
+    # the first answer is awaited
+    assert held[0][0] == (0.1, 0.0, 0.0) and held[0][1] == pytest.approx(0.2)
+    if solve_s < 0.2:
+        # each later pass: (previous command, the round trip), then (new, rest of the period)
+        pairs = list(zip(held[1::2], held[2::2], strict=False))
+        assert len(pairs) >= 3
+        for (old, late), (new, rest) in pairs:
+            assert old[0] < new[0] and late == pytest.approx(solve_s) and late + rest == \
+                pytest.approx(0.2), held
+    else:  # every later pass is one round trip on the previous command, nothing more
+        assert len(held) == n["calls"] >= 3
+        assert all(d == pytest.approx(solve_s) for _, d in held[1:]), held
