@@ -29,10 +29,10 @@ TARGET_WALL_S = 600.0
 # Run as a script from a checkout: make the repo's packages importable without an install.
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+from sim_client.data.collect import CollectConfig, collect  # noqa: E402
+
 
 def run_case(workers: int, batch_size: int, duration_s: float, assets: str | None) -> dict:
-    from sim_client.data.collect import CollectConfig, collect
-
     cfg = CollectConfig(
         trajectories=workers * batch_size,
         duration_s=duration_s,
@@ -64,8 +64,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[4, 8, 16])
     p.add_argument("--assets", default=None, help="assets dir (default: $KOOPNAV_G1_ASSETS)")
     args = p.parse_args(argv)
-
-    from sim_client.data.collect import CollectConfig
 
     settle = CollectConfig(trajectories=1, duration_s=1.0).settle_s
     paper_robot_s = PAPER_TRAJECTORIES * (PAPER_DURATION_S + settle)

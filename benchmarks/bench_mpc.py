@@ -91,7 +91,8 @@ def stats(ms: list[float]) -> dict[str, float]:
 
 def run_case(base: MPCRequest, starts: list[np.ndarray], solver: str, repeats: int
              ) -> dict[str, Any]:
-    total, inner, iters, statuses = [], [], [], {}
+    total, inner, iters = [], [], []
+    statuses: dict[str, int] = {}
     for st in starts:
         req = replace(base, state=st, solver=solver,
                       last_command=np.array([st[3], st[4], st[5]]))

@@ -1,4 +1,4 @@
-"""Write the built-in scenario files ``sim_client/scenarios/*.json`` and their pictures.
+"""Write the built-in scenario files ``sim_client/nav/scenarios/*.json`` and their pictures.
 
 Run from the repository root: ``.venv/bin/python scripts/gen_scenarios.py`` (rewrites the JSON
 and ``docs/img/scenario_*.png``). The JSON files are the source of truth that

@@ -85,7 +85,7 @@ def npz_bytes(cols: dict[str, np.ndarray] | Trajectory) -> bytes:
     if isinstance(cols, Trajectory):
         cols = cols.to_arrays()
     buf = io.BytesIO()
-    np.savez(buf, **cols)
+    np.savez(buf, allow_pickle=False, **cols)
     return buf.getvalue()
 
 

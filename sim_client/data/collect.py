@@ -45,6 +45,9 @@ from sim_client.data.commands import (
 )
 from sim_client.errors import ConfigError
 from sim_client.g1 import constants as C
+from sim_client.g1.assets import check
+from sim_client.g1.policy import BatchedPolicy, load_weights
+from sim_client.g1.sim import G1BatchSim
 
 LOG_COLUMNS: tuple[str, ...] = (
     "t",
@@ -148,9 +151,6 @@ def simulate_batch(
     policy_weights: dict[str, np.ndarray] | None = None,
 ) -> list[TrajectoryResult]:
     """Simulate the trajectories ``indices`` together in one batched simulator."""
-    from sim_client.g1.policy import BatchedPolicy
-    from sim_client.g1.sim import G1BatchSim
-
     n = len(indices)
     policy = BatchedPolicy.from_state_dict(policy_weights, n) if policy_weights else None
     sim = G1BatchSim(n, assets_dir, policy=policy, init_noise=cfg.init_noise)
@@ -261,8 +261,6 @@ def _worker_run(indices: list[int]) -> list[TrajectoryResult]:
 
 def _policy_weights(assets_dir: Path) -> dict[str, np.ndarray]:
     """The policy's weights as numpy arrays, loaded once in the parent (only it imports torch)."""
-    from sim_client.g1.policy import load_weights
-
     return load_weights(assets_dir / C.POLICY_FILE)
 
 
@@ -308,8 +306,6 @@ def collect(
     second of the whole run (process start-up included).
     """
     from tqdm import tqdm
-
-    from sim_client.g1.assets import check
 
     assets = check(assets_dir)
     out = Path(out_dir)

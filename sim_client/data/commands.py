@@ -88,7 +88,7 @@ def check_strategy(name: str) -> Strategy:
     """``name`` if it is a known strategy; a ConfigError listing the valid names otherwise."""
     if name not in STRATEGIES:
         raise ConfigError(f"unknown strategy {name!r}; valid: {', '.join(STRATEGIES)}")
-    return name  # type: ignore[return-value]
+    return name
 
 
 def draw_sequence(

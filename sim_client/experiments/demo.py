@@ -131,9 +131,10 @@ def plot_eigenvalues(model: dict[str, Any], path: Path) -> None:
     fig, ax = plt.subplots(figsize=(4.2, 4.2), dpi=90)
     th = np.linspace(0, 2 * np.pi, 200)
     ax.plot(np.cos(th), np.sin(th), color="0.6", lw=0.8)
-    for key, style in (("before", dict(marker="x", color="tab:red", s=20)),
-                       ("after", dict(marker="o", facecolors="none", edgecolors="tab:blue",
-                                      s=22))):
+    styles: tuple[tuple[str, dict[str, Any]], ...] = (
+        ("before", dict(marker="x", color="tab:red", s=20)),
+        ("after", dict(marker="o", facecolors="none", edgecolors="tab:blue", s=22)))
+    for key, style in styles:
         z = _complex(eig.get(key))
         if len(z):
             ax.scatter(z.real, z.imag, label=f"{key} clipping (max |l| {np.abs(z).max():.3f})",

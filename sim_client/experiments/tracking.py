@@ -326,8 +326,8 @@ def run_bench_track(cfg: BenchTrackConfig) -> dict[str, Any]:
     """Fit (or take) the models, track every shape with every (model, solver), write
     ``tracking.{json,md}`` and the figures."""
     log = _log
-    for s in cfg.shapes:
-        reference_loop(s, DEFAULT_SIZE.get(s, 1.0))  # a bad shape fails before any fitting
+    for shape in cfg.shapes:
+        reference_loop(shape, DEFAULT_SIZE.get(shape, 1.0))  # a bad shape fails before fitting
     cfg.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     keys = tuple(dict.fromkeys(k for k, _ in cfg.runs))

@@ -31,6 +31,8 @@ from typing import Any
 import numpy as np
 
 from sim_client.g1 import constants as C
+from sim_client.g1.assets import resolve_dir
+from sim_client.g1.sim import G1BatchSim, configure_model
 
 SEGMENT_THICKNESS = 0.02  # m: physical thickness of a "segment" wall
 WALL_PREFIX = "wall_"
@@ -44,9 +46,6 @@ def build_model(
 ):
     """The G1 scene with one static geom per obstacle, set up for ``pd`` (see the module doc)."""
     import mujoco
-
-    from sim_client.g1.assets import resolve_dir
-    from sim_client.g1.sim import configure_model
 
     spec = mujoco.MjSpec.from_file(str(resolve_dir(assets_dir) / C.SCENE_XML))
     rgba = [0.55, 0.35, 0.25, 1.0]
@@ -167,20 +166,10 @@ def _cover(points: np.ndarray, k: int) -> tuple[np.ndarray, float]:
     return best[1], best[0]
 
 
-def measure_footprint(
-    assets_dir: str | os.PathLike[str] | None = None,
-    k: int = 3,
-    walk_s: float = 4.0,
-    vx: float = 0.5,
-    settle_s: float = 1.0,
-) -> dict[str, Any]:
-    """Circles covering the G1's planar extent while walking (see the module docstring).
-
-    Returns ``{"circles": [(dx, dy, r), ...], "sway": (sx, sy), "extent": [xmin, xmax, ymin,
-    ymax]}`` with the circles in the pelvis heading frame (x forward), radius = cover + sway.
-    """
-    from sim_client.g1.sim import G1BatchSim
-
+def _walk(assets_dir: str | os.PathLike[str] | None, walk_s: float, vx: float,
+          settle_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """A straight walk at ``vx``: the robot's geom points in the pelvis heading frame over the
+    steady gait (after the first second), and the pelvis (x, y, yaw) at every tick."""
     sim = G1BatchSim(1, assets_dir)
     sim.reset(0)
     stand = np.zeros((1, 3))
@@ -198,10 +187,14 @@ def measure_footprint(
         c, s = math.cos(r.yaw[0]), math.sin(r.yaw[0])
         p = _geom_points(m, d) - np.array([r.px[0], r.py[0]])
         local.append(p @ np.array([[c, -s], [s, c]]))
-    pts = np.concatenate(local)
-    # Sway: the pelvis' deviation from its own path averaged over one gait period, in the
-    # heading frame (the MPC plans the smoothed path; the real body swings about it).
-    pv = np.asarray(pelvis)[round(1.0 / C.POLICY_DT):]
+    return np.concatenate(local), np.asarray(pelvis)
+
+
+def _sway(pelvis: np.ndarray) -> tuple[float, float]:
+    """(forward, lateral) sway: the pelvis' largest deviation from its own path averaged over
+    one gait period, in the heading frame (the MPC plans the smoothed path; the real body
+    swings about it)."""
+    pv = pelvis[round(1.0 / C.POLICY_DT):]
     win = round(C.PHASE_PERIOD / C.POLICY_DT)
     kern = np.ones(win) / win
     sx = np.convolve(pv[:, 0], kern, "valid")
@@ -212,12 +205,29 @@ def measure_footprint(
     yaw = pv[off:off + len(sx), 2]
     lat = np.abs(-np.sin(yaw) * dx + np.cos(yaw) * dy).max()
     lon = np.abs(np.cos(yaw) * dx + np.sin(yaw) * dy).max()
-    centres, r = _cover(pts, k)
-    sway = float(max(lat, lon))
+    return float(lon), float(lat)
+
+
+def measure_footprint(
+    assets_dir: str | os.PathLike[str] | None = None,
+    k: int = 3,
+    walk_s: float = 4.0,
+    vx: float = 0.5,
+    settle_s: float = 1.0,
+) -> dict[str, Any]:
+    """Circles covering the G1's planar extent while walking (see the module docstring).
+
+    Returns ``{"circles": [(dx, dy, r), ...], "sway": (sx, sy), "extent": [xmin, xmax, ymin,
+    ymax]}`` with the circles in the pelvis heading frame (x forward), radius = cover + sway.
+    """
+    pts, pelvis = _walk(assets_dir, walk_s, vx, settle_s)
+    lon, lat = _sway(pelvis)
+    centres, radius = _cover(pts, k)
+    sway = max(lat, lon)
     return {
-        "circles": [(round(float(x), 3), 0.0, round(r + sway, 3)) for x, _ in centres],
-        "sway": (round(float(lon), 4), round(float(lat), 4)),
+        "circles": [(round(float(x), 3), 0.0, round(radius + sway, 3)) for x, _ in centres],
+        "sway": (round(lon, 4), round(lat, 4)),
         "extent": [round(float(v), 3) for v in (pts[:, 0].min(), pts[:, 0].max(),
                                                 pts[:, 1].min(), pts[:, 1].max())],
-        "cover_radius": round(r, 4),
+        "cover_radius": round(radius, 4),
     }

@@ -336,7 +336,7 @@ def validate(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
     if not isinstance(data, dict):
         raise ScenarioError(f"{source}: a scenario must be a JSON object")
     name = str(data.get("name") or Path(source).stem)
-    b = data.get("bounds")
+    b: Any = data.get("bounds")
     bounds_ok = _num_list(b, 4) and b[0] < b[2] and b[1] < b[3]
     if not bounds_ok:
         problems.append("bounds: expected [xmin, ymin, xmax, ymax] with xmin < xmax, ymin < ymax")
@@ -364,7 +364,7 @@ def validate(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
     good_obs = [ob for ob, ok in zip(obstacles, obs_ok, strict=True) if ok]
     rad = circumscribed_radius(footprint) if footprint else 0.0
     for key in ("start", "goal"):
-        spec = data.get(key)
+        spec: Any = data.get(key)
         if not _check_set(key, spec, problems) or not bounds_ok:
             continue
         pts = _positions(spec)

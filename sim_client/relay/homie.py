@@ -64,7 +64,7 @@ def decode_command(data: bytes, member: str = "cmd") -> tuple[float, float, floa
     fp, *vals = struct.unpack(">Q4d", data)
     if fp != lcm_fingerprint([(member, "double", ["4"])]):
         raise ValueError("not a command_lcmt message (fingerprint mismatch)")
-    return tuple(vals)  # type: ignore[return-value]
+    return tuple(vals)
 
 
 class HomieBackend:

@@ -63,7 +63,7 @@ class MocapSource:
     def __init__(self, system: str, hostname: str, body: str,
                  filt: VelocityFilter | None = None) -> None:
         try:
-            import motioncapture  # type: ignore[import-not-found]
+            import motioncapture
         except ImportError as exc:
             raise RelayError("--pose mocap needs the optional 'motioncapture' package "
                              "(pip install motioncapture)") from exc

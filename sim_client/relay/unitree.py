@@ -20,16 +20,24 @@ import json
 import threading
 import time
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from cyclonedds.domain import Domain, DomainParticipant
-from cyclonedds.idl import IdlStruct, types
 from cyclonedds.idl import annotations as annotate
+from cyclonedds.idl import types
 from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
 from sim_client.relay.base import RelayError
+
+if TYPE_CHECKING:
+    # mypy reads cyclonedds as untyped (its IDL field annotations are a runtime DSL, see
+    # pyproject); this says what the real base class takes: a ``typename`` class keyword.
+    class IdlStruct:
+        def __init_subclass__(cls, typename: str = "", **kwargs: Any) -> None: ...
+else:
+    from cyclonedds.idl import IdlStruct
 
 REQUEST_TOPIC = "rt/api/sport/request"
 RESPONSE_TOPIC = "rt/api/sport/response"

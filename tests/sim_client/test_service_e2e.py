@@ -95,7 +95,8 @@ def test_collect_upload_fit_get_model(server: str, logs: Path, tmp_path: Path, c
         assert len(m["metrics"]["rollout_rmse_pos"]) == 12
         states = c.predict(model_id, {"px": 0, "py": 0, "yaw": 0, "vx": 0.3, "vy": 0, "wz": 0,
                                       "phase": 0.1}, [[0.5, 0.0, 0.0]] * 4)
-    assert len(states) == 5 and states[-1]["px"] > 0.3  # walks forward
+    end = states[-1]["px"]
+    assert len(states) == 5 and end is not None and end > 0.3  # walks forward
 
 
 @pytest.mark.sim

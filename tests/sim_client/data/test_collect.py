@@ -62,6 +62,7 @@ def test_logs_pass_the_service_validation(collected: dict[int, Path]) -> None:
         assert traj.has_phase and abs(traj.rate_hz - C.POLICY_HZ) < 1e-6
         assert traj.samples == round(3.0 / C.POLICY_DT) + 1
         # The log's own invariants: t is simulated time, phase its gait clock.
+        assert traj.phase is not None
         steps = np.rint(traj.t / C.SIM_DT).astype(np.int64)
         np.testing.assert_allclose(traj.t, steps * C.SIM_DT, atol=1e-9)
         np.testing.assert_allclose(

@@ -68,7 +68,7 @@ def test_engine_pd_equals_python_pd(assets_dir: Path) -> None:
     cmd = np.array([[0.5, 0.0, 0.3]])
     runs = {}
     for pd in ("engine", "python"):
-        sim = G1BatchSim(1, assets_dir, pd=pd)  # type: ignore[arg-type]
+        sim = G1BatchSim(1, assets_dir, pd=pd)
         sim.reset(0)
         for _ in range(50):  # 1 s
             sim.step(cmd)

@@ -160,7 +160,9 @@ def test_mocap_velocity_filter_on_synthetic_poses() -> None:
         x = 0.4 / wz * (math.sin(yaw0 + wz * t) - math.sin(yaw0)) + rng.normal(0, 1e-3)
         y = -0.4 / wz * (math.cos(yaw0 + wz * t) - math.cos(yaw0)) + rng.normal(0, 1e-3)
         out.append(f.update(t, x, y, yaw))
-    tail = np.array([(s.vx, s.vy, s.wz) for s in out[100:]])
+    kept = [s for s in out[100:] if s is not None]
+    assert len(kept) == 200  # no frame of the smooth walk is dropped
+    tail = np.array([(s.vx, s.vy, s.wz) for s in kept])
     assert np.abs(tail.mean(axis=0) - [0.4, 0.0, 0.3]).max() < 0.02
     assert tail[:, 0].std() < 0.08  # raw differences of 1 mm noise at 100 Hz: ~0.14 m/s
     assert f.update(3.0, 50.0, 0.0, 0.0) is None  # a 50 m jump is a marker error
