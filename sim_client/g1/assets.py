@@ -18,6 +18,8 @@ from functools import cache
 from pathlib import Path
 from typing import Any
 
+import httpx
+
 from sim_client.errors import AssetsError
 
 ENV_VAR = "KOOPNAV_G1_ASSETS"
@@ -168,8 +170,6 @@ def fetch(
     Raises:
         AssetsError: listing every file that could not be downloaded or failed its checksum.
     """
-    import httpx  # only the fetch path needs the network client
-
     d = resolve_dir(dest)
     sources = load_manifest()["sources"]
     urls = {k: v["base_url"] for k, v in sources.items()}

@@ -1,0 +1,55 @@
+"""``koopnav-sim``: every subcommand parses and documents its options; the relay's help needs
+neither mujoco nor torch."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from sim_client.cli import build_parser, main
+
+REPO = Path(__file__).resolve().parents[3]
+COMMANDS = ["assets", "collect", "fit", "bench-predict", "navigate", "bench-nav", "demo",
+            "track", "bench-track", "relay"]
+
+
+def _subparsers(p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:
+    (sub,) = [a for a in p._actions if isinstance(a, argparse._SubParsersAction)]
+    return dict(sub.choices)
+
+
+def test_the_subcommands_keep_their_names_and_every_option_says_what_it_does() -> None:
+    commands = _subparsers(build_parser())
+    assert list(commands) == COMMANDS
+    parsers = {**commands, **{f"assets {k}": v for k, v in
+                              _subparsers(commands["assets"]).items()}}
+    for name, p in parsers.items():
+        for a in p._actions:
+            if a.option_strings and a.option_strings != ["-h", "--help"]:
+                assert a.help, f"{name} {a.option_strings} has no help"
+        text = p.format_help()
+        assert "issue" not in text, name
+    help_of = {a.dest: a.help for a in commands["navigate"]._actions}
+    assert commands["navigate"].format_help().count("(default: 0.25)") == 1
+    assert help_of["assets"] and "KOOPNAV_G1_ASSETS" in str(help_of["assets"])
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help_exits_zero(command: str, capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main([command, "--help"])
+    assert exc.value.code == 0 and f"koopnav-sim {command}" in capsys.readouterr().out
+
+
+def test_relay_help_needs_neither_mujoco_nor_torch() -> None:
+    code = ("import sys; sys.modules['mujoco'] = None; sys.modules['torch'] = None\n"
+            "from sim_client.cli import main\n"
+            "sys.exit(main(['relay', '--help']))")
+    r = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "--backend {unitree,homie}" in r.stdout and "(default: 0.3)" in r.stdout
