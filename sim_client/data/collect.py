@@ -144,27 +144,16 @@ def batches(cfg: CollectConfig) -> list[list[int]]:
     return [list(range(s, min(s + b, n))) for s in range(0, n, b)]
 
 
-def simulate_batch(
-    indices: Sequence[int],
-    cfg: CollectConfig,
-    assets_dir: str | os.PathLike[str] | None = None,
-    policy_weights: dict[str, np.ndarray] | None = None,
-) -> list[TrajectoryResult]:
-    """Simulate the trajectories ``indices`` together in one batched simulator."""
-    n = len(indices)
-    policy = BatchedPolicy.from_state_dict(policy_weights, n) if policy_weights else None
-    sim = G1BatchSim(n, assets_dir, policy=policy, init_noise=cfg.init_noise)
-    plans = [plan(cfg, i) for i in indices]
-    for j, (_, _, reset_ss) in enumerate(plans):
-        sim.reset(j, reset_ss)
-
-    settle, rows_n = _ticks(cfg.settle_s), _ticks(cfg.duration_s) + 1
+def _simulate(sim: G1BatchSim, sched: np.ndarray, settle: int, rows_n: int
+              ) -> tuple[np.ndarray, np.ndarray]:
+    """Run the batch: ``settle`` ticks of zero command, then the schedules (n, rows_n, 3),
+    logging every read-out after the settle. Returns the log (n, rows_n, columns; NaN after
+    a robot's end) and each robot's first fallen tick (-1: none)."""
+    n = sim.n
     total = settle + rows_n
     zero = np.zeros((n, 3))
-    sched = np.stack([p[1].commands for p in plans])  # (n, rows_n, 3)
     log = np.full((n, rows_n, len(LOG_COLUMNS)), np.nan)
     fall_tick = np.full(n, -1, dtype=np.int64)  # tick index of the first fallen read-out
-
     for k in range(total):
         r = sim.readout()
         newly = sim.active & r.fallen
@@ -180,41 +169,67 @@ def simulate_batch(
         if k == total - 1:
             break  # the last row is a read-out only
         sim.step(cmd)
+    return log, fall_tick
+
+
+def _meta(cfg: CollectConfig, index: int, strategy: str, sched: Schedule, fall_tick: int,
+          keep: int, settle: int, total: int) -> dict[str, Any]:
+    """The sidecar JSON of one trajectory."""
+    fell = fall_tick >= 0
+    return {
+        "format_version": LOG_FORMAT_VERSION,
+        "index": int(index),
+        "seed": int(cfg.seed),
+        "strategy": strategy,
+        "fell": fell,
+        "fall_time_s": round(float(fall_tick) * C.POLICY_DT, 6) if fell else None,
+        "fell_during_settle": bool(fell and fall_tick < settle),
+        "samples": int(keep),
+        "rate_hz": C.POLICY_HZ,
+        "t0_s": cfg.settle_s,
+        "logged_s": round(max(keep - 1, 0) * C.POLICY_DT, 6),
+        "simulated_s": round((fall_tick if fell else total - 1) * C.POLICY_DT, 6),
+        "command_offset_s": round(sched.offset_ticks * C.POLICY_DT, 6),
+        "command_interval_s": cfg.commands.interval_s,
+        "command_ranges": cfg.commands.ranges_dict(),
+        "columns": list(LOG_COLUMNS),
+        "frames": {
+            "px,py,yaw": "world",
+            "vx,vy": "heading (yaw-only) frame",
+            "wz": "world z angular velocity (yaw rate)",
+            "cmd_*": "body frame",
+        },
+        "written": keep >= cfg.min_samples,
+    }
+
+
+def simulate_batch(
+    indices: Sequence[int],
+    cfg: CollectConfig,
+    assets_dir: str | os.PathLike[str] | None = None,
+    policy_weights: dict[str, np.ndarray] | None = None,
+) -> list[TrajectoryResult]:
+    """Simulate the trajectories ``indices`` together in one batched simulator."""
+    n = len(indices)
+    policy = BatchedPolicy.from_state_dict(policy_weights, n) if policy_weights else None
+    sim = G1BatchSim(n, assets_dir, policy=policy, init_noise=cfg.init_noise)
+    plans = [plan(cfg, i) for i in indices]
+    for j, (_, _, reset_ss) in enumerate(plans):
+        sim.reset(j, reset_ss)
+    settle, rows_n = _ticks(cfg.settle_s), _ticks(cfg.duration_s) + 1
+    sched = np.stack([p[1].commands for p in plans])  # (n, rows_n, 3)
+    log, fall_tick = _simulate(sim, sched, settle, rows_n)
 
     out = []
     margin = _ticks(cfg.fall_margin_s)
     for j, idx in enumerate(indices):
         strategy, sch, _ = plans[j]
-        fell = bool(fall_tick[j] >= 0)
-        keep = rows_n if not fell else max(0, int(fall_tick[j]) - settle - margin)
+        tick = int(fall_tick[j])
+        keep = rows_n if tick < 0 else max(0, tick - settle - margin)
         rows = log[j, :keep].copy()
         if keep:
             rows[:, 3] = np.unwrap(rows[:, 3])  # continuous yaw, no 2 pi jumps
-        meta = {
-            "format_version": LOG_FORMAT_VERSION,
-            "index": int(idx),
-            "seed": int(cfg.seed),
-            "strategy": strategy,
-            "fell": fell,
-            "fall_time_s": round(float(fall_tick[j]) * C.POLICY_DT, 6) if fell else None,
-            "fell_during_settle": bool(fell and fall_tick[j] < settle),
-            "samples": int(keep),
-            "rate_hz": C.POLICY_HZ,
-            "t0_s": cfg.settle_s,
-            "logged_s": round(max(keep - 1, 0) * C.POLICY_DT, 6),
-            "simulated_s": round((int(fall_tick[j]) if fell else total - 1) * C.POLICY_DT, 6),
-            "command_offset_s": round(sch.offset_ticks * C.POLICY_DT, 6),
-            "command_interval_s": cfg.commands.interval_s,
-            "command_ranges": cfg.commands.ranges_dict(),
-            "columns": list(LOG_COLUMNS),
-            "frames": {
-                "px,py,yaw": "world",
-                "vx,vy": "heading (yaw-only) frame",
-                "wz": "world z angular velocity (yaw rate)",
-                "cmd_*": "body frame",
-            },
-            "written": keep >= cfg.min_samples,
-        }
+        meta = _meta(cfg, idx, strategy, sch, tick, keep, settle, settle + rows_n)
         out.append(TrajectoryResult(index=int(idx), rows=rows, meta=meta))
     return out
 

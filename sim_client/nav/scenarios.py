@@ -330,6 +330,40 @@ def _check_set(key: str, spec: Any, problems: list[str]) -> bool:
     return True
 
 
+def _check_numbers(data: dict[str, Any], problems: list[str]) -> None:
+    """Positive limits and tolerances, an integer horizon in 1..50, a time limit at all."""
+    for key in ("time_limit_s", "goal_tolerance", "speed", "wall_height"):
+        v = data.get(key, 1.0)
+        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+            problems.append(f"{key}: expected a positive number, got {v!r}")
+    h = data.get("horizon", 8)
+    if not (isinstance(h, int) and 1 <= h <= 50):
+        problems.append(f"horizon: expected an integer in 1..50, got {h!r}")
+    if "time_limit_s" not in data:
+        problems.append("time_limit_s: required")
+
+
+def _check_placement(key: str, pts: np.ndarray, b: list[float], obstacles: list[Any],
+                     obs_ok: list[bool], rad: float, problems: list[str]) -> None:
+    """The start or goal positions ``pts`` inside the bounds ``b`` and the footprint (radius
+    ``rad``) clear of every valid obstacle."""
+    out = (pts[:, 0] < b[0]) | (pts[:, 0] > b[2]) | (pts[:, 1] < b[1]) | (pts[:, 1] > b[3])
+    if out.any():
+        x, y = pts[int(np.argmax(out))]
+        problems.append(f"{key}: ({x:.2f}, {y:.2f}) is outside the bounds {b}")
+        return
+    for i, ob in enumerate(obstacles):
+        if not obs_ok[i]:
+            continue
+        sd = signed_distance(pts, ob)
+        if (sd < rad).any():
+            x, y = pts[int(np.argmin(sd))]
+            problems.append(
+                f"{key} overlaps obstacles[{i}]: the footprint (radius {rad:.2f} m) at "
+                f"({x:.2f}, {y:.2f}) is {float(sd.min()):.3f} m from it"
+            )
+
+
 def validate(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
     """Check a scenario dict; return the :class:`Scenario` or raise one :class:`ScenarioError`."""
     problems: list[str] = []
@@ -352,37 +386,15 @@ def validate(data: dict[str, Any], source: str = "<scenario>") -> Scenario:
         footprint, fp_name = resolve_footprint(fp_value)
     except ScenarioError as exc:
         problems.append(str(exc))
-    for key in ("time_limit_s", "goal_tolerance", "speed", "wall_height"):
-        v = data.get(key, 1.0)
-        if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-            problems.append(f"{key}: expected a positive number, got {v!r}")
+    _check_numbers(data, problems)
     h = data.get("horizon", 8)
-    if not (isinstance(h, int) and 1 <= h <= 50):
-        problems.append(f"horizon: expected an integer in 1..50, got {h!r}")
-    if "time_limit_s" not in data:
-        problems.append("time_limit_s: required")
     good_obs = [ob for ob, ok in zip(obstacles, obs_ok, strict=True) if ok]
     rad = circumscribed_radius(footprint) if footprint else 0.0
     for key in ("start", "goal"):
         spec: Any = data.get(key)
         if not _check_set(key, spec, problems) or not bounds_ok:
             continue
-        pts = _positions(spec)
-        out = (pts[:, 0] < b[0]) | (pts[:, 0] > b[2]) | (pts[:, 1] < b[1]) | (pts[:, 1] > b[3])
-        if out.any():
-            x, y = pts[int(np.argmax(out))]
-            problems.append(f"{key}: ({x:.2f}, {y:.2f}) is outside the bounds {b}")
-            continue
-        for i, ob in enumerate(obstacles):
-            if not obs_ok[i]:
-                continue
-            sd = signed_distance(pts, ob)
-            if (sd < rad).any():
-                x, y = pts[int(np.argmin(sd))]
-                problems.append(
-                    f"{key} overlaps obstacles[{i}]: the footprint (radius {rad:.2f} m) at "
-                    f"({x:.2f}, {y:.2f}) is {float(sd.min()):.3f} m from it"
-                )
+        _check_placement(key, _positions(spec), b, obstacles, obs_ok, rad, problems)
     if problems:
         raise ScenarioError(f"scenario {source} is invalid: " + "; ".join(problems))
     return Scenario(
