@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
-import sys
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field
@@ -40,10 +39,11 @@ from sim_client.errors import ConfigError
 from sim_client.experiments import paper
 from sim_client.experiments.common import (
     MODELS,
-    collected_dataset,
+    dataset_for,
     episode_path,
     fit_models,
     label,
+    logger,
     read_summary,
 )
 from sim_client.experiments.plots import plot_paths
@@ -92,15 +92,7 @@ class BenchNavConfig:
         return self.pairs_maze if scenario.startswith("maze") else self.pairs_corridor
 
 
-def _log(msg: str) -> None:
-    print(f"bench-nav: {msg}", file=sys.stderr, flush=True)
-
-
-def dataset_for(cfg: BenchNavConfig) -> Path:
-    """The logs to fit from: ``cfg.logs``, or a dataset collected into ``cfg.out/dataset``."""
-    return collected_dataset(cfg.out, cfg.logs, _log, trajectories=cfg.trajectories,
-                             duration_s=cfg.duration_s, seed=cfg.collect_seed,
-                             workers=cfg.workers, assets=cfg.assets, progress=cfg.progress)
+_log = logger("bench-nav")
 
 
 def _episode_dir(cfg: BenchNavConfig, fp: str, margin: float, sc: str, seed: int, key: str
@@ -306,7 +298,7 @@ def run_bench_nav(cfg: BenchNavConfig) -> dict[str, Any]:
     cfg.out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     need_data = any(k not in cfg.model_ids for k in cfg.models)
-    logs_dir = dataset_for(cfg) if need_data else None
+    logs_dir = dataset_for(cfg, _log) if need_data else None
     ids = fit_models(cfg.server, cfg.models, logs_dir, _log, cfg.model_ids, cfg.progress,
                      cache=cfg.out / "models.json")
     plan, runs = _plan(cfg, ids)

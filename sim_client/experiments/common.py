@@ -16,9 +16,10 @@ from __future__ import annotations
 
 import csv
 import json
+import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -59,7 +60,37 @@ def label(key: str) -> str:
     return MODELS[key][0] if key in MODELS else key
 
 
+def logger(name: str) -> Log:
+    """A progress log on stderr, one line per message prefixed with ``name``."""
+
+    def log(msg: str) -> None:
+        print(f"{name}: {msg}", file=sys.stderr, flush=True)
+
+    return log
+
+
 # --- the dataset --------------------------------------------------------------------------------
+
+
+class DatasetSettings(Protocol):
+    """The collection fields a benchmark config carries (bench-nav, bench-track)."""
+
+    @property
+    def out(self) -> Path: ...
+    @property
+    def logs(self) -> Path | None: ...
+    @property
+    def trajectories(self) -> int: ...
+    @property
+    def duration_s(self) -> float: ...
+    @property
+    def collect_seed(self) -> int: ...
+    @property
+    def workers(self) -> int: ...
+    @property
+    def assets(self) -> str | None: ...
+    @property
+    def progress(self) -> bool: ...
 
 
 def collected_dataset(out: Path, logs: Path | None, log: Log, *, trajectories: int,
@@ -85,6 +116,13 @@ def collected_dataset(out: Path, logs: Path | None, log: Log, *, trajectories: i
     log(f"collecting {trajectories} x {duration_s:g} s into {d}")
     collect(ccfg, d, assets, workers, progress=progress)
     return d
+
+
+def dataset_for(cfg: DatasetSettings, log: Log) -> Path:
+    """:func:`collected_dataset` with a benchmark config's collection fields."""
+    return collected_dataset(cfg.out, cfg.logs, log, trajectories=cfg.trajectories,
+                             duration_s=cfg.duration_s, seed=cfg.collect_seed,
+                             workers=cfg.workers, assets=cfg.assets, progress=cfg.progress)
 
 
 # --- fitting through the service ----------------------------------------------------------------

@@ -36,7 +36,13 @@ import numpy as np
 
 from sim_client.client import ServiceClient
 from sim_client.errors import ConfigError
-from sim_client.experiments.common import MODELS, collected_dataset, episode_path, fit_models
+from sim_client.experiments.common import (
+    MODELS,
+    collected_dataset,
+    episode_path,
+    fit_models,
+    logger,
+)
 from sim_client.experiments.plots import plot_paths
 from sim_client.experiments.rollouts import ConstantCommand, constant_rollouts, simulate_constant
 from sim_client.nav.navigate import NavRun, navigate
@@ -63,8 +69,7 @@ class DemoConfig:
     server_start_timeout_s: float = 60.0
 
 
-def _log(msg: str) -> None:
-    print(f"demo: {msg}", file=sys.stderr, flush=True)
+_log = logger("demo")
 
 
 def _free_port() -> int:

@@ -19,7 +19,6 @@ Nothing here imports ``service``: the service is only reached through :mod:`sim_
 from __future__ import annotations
 
 import json
-import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -27,7 +26,7 @@ from typing import Any
 
 from sim_client.client import ServiceClient, find_logs
 from sim_client.errors import ConfigError
-from sim_client.experiments.common import collected_dataset
+from sim_client.experiments.common import collected_dataset, logger
 from sim_client.experiments.predict_report import STRUCTURED, write_report
 from sim_client.experiments.rollouts import ConstantCommand, constant_rollouts, simulate_constant
 
@@ -83,8 +82,7 @@ class BenchConfig:
         }
 
 
-def _log(msg: str) -> None:
-    print(f"bench-predict: {msg}", file=sys.stderr, flush=True)
+_log = logger("bench-predict")
 
 
 def dataset_dir(cfg: BenchConfig) -> Path:

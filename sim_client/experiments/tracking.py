@@ -32,7 +32,6 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -45,9 +44,10 @@ from sim_client.experiments import paper
 from sim_client.experiments.common import (
     MODELS,
     Registry,
-    collected_dataset,
+    dataset_for,
     episode_path,
     fit_models,
+    logger,
     read_csv,
     read_summary,
 )
@@ -311,15 +311,7 @@ def _finished(run: TrackRun) -> dict[str, Any] | None:
     return s if s is not None and s.get("run") == run.key() else None
 
 
-def _log(msg: str) -> None:
-    print(f"bench-track: {msg}", file=sys.stderr, flush=True)
-
-
-def dataset_for(cfg: BenchTrackConfig) -> Path:
-    """The logs to fit from: ``cfg.logs``, or a dataset collected into ``cfg.out/dataset``."""
-    return collected_dataset(cfg.out, cfg.logs, _log, trajectories=cfg.trajectories,
-                             duration_s=cfg.duration_s, seed=cfg.collect_seed,
-                             workers=cfg.workers, assets=cfg.assets, progress=cfg.progress)
+_log = logger("bench-track")
 
 
 def run_bench_track(cfg: BenchTrackConfig) -> dict[str, Any]:
@@ -332,7 +324,7 @@ def run_bench_track(cfg: BenchTrackConfig) -> dict[str, Any]:
     t0 = time.perf_counter()
     keys = tuple(dict.fromkeys(k for k, _ in cfg.runs))
     given = dict(cfg.model_ids or {})
-    logs_dir = dataset_for(cfg) if any(k not in given for k in keys) else None
+    logs_dir = dataset_for(cfg, _log) if any(k not in given for k in keys) else None
     ids = fit_models(cfg.server, keys, logs_dir, log, given, cfg.progress,
                      cache=cfg.out / "models.json", registry=_registry())
     episodes = []
