@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Lint and test koopnav. Uses the venv in $KOOPNAV_VENV (default .venv); creates it and
+# Lint, type-check and test koopnav. Uses the venv in $KOOPNAV_VENV (default .venv); creates it and
 # installs the package with its dev extra when it does not exist yet (a newcomer's first run).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -11,4 +11,6 @@ if [ ! -x "$VENV/bin/python" ]; then
 fi
 
 "$VENV/bin/ruff" check .
+# the type checker (settings in pyproject.toml: strict for service/ and models_store/)
+"$VENV/bin/mypy" service models_store sim_client tests benchmarks scripts
 "$VENV/bin/python" -m pytest -q "$@"

@@ -1,15 +1,20 @@
-"""The layers of ``sim_client``, checked on its source (``ast``, nothing imported).
+"""The layers of koopnav, checked on its source (``ast``, nothing imported).
 
-* no import cycle among its modules (module-level imports; ``if TYPE_CHECKING:`` ones are
-  annotations only);
-* the relay depends on the loop, the client, the errors, the scenarios and the robot constants
-  only: never on the simulated robot, data collection or the experiments;
-* the loop (:mod:`sim_client.nav.loop`) reaches neither mujoco nor torch;
-* experiments do not import each other (shared code is in common/paper/plots/rollouts; the
-  prediction benchmark renders through its own report module);
-* ``sim_client`` never imports ``service``;
-* imports inside functions are for optional third-party packages only (and for the two relay
-  modules that need cyclonedds at import time).
+One import graph over ``service``, ``models_store`` and ``sim_client`` (module-level imports and
+imports inside functions; ``if TYPE_CHECKING:`` blocks are annotations only and skipped):
+
+* no import cycle, counting imports inside functions too (a cycle hidden behind a
+  function-level import is still a cycle);
+* imports inside functions are for optional third-party packages only;
+* the math (``service.koopman``, ``service.mpc``, ``service.planning``, ``service.geometry``)
+  never imports fastapi, pydantic, the API, the settings, the store, the jobs or the sessions;
+  ``service.koopman`` does not import the MPC;
+* the store never imports ``service``; ``sim_client`` never imports ``service``;
+* the HTTP boundary: fastapi and pydantic only in ``service.api``, ``service.core`` and the app
+  factory / CLI;
+* in ``sim_client``: the relay depends on the loop, the client, the errors, the scenarios and
+  the robot constants only (never on the simulated robot, data collection or the experiments);
+  the loop reaches neither mujoco nor torch; experiments do not import each other.
 """
 
 from __future__ import annotations
@@ -18,20 +23,25 @@ import ast
 from functools import cache
 from pathlib import Path
 
-PKG = Path(__file__).resolve().parents[2] / "sim_client"
-OPTIONAL = {"mujoco", "torch", "matplotlib", "tqdm", "lcm", "motioncapture", "cyclonedds"}
+ROOT = Path(__file__).resolve().parents[1]
+PACKAGES = ("service", "models_store", "sim_client")
+OPTIONAL = {"mujoco", "torch", "matplotlib", "tqdm", "lcm", "motioncapture", "cyclonedds",
+            "casadi", "uvicorn", "osqp", "daqp", "piqp", "clarabel"}
+MATH = ("service.koopman", "service.mpc", "service.planning", "service.geometry")
+#: where the HTTP boundary's libraries may be imported
+HTTP_BOUNDARY = ("service.api", "service.core", "service.main", "service.cli")
 #: our modules that import cyclonedds (optional) at module level
 NEEDS_CYCLONEDDS = {"sim_client.relay.unitree", "sim_client.relay.odom"}
 SHARED_EXPERIMENT_MODULES = {"common", "paper", "plots", "rollouts"}
 
 
 def _name(path: Path) -> str:
-    rel = path.relative_to(PKG.parent).with_suffix("")
+    rel = path.relative_to(ROOT).with_suffix("")
     parts = rel.parts[:-1] if rel.name == "__init__" else rel.parts
     return ".".join(parts)
 
 
-MODULES = {_name(p): p for p in PKG.rglob("*.py")}
+MODULES = {_name(p): p for pkg in PACKAGES for p in (ROOT / pkg).rglob("*.py")}
 
 
 def _targets(node: ast.Import | ast.ImportFrom, module: str) -> list[str]:
@@ -94,12 +104,23 @@ def reach(module: str) -> set[str]:
     return seen
 
 
+def _in(module: str, prefixes: tuple[str, ...] | str) -> bool:
+    prefixes = (prefixes,) if isinstance(prefixes, str) else prefixes
+    return any(module == p or module.startswith(p + ".") for p in prefixes)
+
+
+def _all_imports(module: str) -> frozenset[str]:
+    top, inner = imports(module)
+    return top | inner
+
+
 def test_the_module_graph_has_no_cycle() -> None:
+    """Direct imports, function-level ones included (a lazy import does not break a cycle)."""
     state: dict[str, int] = {}  # 1: on the stack, 2: done
 
     def visit(m: str, path: list[str]) -> None:
         state[m] = 1
-        for n in sorted(set(imports(m)[0]) & set(MODULES)):
+        for n in sorted(_all_imports(m) & set(MODULES)):
             if state.get(n) == 1:
                 raise AssertionError(f"import cycle: {' -> '.join([*path, m, n])}")
             if state.get(n) is None:
@@ -109,6 +130,40 @@ def test_the_module_graph_has_no_cycle() -> None:
     for m in sorted(MODULES):
         if m not in state:
             visit(m, [])
+
+
+def test_the_math_imports_no_web_store_or_service_state() -> None:
+    forbidden_ours = ("service.api", "service.core", "service.jobs", "service.sessions",
+                      "service.main", "service.cli", "service.logs", "models_store")
+    for m in [m for m in MODULES if _in(m, MATH)]:
+        for n in _all_imports(m):
+            assert n.split(".")[0] not in {"fastapi", "pydantic", "pydantic_settings",
+                                           "starlette", "uvicorn"}, f"{m} imports {n}"
+            assert not _in(n, forbidden_ours), f"{m} imports {n}"
+        if _in(m, "service.koopman"):
+            assert not any(_in(n, "service.mpc") for n in _all_imports(m)), m
+
+
+def test_fastapi_and_pydantic_only_at_the_http_boundary() -> None:
+    web = {"fastapi", "pydantic", "pydantic_settings", "starlette"}
+    for m in MODULES:
+        if _in(m, HTTP_BOUNDARY):
+            continue
+        bad = {n for n in _all_imports(m) if n.split(".")[0] in web}
+        assert not bad, f"{m} imports {sorted(bad)} outside the HTTP boundary"
+
+
+def test_the_store_and_the_sim_client_never_import_the_service() -> None:
+    for m in [m for m in MODULES if _in(m, ("models_store", "sim_client"))]:
+        bad = {n for n in _all_imports(m) if _in(n, "service")}
+        assert not bad, f"{m} imports {sorted(bad)}"
+
+
+def test_lazy_imports_only_for_optional_packages() -> None:
+    for m in MODULES:
+        for n in imports(m)[1]:
+            ok = n.split(".")[0] in OPTIONAL or n in NEEDS_CYCLONEDDS
+            assert ok, f"{m} imports {n} inside a function"
 
 
 def test_the_relay_depends_on_the_loop_only() -> None:
@@ -139,12 +194,3 @@ def test_experiments_do_not_import_each_other() -> None:
         if m == prefix + "predict":
             others -= {prefix + "predict_report"}
         assert not others, f"{m} imports {sorted(others)}"
-
-
-def test_no_service_import_and_lazy_imports_only_for_optional_packages() -> None:
-    for m in MODULES:
-        top, inner = imports(m)
-        assert not {n for n in top | inner if n.split(".")[0] == "service"}, m
-        for n in inner:
-            ok = n.split(".")[0] in OPTIONAL or n in NEEDS_CYCLONEDDS
-            assert ok, f"{m} imports {n} inside a function"
