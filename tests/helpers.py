@@ -86,7 +86,7 @@ def npz_bytes(cols: dict[str, np.ndarray] | Trajectory) -> bytes:
     if isinstance(cols, Trajectory):
         cols = cols.to_arrays()
     buf = io.BytesIO()
-    np.savez(buf, allow_pickle=False, **cols)
+    np.savez(buf, allow_pickle=True, **cols)  # the default, spelled out for numpy's stubs
     return buf.getvalue()
 
 
