@@ -54,6 +54,14 @@ class PlanningError(InvalidInput):
     code = "no_path"
 
 
+class UnsupportedContentType(InvalidInput):
+    """A request body of another content type than the operation takes (HTTP 415); ``field``
+    is ``content-type`` and the message names the operation that takes it."""
+
+    status_code = 415
+    code = "unsupported_media_type"
+
+
 class NotFound(KoopnavError):
     """A log, model or job id that is not in the store (HTTP 404)."""
 

@@ -221,6 +221,12 @@ def _read_npz(data: bytes, max_samples: int) -> dict[str, FloatArray]:
 # --------------------------------------------------------------------------- checks
 
 
+def validate_columns(cols: dict[str, FloatArray], max_samples: int) -> Trajectory:
+    """The checks every log passes, whatever its format (CSV, NPZ, ROS 2 bag): sample cap,
+    finite values, strictly increasing time at a fixed rate, phase in [0, 1)."""
+    return _validate(cols, max_samples)
+
+
 def _validate(cols: dict[str, FloatArray], max_samples: int) -> Trajectory:
     n = cols["t"].shape[0]
     if n > max_samples:

@@ -55,6 +55,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         "logs, fit models (with spectral clipping), inspect and roll them out; plan waypoints (A*) "
         "and track them with a lifted linear MPC around obstacles, per request or per session.",
         lifespan=lifespan,
+        # operationId = the route function's name (``start_fit``, ``upload_log``): what client
+        # generators name their functions after
+        generate_unique_id_function=lambda route: route.name,
     )
     app.dependency_overrides[get_settings] = lambda: settings
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)

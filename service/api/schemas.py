@@ -212,40 +212,44 @@ PositiveFinite = Annotated[float, Field(allow_inf_nan=False, gt=0)]
 OBSTACLE_TYPES: tuple[str, ...] = ("circle", "box", "polygon", "segment")
 
 
-class CircleObstacle(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+def _tag_required(schema: dict[str, Any]) -> None:
+    """Keep the discriminator ``type`` in ``required`` (OpenAPI wants the discriminator
+    property required, and the server needs it to pick the shape) while its default (the one
+    value it can take) lets generated clients fill it in (``CircleObstacle(center=..,
+    radius=..)`` sends ``"type": "circle"``)."""
+    schema["required"] = ["type", *[r for r in schema.get("required", []) if r != "type"]]
 
-    type: Literal["circle"]
+
+class _Obstacle(BaseModel):
+    model_config = ConfigDict(extra="forbid", json_schema_extra=_tag_required)
+
+
+class CircleObstacle(_Obstacle):
+    type: Literal["circle"] = "circle"
     center: Point
     radius: PositiveFinite
 
 
-class BoxObstacle(BaseModel):
+class BoxObstacle(_Obstacle):
     """A rectangle of full ``size`` [width, height] centred at ``center``, rotated by ``yaw``."""
 
-    model_config = ConfigDict(extra="forbid")
-
-    type: Literal["box"]
+    type: Literal["box"] = "box"
     center: Point
     size: Annotated[list[PositiveFinite], Field(min_length=2, max_length=2)]
     yaw: FiniteFloat = 0.0
 
 
-class PolygonObstacle(BaseModel):
+class PolygonObstacle(_Obstacle):
     """A convex polygon (either orientation)."""
 
-    model_config = ConfigDict(extra="forbid")
-
-    type: Literal["polygon"]
+    type: Literal["polygon"] = "polygon"
     vertices: list[Point] = Field(min_length=3, max_length=1000)
 
 
-class SegmentObstacle(BaseModel):
+class SegmentObstacle(_Obstacle):
     """A line segment (a wall without thickness)."""
 
-    model_config = ConfigDict(extra="forbid")
-
-    type: Literal["segment"]
+    type: Literal["segment"] = "segment"
     a: Point
     b: Point
 

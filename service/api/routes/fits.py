@@ -1,21 +1,28 @@
 """Start fit and sweep jobs, from stored log ids (JSON) or from uploads in the same request.
 
-Two content types on one path, so one curl command can upload and fit:
+One request content type per operation, so that client generators (openapi-python-client, ...)
+handle every operation:
 
-* ``application/json``: a :class:`FitBody`.
-* ``multipart/form-data``: repeated ``file`` fields (logs, stored first and appended to
-  ``logs``) plus an optional ``spec`` field holding the same JSON.
+* ``POST /v1/fits``, ``POST /v1/sweeps``: ``application/json``, a :class:`FitBody`.
+* ``POST /v1/fits/upload``, ``POST /v1/sweeps/upload``: ``multipart/form-data``, repeated
+  ``file`` fields (CSV, NPZ or ROS 2 bag files, stored first and appended to ``logs``) plus an
+  optional ``spec`` field holding the same JSON.
 
-The body is parsed by hand (FastAPI cannot bind one parameter to either content type), so the
-request schema is documented through ``openapi_extra``.
+Multipart sent to the JSON paths is still accepted, as before the split, but answered with a
+``Deprecation`` header pointing at the upload path (curl scripts written earlier keep working).
+
+The bodies are parsed by hand (to keep the multipart limits and one 422 shape), so the request
+schemas are documented through ``openapi_extra``.
 """
 
 from __future__ import annotations
 
+import io
 import json
 from typing import Any
 
-from fastapi import APIRouter, Request, status
+import numpy as np
+from fastapi import APIRouter, Request, Response, status
 from fastapi.concurrency import run_in_threadpool
 from fastapi.exceptions import RequestValidationError
 from pydantic import ValidationError
@@ -24,9 +31,12 @@ from starlette.datastructures import UploadFile
 from models_store import Store
 from service.api.deps import JobsDep, SettingsDep, StoreDep
 from service.api.schemas import ErrorBody, FitAccepted, FitBody
+from service.bags import BagTopics, bag_storage, parse_bag
 from service.core.config import Settings
-from service.errors import InvalidInput
+from service.errors import InvalidInput, LogFormatError, UnsupportedContentType
 from service.jobs import JobManager, submit_job
+from service.koopman.spec import DatasetSpec
+from service.koopman.trajectory import Trajectory
 
 router = APIRouter(prefix="/v1", tags=["fits"])
 
@@ -40,21 +50,28 @@ _DATASET_FIELDS = (
 )
 
 
-def _openapi(kind: str) -> dict[str, Any]:
+def _openapi_json() -> dict[str, Any]:
     ref = {"$ref": "#/components/schemas/FitBody"}
+    return {"requestBody": {"required": True, "content": {"application/json": {"schema": ref}}}}
+
+
+def _openapi_upload(kind: str) -> dict[str, Any]:
     return {
         "requestBody": {
             "required": True,
             "content": {
-                "application/json": {"schema": ref},
                 "multipart/form-data": {
                     "schema": {
+                        "title": f"{kind.capitalize()}Upload",
                         "type": "object",
+                        "required": ["file"],
                         "properties": {
                             "file": {
                                 "type": "array",
                                 "items": {"type": "string", "format": "binary"},
-                                "description": "log files (CSV or NPZ); repeat the field",
+                                "description": "log files (CSV, NPZ, or ROS 2 bags: .mcap / "
+                                ".db3 with one Odometry and one Twist(Stamped) topic); repeat "
+                                "the field",
                             },
                             "spec": {
                                 "type": "string",
@@ -73,6 +90,7 @@ def _openapi(kind: str) -> dict[str, Any]:
 _RESPONSES: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorBody, "description": "unknown log id; field names it (`logs[2]`)"},
     413: {"model": ErrorBody},
+    415: {"model": ErrorBody, "description": "the other operation's content type"},
     422: {"model": ErrorBody, "description": "bad request or bad log; field names the culprit"},
     429: {"model": ErrorBody, "description": "job queue full; see Retry-After"},
 }
@@ -86,8 +104,18 @@ def _parse_body(raw: Any) -> FitBody:
         raise RequestValidationError(exc.errors()) from None
 
 
-async def _read_request(request: Request) -> tuple[FitBody, list[tuple[bytes, str | None]]]:
+Uploads = list[tuple[bytes, str | None]]
+
+
+async def _read_request(request: Request, *, multipart: bool) -> tuple[FitBody, Uploads]:
+    """The body of a JSON (``multipart=False``) or upload operation; the other content type
+    is refused with 415 naming the operation to use (multipart on a JSON path is the one
+    exception, kept for scripts written before the split)."""
     ctype = request.headers.get("content-type", "").split(";")[0].strip().lower()
+    if multipart and ctype != "multipart/form-data":
+        raise UnsupportedContentType(
+            f"send multipart/form-data (file, spec) here; for a JSON body use "
+            f"{request.url.path.removesuffix('/upload')}", field="content-type")
     if ctype == "multipart/form-data":
         # The context manager closes the spooled temp files of the uploads when done.
         async with request.form(max_files=10_000, max_fields=100) as form:
@@ -115,9 +143,49 @@ async def _read_request(request: Request) -> tuple[FitBody, list[tuple[bytes, st
             raise InvalidInput(f"the body is not valid JSON: {exc}", field="body") from None
         return _parse_body(data), []
     raise InvalidInput(
-        f"unsupported content type {ctype!r}; send application/json or multipart/form-data",
+        f"unsupported content type {ctype!r}; send application/json here, or multipart/form-data "
+        f"to {request.url.path}/upload",
         field="content-type",
     )
+
+
+def _bags_as_npz(uploads: Uploads, max_samples: int) -> Uploads:
+    """ROS 2 bag uploads (default topic mapping) converted to NPZ bytes of the same columns,
+    so the fit's upload path (CSV/NPZ) stores them like any log; other files pass as they are.
+    """
+    out: Uploads = []
+    for i, (data, filename) in enumerate(uploads):
+        if bag_storage(data) is None:
+            out.append((data, filename))
+            continue
+        try:
+            traj = parse_bag(data, BagTopics(), max_samples=max_samples)
+        except LogFormatError as exc:
+            name = f" ({filename})" if filename else ""
+            raise LogFormatError(f"file[{i}]{name}: {exc.message}",
+                                 field=f"file[{i}].{exc.field}") from None
+        out.append((_npz_bytes(traj), filename))
+    return out
+
+
+def _npz_bytes(traj: Trajectory) -> bytes:
+    buf = io.BytesIO()
+    # numpy's stub types **kwds against its allow_pickle keyword; the columns are arrays
+    savez: Any = np.savez
+    savez(buf, **traj.to_arrays())
+    return buf.getvalue()
+
+
+def _check_validation_split(body: FitBody, n_logs: int) -> None:
+    """A held-out split needs two logs: refuse a one-log fit at submission (422), not in the
+    worker minutes later."""
+    fraction = (body.validation_fraction if body.validation_fraction is not None
+                else DatasetSpec().validation_fraction)
+    if n_logs == 1 and fraction > 0:
+        raise InvalidInput(
+            f"one log cannot be split into training and validation (validation_fraction "
+            f"{fraction:g}); upload a second log, or set validation_fraction to 0 to fit on "
+            "all of it without held-out metrics", field="validation_fraction")
 
 
 def _submit(
@@ -128,6 +196,8 @@ def _submit(
     jobs: JobManager,
     settings: Settings,
 ) -> FitAccepted:
+    _check_validation_split(body, len(body.logs) + len(uploads))
+    uploads = _bags_as_npz(uploads, settings.max_samples_per_log)
     record = submit_job(
         store,
         jobs,
@@ -143,18 +213,44 @@ def _submit(
     return FitAccepted(job_id=record["id"], log_ids=record["request"]["logs"], status="queued")
 
 
+_DEPRECATED = {"Deprecation": "true"}
+
+
+def _deprecated(response: Response, uploads: Uploads, path: str) -> None:
+    if uploads:
+        response.headers.update(_DEPRECATED)
+        response.headers["Link"] = f'<{path}/upload>; rel="alternate"'
+
+
 @router.post(
     "/fits",
     status_code=status.HTTP_202_ACCEPTED,
     response_model=FitAccepted,
     responses=_RESPONSES,
-    openapi_extra=_openapi("fit"),
+    openapi_extra=_openapi_json(),
 )
 async def start_fit(
+    request: Request, response: Response, store: StoreDep, jobs: JobsDep, settings: SettingsDep
+) -> FitAccepted:
+    """Queue a fit of one model from stored logs; poll ``GET /v1/jobs/{job_id}``."""
+    body, uploads = await _read_request(request, multipart=False)
+    _deprecated(response, uploads, "/v1/fits")
+    return await run_in_threadpool(_submit, "fit", body, uploads, store, jobs, settings)
+
+
+@router.post(
+    "/fits/upload",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=FitAccepted,
+    responses=_RESPONSES,
+    openapi_extra=_openapi_upload("fit"),
+)
+async def start_fit_upload(
     request: Request, store: StoreDep, jobs: JobsDep, settings: SettingsDep
 ) -> FitAccepted:
-    """Queue a fit of one model; poll ``GET /v1/jobs/{job_id}``."""
-    body, uploads = await _read_request(request)
+    """Upload logs and queue a fit of them in one request (``curl -F file=@a.csv -F
+    file=@b.csv -F 'spec={...}'``); poll ``GET /v1/jobs/{job_id}``."""
+    body, uploads = await _read_request(request, multipart=True)
     return await run_in_threadpool(_submit, "fit", body, uploads, store, jobs, settings)
 
 
@@ -163,11 +259,27 @@ async def start_fit(
     status_code=status.HTTP_202_ACCEPTED,
     response_model=FitAccepted,
     responses=_RESPONSES,
-    openapi_extra=_openapi("sweep"),
+    openapi_extra=_openapi_json(),
 )
 async def start_sweep(
-    request: Request, store: StoreDep, jobs: JobsDep, settings: SettingsDep
+    request: Request, response: Response, store: StoreDep, jobs: JobsDep, settings: SettingsDep
 ) -> FitAccepted:
     """Queue the Table I sweep (grid + baselines on one split); the job returns a leaderboard."""
-    body, uploads = await _read_request(request)
+    body, uploads = await _read_request(request, multipart=False)
+    _deprecated(response, uploads, "/v1/sweeps")
+    return await run_in_threadpool(_submit, "sweep", body, uploads, store, jobs, settings)
+
+
+@router.post(
+    "/sweeps/upload",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=FitAccepted,
+    responses=_RESPONSES,
+    openapi_extra=_openapi_upload("sweep"),
+)
+async def start_sweep_upload(
+    request: Request, store: StoreDep, jobs: JobsDep, settings: SettingsDep
+) -> FitAccepted:
+    """Upload logs and queue the Table I sweep over them in one request."""
+    body, uploads = await _read_request(request, multipart=True)
     return await run_in_threadpool(_submit, "sweep", body, uploads, store, jobs, settings)

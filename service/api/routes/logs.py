@@ -1,15 +1,22 @@
-"""Trajectory logs: upload (CSV or NPZ), list, get, delete."""
+"""Trajectory logs: upload (CSV, NPZ or a ROS 2 bag), list, get, delete.
+
+The upload is dispatched on the file's content: a ROS 2 bag file (MCAP or sqlite3 storage,
+recognised by its magic bytes) goes to :func:`service.bags.parse_bag` with the topic mapping of
+the form fields, anything else to the CSV/NPZ parser; both end in the same validation and the
+same stored log.
+"""
 
 from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, File, Response, UploadFile, status
+from fastapi import APIRouter, File, Form, Response, UploadFile, status
 
 from service.api.deps import JobsDep, SettingsDep, StoreDep
 from service.api.schemas import ErrorBody, LogList, LogPublic
-from service.errors import Conflict
-from service.logs import ingest_logs
+from service.bags import BagTopics, bag_storage, parse_bag
+from service.errors import Conflict, InvalidInput
+from service.logs import ingest_logs, store_log
 
 router = APIRouter(prefix="/v1/logs", tags=["logs"])
 
@@ -22,13 +29,37 @@ _ERRORS: dict[int | str, dict[str, Any]] = {
 
 @router.post("", status_code=status.HTTP_201_CREATED, response_model=LogPublic, responses=_ERRORS)
 def upload_log(
-    file: Annotated[UploadFile, File(description="CSV with a header row, or NPZ of columns")],
+    file: Annotated[UploadFile, File(
+        description="CSV with a header row, NPZ of columns, or a ROS 2 bag file (.mcap or "
+        ".db3: nav_msgs/Odometry + geometry_msgs/Twist(Stamped) topics)")],
     store: StoreDep,
     settings: SettingsDep,
+    odom_topic: Annotated[str | None, Form(
+        max_length=256, description="bags: the nav_msgs/msg/Odometry topic (pose + body "
+        "velocity); default: the bag's only one")] = None,
+    cmd_topic: Annotated[str | None, Form(
+        max_length=256, description="bags: the geometry_msgs/msg/Twist or TwistStamped command "
+        "topic; default: the bag's only one")] = None,
+    phase_topic: Annotated[str | None, Form(
+        max_length=256, description="bags: a std_msgs/msg/Float32 or Float64 gait-phase topic "
+        "in [0, 1); default: the only such topic whose name contains 'phase', else none")] = None,
+    rate_hz: Annotated[float | None, Form(
+        gt=0, le=10_000, description="bags: resampling rate (Hz); default: the odometry's "
+        "median rate")] = None,
 ) -> LogPublic:
-    """Upload one log (``curl -F file=@log.csv``); it is validated fully before it is stored."""
+    """Upload one log (``curl -F file=@log.csv``, or ``-F file=@run.mcap -F odom_topic=/odom``
+    for a bag); it is validated fully before it is stored."""
     # Sync route: FastAPI runs it in a thread, so parsing a large CSV never blocks the loop.
     data = file.file.read()
+    if bag_storage(data) is not None:
+        topics = BagTopics(odom=odom_topic, cmd=cmd_topic, phase=phase_topic, rate_hz=rate_hz)
+        traj = parse_bag(data, topics, max_samples=settings.max_samples_per_log)
+        return LogPublic.model_validate(store_log(store, traj, file.filename))
+    given = [n for n, v in (("odom_topic", odom_topic), ("cmd_topic", cmd_topic),
+                            ("phase_topic", phase_topic), ("rate_hz", rate_hz)) if v is not None]
+    if given:
+        raise InvalidInput(f"{given[0]} applies to ROS 2 bag files only (.mcap / .db3); this "
+                           "file is not one", field=given[0])
     [meta] = ingest_logs(store, [(data, file.filename)], max_samples=settings.max_samples_per_log)
     return LogPublic.model_validate(meta)
 
