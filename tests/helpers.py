@@ -90,6 +90,78 @@ def npz_bytes(cols: dict[str, np.ndarray] | Trajectory) -> bytes:
     return buf.getvalue()
 
 
+def bag_bytes(
+    traj: Trajectory,
+    tmp: Path,
+    *,
+    storage: str = "mcap",
+    odom: str = "/odom",
+    cmd: str = "/cmd_vel",
+    cmd_type: str = "geometry_msgs/msg/TwistStamped",
+    phase: str | None = "/gait_phase",
+    extra_topics: Sequence[tuple[str, str]] = (),
+    t0: float = 1000.0,
+    drop: slice | None = None,
+) -> bytes:
+    """``traj`` as a ROS 2 bag file written by rosbags (the reader the service uses is tested
+    against the real writer, never against hand-made bytes): Odometry on ``odom`` (pose in
+    ``odom``, body twist), the command on ``cmd`` (``Twist`` or ``TwistStamped``), the phase as
+    ``std_msgs/msg/Float32`` on ``phase``; every sample at ``t0 + t``. ``extra_topics`` adds
+    empty-typed connections (name, type) to make choices ambiguous; ``drop`` removes those
+    odometry samples (a dropout)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    path = tmp / f"bag-{next(_bag_count)}"
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    keep = np.ones(traj.samples, bool)
+    if drop is not None:
+        keep[drop] = False
+    with Writer(path, version=9, storage_plugin=plugin) as w:
+        co = w.add_connection(odom, "nav_msgs/msg/Odometry", typestore=ts)
+        cc = w.add_connection(cmd, cmd_type, typestore=ts)
+        cp = w.add_connection(phase, "std_msgs/msg/Float32", typestore=ts) if phase else None
+        for name, kind in extra_topics:
+            w.add_connection(name, kind, typestore=ts)
+        for i in range(traj.samples):
+            ns = round((t0 + float(traj.t[i])) * 1e9)
+            hdr = T["std_msgs/msg/Header"](
+                stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                frame_id="odom")
+            v3 = T["geometry_msgs/msg/Vector3"]
+            px, py, yaw, vx, vy, wz = (float(v) for v in traj.state[i])
+            if keep[i]:
+                msg = T["nav_msgs/msg/Odometry"](
+                    header=hdr, child_frame_id="base_link",
+                    pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                        pose=T["geometry_msgs/msg/Pose"](
+                            position=T["geometry_msgs/msg/Point"](x=px, y=py, z=0.75),
+                            orientation=T["geometry_msgs/msg/Quaternion"](
+                                x=0.0, y=0.0, z=float(np.sin(yaw / 2)),
+                                w=float(np.cos(yaw / 2)))),
+                        covariance=np.zeros(36)),
+                    twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                        twist=T["geometry_msgs/msg/Twist"](linear=v3(x=vx, y=vy, z=0.0),
+                                                           angular=v3(x=0.0, y=0.0, z=wz)),
+                        covariance=np.zeros(36)))
+                w.write(co, ns, ts.serialize_cdr(msg, "nav_msgs/msg/Odometry"))
+            c = traj.command[i]
+            tw = T["geometry_msgs/msg/Twist"](linear=v3(x=float(c[0]), y=float(c[1]), z=0.0),
+                                              angular=v3(x=0.0, y=0.0, z=float(c[2])))
+            cm = T[cmd_type](header=hdr, twist=tw) if cmd_type.endswith("Stamped") else tw
+            w.write(cc, ns, ts.serialize_cdr(cm, cmd_type))
+            if cp is not None and traj.phase is not None:
+                ph = T["std_msgs/msg/Float32"](data=float(traj.phase[i]))
+                w.write(cp, ns, ts.serialize_cdr(ph, "std_msgs/msg/Float32"))
+    [f] = path.glob("*.mcap" if storage == "mcap" else "*.db3")
+    return f.read_bytes()
+
+
+_bag_count = itertools.count()
+
+
 # ---------------------------------------------------------------- a real server
 
 
@@ -174,7 +246,7 @@ def fit_over_http(client: httpx.Client, model: dict[str, Any], seeds: tuple[int,
     files = [("file", (f"m{s}.npz", npz_bytes(synthetic_trajectory(s, duration=duration))))
              for s in seeds]
     spec = {"model": model, "window": 8}
-    r = client.post("/v1/fits", files=files, data={"spec": json.dumps(spec)})
+    r = client.post("/v1/fits/upload", files=files, data={"spec": json.dumps(spec)})
     assert r.status_code == 202, r.text
     job = wait_job(client, r.json()["job_id"])
     assert job["status"] == "succeeded", job["error"]

@@ -98,6 +98,8 @@ class FitAccepted(BaseModel):
     job_id: str
     log_ids: list[str]
     status: str = "queued"
+    #: what the service decided for the caller (e.g. a one-log fit without a validation split)
+    notes: list[str] = []
 
 
 # ---------------------------------------------------------------- jobs

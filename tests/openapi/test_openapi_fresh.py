@@ -26,9 +26,24 @@ def test_openapi_json_is_fresh() -> None:
     )
 
 
-def test_fits_document_both_content_types() -> None:
+def test_every_operation_takes_one_content_type() -> None:
+    """Client generators (openapi-python-client) break on an operation with two request
+    content types; fits and sweeps have a JSON operation and a multipart ``/upload`` one."""
     doc = json.loads((ROOT / "openapi" / "openapi.json").read_text(encoding="utf-8"))
+    for path, ops in doc["paths"].items():
+        for method, op in ops.items():
+            content = op.get("requestBody", {}).get("content", {})
+            assert len(content) <= 1, f"{method.upper()} {path} takes {sorted(content)}"
     for path in ("/v1/fits", "/v1/sweeps"):
-        content = doc["paths"][path]["post"]["requestBody"]["content"]
-        assert set(content) == {"application/json", "multipart/form-data"}
+        assert set(doc["paths"][path]["post"]["requestBody"]["content"]) == {"application/json"}
+        upload = doc["paths"][f"{path}/upload"]["post"]["requestBody"]["content"]
+        assert set(upload) == {"multipart/form-data"}
     assert "FitBody" in doc["components"]["schemas"]
+
+
+def test_operation_ids_are_the_route_names() -> None:
+    doc = json.loads((ROOT / "openapi" / "openapi.json").read_text(encoding="utf-8"))
+    ids = [op["operationId"] for ops in doc["paths"].values() for op in ops.values()]
+    assert len(ids) == len(set(ids))
+    assert {"upload_log", "start_fit", "start_fit_upload", "mpc", "create_session",
+            "step_session"} <= set(ids)

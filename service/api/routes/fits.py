@@ -35,7 +35,6 @@ from service.bags import BagTopics, bag_storage, parse_bag
 from service.core.config import Settings
 from service.errors import InvalidInput, LogFormatError, UnsupportedContentType
 from service.jobs import JobManager, submit_job
-from service.koopman.spec import DatasetSpec
 from service.koopman.trajectory import Trajectory
 
 router = APIRouter(prefix="/v1", tags=["fits"])
@@ -176,16 +175,24 @@ def _npz_bytes(traj: Trajectory) -> bytes:
     return buf.getvalue()
 
 
-def _check_validation_split(body: FitBody, n_logs: int) -> None:
-    """A held-out split needs two logs: refuse a one-log fit at submission (422), not in the
-    worker minutes later."""
-    fraction = (body.validation_fraction if body.validation_fraction is not None
-                else DatasetSpec().validation_fraction)
-    if n_logs == 1 and fraction > 0:
+def _validation_split(body: FitBody, n_logs: int) -> tuple[FitBody, list[str]]:
+    """A held-out split needs two logs. With one log and ``validation_fraction`` left to its
+    default, fit on all of it (the model's metrics then say ``"split": "train"``) and say so
+    in the answer; with one log and a fraction asked for explicitly, refuse now (422) rather
+    than fail in the worker later."""
+    if n_logs != 1:
+        return body, []
+    if body.validation_fraction is None:
+        note = ("one log: fitted without a validation split (validation_fraction 0), so the "
+                "model's metrics are on its training data; upload two or more logs for "
+                "held-out metrics")
+        return body.model_copy(update={"validation_fraction": 0.0}), [note]
+    if body.validation_fraction > 0:
         raise InvalidInput(
             f"one log cannot be split into training and validation (validation_fraction "
-            f"{fraction:g}); upload a second log, or set validation_fraction to 0 to fit on "
-            "all of it without held-out metrics", field="validation_fraction")
+            f"{body.validation_fraction:g}); upload a second log, or set validation_fraction "
+            "to 0 to fit on all of it", field="validation_fraction")
+    return body, []
 
 
 def _submit(
@@ -196,7 +203,7 @@ def _submit(
     jobs: JobManager,
     settings: Settings,
 ) -> FitAccepted:
-    _check_validation_split(body, len(body.logs) + len(uploads))
+    body, notes = _validation_split(body, len(body.logs) + len(uploads))
     uploads = _bags_as_npz(uploads, settings.max_samples_per_log)
     record = submit_job(
         store,
@@ -210,7 +217,8 @@ def _submit(
         max_samples=settings.max_samples_per_log,
         max_lift_dim=settings.max_lift_dim,
     )
-    return FitAccepted(job_id=record["id"], log_ids=record["request"]["logs"], status="queued")
+    return FitAccepted(job_id=record["id"], log_ids=record["request"]["logs"], status="queued",
+                       notes=notes)
 
 
 _DEPRECATED = {"Deprecation": "true"}

@@ -116,7 +116,7 @@ def test_multipart_upload_and_fit_in_one_request(client: httpx.Client) -> None:
         ("file", ("r3.csv", csv_bytes(synthetic_trajectory(22)), "text/csv")),
     ]
     spec = {"model": {"kind": "se2_koopman", "poly_degree": 2}, "dt": 0.5, "window": 8}
-    r = client.post("/v1/fits", files=files, data={"spec": json.dumps(spec)})
+    r = client.post("/v1/fits/upload", files=files, data={"spec": json.dumps(spec)})
     assert r.status_code == 202, r.text
     log_ids = r.json()["log_ids"]
     assert len(log_ids) == 3
@@ -137,11 +137,48 @@ def test_multipart_with_one_bad_file_stores_nothing(client: httpx.Client) -> Non
         ("file", ("ok.csv", csv_bytes(synthetic_trajectory(31, duration=3.0)))),
         ("file", ("bad.csv", csv_bytes(bad))),
     ]
-    r = client.post("/v1/fits", files=files, data={"spec": "{}"})
+    r = client.post("/v1/fits/upload", files=files, data={"spec": "{}"})
     assert r.status_code == 422
     detail = r.json()["detail"]
     assert detail["field"] == "file[1].vy" and "row 5" in detail["message"]
     assert len(client.get("/v1/logs").json()["items"]) == before
+
+
+def test_multipart_on_the_json_path_still_works_but_is_deprecated(client: httpx.Client) -> None:
+    files = [("file", (f"d{i}.csv", csv_bytes(synthetic_trajectory(35 + i, duration=3.0))))
+             for i in range(2)]
+    r = client.post("/v1/fits", files=files, data={"spec": json.dumps({"window": 4})})
+    assert r.status_code == 202, r.text
+    assert r.headers["deprecation"] == "true"
+    assert "/v1/fits/upload" in r.headers["link"]
+    assert "deprecation" not in client.post("/v1/fits", json={"logs": r.json()["log_ids"],
+                                                               "window": 4}).headers
+
+
+def test_each_operation_refuses_the_other_content_type(client: httpx.Client) -> None:
+    r = client.post("/v1/fits/upload", json={"logs": []})
+    assert r.status_code == 415, r.text
+    detail = r.json()["detail"]
+    assert detail["field"] == "content-type" and "/v1/fits" in detail["message"]
+    r = client.post("/v1/sweeps", content=b"x", headers={"content-type": "text/plain"})
+    assert r.status_code == 422 and "/v1/sweeps/upload" in r.json()["detail"]["message"]
+
+
+def test_one_log_fits_without_a_validation_split_and_says_so(client: httpx.Client) -> None:
+    log = _upload(client, "one.csv", csv_bytes(synthetic_trajectory(43, duration=20.0)))
+    r = client.post("/v1/fits", json={"logs": [log["id"]], "model": {"kind": "linear"},
+                                      "window": 8})
+    assert r.status_code == 202, r.text
+    assert any("without a validation split" in n for n in r.json()["notes"])
+    job = wait_job(client, r.json()["job_id"])
+    assert job["status"] == "succeeded", job["error"]
+    assert job["request"]["dataset"]["validation_fraction"] == 0.0
+    model = client.get(f"/v1/models/{job['model_id']}").json()
+    assert model["metrics"]["split"] == "train"
+    # asked for explicitly, a split of one log is refused at once, naming the field
+    r = client.post("/v1/fits", json={"logs": [log["id"]], "validation_fraction": 0.3})
+    assert r.status_code == 422
+    assert r.json()["detail"]["field"] == "validation_fraction"
 
 
 def test_log_too_short_for_one_window_fails_the_job(client: httpx.Client) -> None:
@@ -204,7 +241,7 @@ def test_sweep_returns_sorted_leaderboard(client: httpx.Client) -> None:
     ]
     # a short MLP keeps the test quick; the grid itself is the core's
     spec = {"model": {"epochs": 3, "max_train_samples": 2000}, "window": 8}
-    r = client.post("/v1/sweeps", files=files, data={"spec": json.dumps(spec)})
+    r = client.post("/v1/sweeps/upload", files=files, data={"spec": json.dumps(spec)})
     assert r.status_code == 202, r.text
     job = wait_job(client, r.json()["job_id"])
     assert job["status"] == "succeeded", job["error"]
@@ -225,7 +262,7 @@ def test_kinds_without_lifting_have_null_or_plain_matrices(client: httpx.Client,
         for i in range(2)
     ]
     spec = {"model": {"kind": kind}, "window": 8, "validation_fraction": 0.5}
-    r = client.post("/v1/fits", files=files, data={"spec": json.dumps(spec)})
+    r = client.post("/v1/fits/upload", files=files, data={"spec": json.dumps(spec)})
     assert r.status_code == 202, r.text
     job = wait_job(client, r.json()["job_id"])
     assert job["status"] == "succeeded", job["error"]
