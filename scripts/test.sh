@@ -1,14 +1,12 @@
 #!/usr/bin/env bash
-# Lint, type-check and test koopnav. Uses the venv in $KOOPNAV_VENV (default .venv); creates it and
-# installs the package with its dev extra when it does not exist yet (a newcomer's first run).
+# Lint, type-check and test koopnav. Uses the venv in $KOOPNAV_VENV (default .venv) and makes
+# sure it holds the dev extra first (whatever created it: scripts/demo.sh or serve.sh install
+# less), saying what it installs. Extra arguments go to pytest.
 set -euo pipefail
+source "$(dirname "$0")/setup-venv.sh"
+koopnav_assets_absolute
 cd "$(dirname "$0")/.."
-
-VENV="${KOOPNAV_VENV:-.venv}"
-if [ ! -x "$VENV/bin/python" ]; then
-    "${PYTHON:-python3.11}" -m venv "$VENV"
-    "$VENV/bin/pip" install -e '.[dev]'
-fi
+koopnav_venv scripts/test.sh dev
 
 "$VENV/bin/ruff" check .
 # the type checker (settings in pyproject.toml: strict for service/ and models_store/)

@@ -27,6 +27,7 @@ from sim_client.cli import (
     track,
 )
 from sim_client.errors import SimClientError
+from sim_client.g1.assets import absolute_env
 
 #: the subcommands in ``--help`` order
 COMMANDS = (assets, collect, fit, bench_predict, navigate, bench_nav, demo, track, bench_track,
@@ -49,6 +50,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     """Console entry point ``koopnav-sim``; errors become one message and exit status 2."""
     argv = list(sys.argv[1:] if argv is None else argv)
     args = build_parser().parse_args(argv)
+    absolute_env()
     args.argv = argv
     try:
         code: int = args.run(args)

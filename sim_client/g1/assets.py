@@ -81,14 +81,24 @@ def default_cache_dir() -> Path:
 def resolve_dir(explicit: str | os.PathLike[str] | None = None) -> Path:
     """The assets directory: ``explicit`` > ``$KOOPNAV_G1_ASSETS`` > the user cache dir.
 
-    Only resolves the setting; :func:`check` says whether the files are there.
+    Only resolves the setting, to an absolute path (a relative one means relative to the
+    current directory now, not to wherever a later step runs); :func:`check` says whether the
+    files are there.
     """
     if explicit:
-        return Path(explicit).expanduser()
+        return Path(explicit).expanduser().resolve()
     env = os.environ.get(ENV_VAR)
     if env:
-        return Path(env).expanduser()
+        return Path(env).expanduser().resolve()
     return default_cache_dir()
+
+
+def absolute_env() -> None:
+    """Make ``$KOOPNAV_G1_ASSETS`` absolute in this process's environment, once, at start-up:
+    worker processes and subprocesses started later (from other directories) inherit it."""
+    env = os.environ.get(ENV_VAR)
+    if env:
+        os.environ[ENV_VAR] = str(Path(env).expanduser().resolve())
 
 
 def sha256_file(path: Path) -> str:

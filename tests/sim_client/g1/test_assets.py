@@ -167,3 +167,17 @@ def test_fetch_refuses_a_corrupt_download(
     assert "meshes/torso_link_rev_1_0.STL: download" in msg and "mjlab" in msg
     assert not (dest / "scene.xml").exists()
     assert (dest / "policy_motion.pt").is_file()  # the good files were stored
+
+
+def test_a_relative_assets_setting_is_made_absolute_once(tmp_path: Path,
+                                                          monkeypatch: pytest.MonkeyPatch) -> None:
+    from sim_client.g1.assets import ENV_VAR, absolute_env, resolve_dir
+
+    (tmp_path / "g1").mkdir()
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv(ENV_VAR, "g1")
+    assert resolve_dir() == tmp_path / "g1"
+    assert resolve_dir("g1") == tmp_path / "g1"
+    absolute_env()
+    monkeypatch.chdir("/")  # what a later step or a worker started elsewhere sees
+    assert resolve_dir() == tmp_path / "g1"
