@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import logging
 import os
 from collections.abc import Sequence
@@ -11,6 +12,14 @@ from pydantic import ValidationError
 
 from service.core.config import Settings
 from service.main import create_app
+
+
+def _loopback(host: str) -> bool:
+    """Whether ``host`` only listens on this machine (127.0.0.0/8, ::1, localhost)."""
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return host == "localhost"
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -31,6 +40,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValidationError as exc:
         parser.error(str(exc))
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
+    if not settings.tokens and not _loopback(settings.host):
+        logging.getLogger("koopnav").warning(
+            "listening on %s with auth off: anyone who reaches this port can upload, fit and "
+            "drive; set KOOPNAV_TOKEN (docs/security.md) or bind 127.0.0.1", settings.host)
     os.makedirs(settings.store, exist_ok=True)
     uvicorn.run(
         create_app(settings), host=settings.host, port=settings.port, log_level=args.log_level

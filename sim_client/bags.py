@@ -228,6 +228,17 @@ class EpisodeTrace:
 
 STATE_FIELDS = ("t", "px", "py", "yaw", "vx", "vy", "wz", "phase", "cmd_vx", "cmd_vy", "cmd_wz",
                 "contacts")
+
+
+def loop_trace(trace: Sequence[Sequence[float]], plans: list[dict[str, Any]],
+               obstacles: list[dict[str, Any]], footprint: list[dict[str, Any]],
+               goal: tuple[float, float], wall_height: float = 1.2) -> EpisodeTrace:
+    """An :class:`EpisodeTrace` from the navigation loop's own record (``Episode.trace``: one
+    row per replanning pass, no contact sensing; ``Episode.plans``), e.g. for the relay."""
+    rows = np.asarray(trace, dtype=float).reshape(-1, len(STATE_FIELDS) - 1)
+    states = np.column_stack([rows, np.zeros(len(rows))])  # contacts: unknown on a robot
+    return EpisodeTrace(obstacles=obstacles, footprint=footprint, goal=goal, states=states,
+                        plans=plans, wall_height=wall_height)
 _WALL_RGBA = (0.55, 0.55, 0.6, 0.9)
 _FOOT_RGBA = (0.1, 0.5, 0.9, 0.5)
 

@@ -12,9 +12,10 @@ imports inside functions; ``if TYPE_CHECKING:`` blocks are annotations only and 
 * the store never imports ``service``; ``sim_client`` never imports ``service``;
 * the HTTP boundary: fastapi and pydantic only in ``service.api``, ``service.core`` and the app
   factory / CLI;
-* in ``sim_client``: the relay depends on the loop, the client, the errors, the scenarios and
-  the robot constants only (never on the simulated robot, data collection or the experiments);
-  the loop reaches neither mujoco nor torch; experiments do not import each other.
+* in ``sim_client``: the relay depends on the loop, the client, the errors, the scenarios, the
+  bag writer (``sim_client.bags``, a leaf) and the robot constants only (never on the simulated
+  robot, data collection or the experiments); the loop reaches neither mujoco nor torch;
+  experiments do not import each other.
 """
 
 from __future__ import annotations
@@ -167,7 +168,8 @@ def test_lazy_imports_only_for_optional_packages() -> None:
 
 
 def test_the_relay_depends_on_the_loop_only() -> None:
-    allowed = {"sim_client", "sim_client.client", "sim_client.errors", "sim_client.g1",
+    allowed = {"sim_client", "sim_client.bags", "sim_client.client", "sim_client.errors",
+               "sim_client.g1",
                "sim_client.g1.constants", "sim_client.nav", "sim_client.nav.loop",
                "sim_client.nav.scenarios"}
     for m in [m for m in MODULES if m.startswith("sim_client.relay")]:

@@ -56,7 +56,7 @@ from service.mpc.nlp import nlp_step
 from service.mpc.problem import NO_OBSTACLE_CLEARANCE, MPCRequest, MPCResult
 from service.mpc.qp import QP
 from service.mpc.reference import build_reference
-from service.mpc.solvers import available, get_solver
+from service.mpc.solvers import available, check_ipopt, get_solver
 
 MAX_HORIZON = 100
 #: the request fields that must be finite and >= 0
@@ -164,6 +164,7 @@ def _check_iterations(req: MPCRequest) -> None:
 
 def _check_solver(req: MPCRequest) -> None:
     if req.solver == "ipopt":
+        check_ipopt()  # InvalidInput(field="solver") naming the install command
         return
     get_solver(req.solver)  # InvalidInput(field="solver") listing the valid names
     if req.model.nlp_only:

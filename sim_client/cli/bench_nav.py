@@ -54,6 +54,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     b.add_argument("--jobs", type=int, default=1, help="episodes at once (processes)")
     b.add_argument("--fresh", action="store_true",
                    help="re-run episodes already in --out (default: reuse them, i.e. resume)")
+    b.add_argument("--record", action="store_true",
+                   help="write each episode's recording (episode.mcap in its folder: a ROS 2 "
+                   "bag that Foxglove opens)")
     add_no_progress(b)
     b.set_defaults(run=run)
 
@@ -72,7 +75,7 @@ def run(args: argparse.Namespace) -> int:
         solver=args.solver, replan_hz=args.replan_hz, logs=optional_path(args.logs),
         trajectories=args.trajectories, duration_s=args.duration,
         collect_seed=args.collect_seed, workers=args.workers, assets=args.assets,
-        progress=not args.no_progress, jobs=args.jobs, fresh=args.fresh,
+        progress=not args.no_progress, jobs=args.jobs, fresh=args.fresh, record=args.record,
         command=command_line(args.argv),
     )
     report = run_bench_nav(cfg)

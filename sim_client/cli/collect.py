@@ -6,7 +6,7 @@ import argparse
 import json
 
 from sim_client.cli.args import add_assets, add_command, add_no_progress, parse_range
-from sim_client.data.collect import CollectConfig, collect
+from sim_client.data.collect import LOG_FORMATS, CollectConfig, collect
 from sim_client.data.commands import CommandConfig
 
 
@@ -26,6 +26,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
         c.add_argument(f"--{name}", type=parse_range, default=getattr(d, name),
                        help="command range LO,HI or A (-A,A)")
     c.add_argument("--interval", type=float, default=d.interval_s, help="command hold, s")
+    c.add_argument("--format", choices=LOG_FORMATS, default="csv", dest="log_format",
+                   help="log files: csv, or mcap (ROS 2 bags: /odom, /cmd_vel, /phase; "
+                   "POST /v1/logs takes both)")
     add_no_progress(c)
     c.set_defaults(run=run)
 
@@ -40,7 +43,8 @@ def run(args: argparse.Namespace) -> int:
         commands=CommandConfig(vx=args.vx, vy=args.vy, wz=args.wz, interval_s=args.interval),
         batch_size=args.batch_size,
     )
-    summary = collect(cfg, args.out, args.assets, args.workers, progress=not args.no_progress)
+    summary = collect(cfg, args.out, args.assets, args.workers, progress=not args.no_progress,
+                      log_format=args.log_format)
     keys = ("trajectories", "logs_written", "falls", "fall_rate", "wall_s", "real_time_factor")
     print(json.dumps({k: summary[k] for k in keys}))
     return 0

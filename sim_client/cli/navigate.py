@@ -32,6 +32,10 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     n.add_argument("--deadline", type=float, default=0.25, help="per-request deadline, s")
     add_assets(n)
     n.add_argument("--latency", action="store_true", help=LATENCY_HELP)
+    n.add_argument("--record", metavar="FILE.mcap",
+                   help="write an episode recording (ROS 2 bag, MCAP: pose, commands, walls, "
+                   "footprint, A* path, MPC predictions, contacts) that Foxglove opens "
+                   "(default: none)")
     n.set_defaults(run=run)
 
 
@@ -41,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         server=args.server, model_id=args.model, scenario=args.scenario, seed=args.seed,
         out=optional_path(args.out), footprint=args.footprint, margin=args.margin,
         solver=args.solver, replan_hz=args.replan_hz, deadline_s=args.deadline,
-        assets=args.assets, latency=args.latency,
+        assets=args.assets, latency=args.latency, record=optional_path(args.record),
     ))
     for inc in s.pop("incident_log"):
         print(f"koopnav-sim: t={inc['t']:.2f} s {inc['kind']}: {inc['message']} -> "

@@ -58,6 +58,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="motioncapture type: vicon, optitrack, qualisys, vrpn, ...")
     r.add_argument("--mocap-host", default="", help="mocap server hostname/IP")
     r.add_argument("--mocap-body", default="g1", help="rigid body name")
+    r.add_argument("--record", metavar="FILE.mcap",
+                   help="write an episode recording (ROS 2 bag, MCAP: pose, commands, walls, "
+                   "footprint, A* path, MPC predictions) for Foxglove (default: none)")
     r.set_defaults(run=run)
 
 
@@ -75,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
         solver=args.solver, margin=args.margin, domain=args.domain, interface=args.interface,
         peers=args.peers, set_fsm=args.set_fsm, lcm_url=args.lcm_url, height=args.height,
         mocap_system=args.mocap_system, mocap_host=args.mocap_host, mocap_body=args.mocap_body,
+        record=args.record,
     )
     try:
         s = relay(rr)

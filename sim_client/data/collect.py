@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from sim_client.bags import write_log
 from sim_client.data.commands import (
     STRATEGIES,
     CommandConfig,
@@ -247,10 +248,16 @@ def log_name(index: int) -> str:
     return f"traj_{index:05d}"
 
 
-def write_result(out_dir: Path, res: TrajectoryResult) -> None:
-    """Write ``traj_XXXXX.csv`` (if long enough) and ``traj_XXXXX.json``."""
+LOG_FORMATS = ("csv", "mcap")
+
+
+def write_result(out_dir: Path, res: TrajectoryResult, log_format: str = "csv") -> None:
+    """Write ``traj_XXXXX.csv`` (or ``.mcap``, a ROS 2 bag: :func:`sim_client.bags.write_log`;
+    if long enough) and ``traj_XXXXX.json``."""
     stem = out_dir / log_name(res.index)
-    if res.meta["written"]:
+    if res.meta["written"] and log_format == "mcap":
+        write_log(stem.with_suffix(".mcap"), dict(zip(LOG_COLUMNS, res.rows.T, strict=True)))
+    elif res.meta["written"]:
         _write_atomic(stem.with_suffix(".csv"), format_csv(res.rows))
     _write_atomic(stem.with_suffix(".json"), json.dumps(res.meta, indent=2) + "\n")
 
@@ -314,8 +321,10 @@ def collect(
     assets_dir: str | os.PathLike[str] | None = None,
     workers: int = 1,
     progress: bool = True,
+    log_format: str = "csv",
 ) -> dict[str, Any]:
-    """Run the collection, write logs + sidecars + ``summary.json``; return the summary.
+    """Run the collection, write logs (``log_format``: csv, or mcap for ROS 2 bags) + sidecars
+    + ``summary.json``; return the summary.
 
     The real-time factor is simulated robot-seconds (settle included, up to a fall) per wall
     second of the whole run (process start-up included).
@@ -330,7 +339,7 @@ def collect(
     bar = tqdm(total=cfg.trajectories, unit="traj", disable=not progress, desc="collect")
     try:
         for res in iter_results(cfg, assets, workers):
-            write_result(out, res)
+            write_result(out, res, log_format)
             metas.append(res.meta)
             bar.update(1)
             bar.set_postfix(falls=sum(m["fell"] for m in metas))

@@ -85,6 +85,8 @@ class BenchNavConfig:
     jobs: int = 1
     #: re-run episodes whose results are already in ``out`` (default: reuse them)
     fresh: bool = False
+    #: write each episode's recording (``episode.mcap`` in its folder, for Foxglove)
+    record: bool = False
 
     def pairs(self, scenario: str) -> int:
         """Pairs per map: the paper's 20 per corridor, 5 per maze (the maze episodes are 5x
@@ -221,6 +223,8 @@ def _plan(cfg: BenchNavConfig, ids: dict[str, str]
                  for m in cfg.maps}
     runs = [NavRun(server=cfg.server, model_id=ids[key], scenario=sc, seed=seed,
                    out=_episode_dir(cfg, fp, mg, sc, seed, key), footprint=fp, margin=mg,
+                   record=(_episode_dir(cfg, fp, mg, sc, seed, key) / "episode.mcap"
+                           if cfg.record else None),
                    solver=cfg.solver, replan_hz=cfg.replan_hz, assets=cfg.assets,
                    sample_clearance=clearance[sc]) for fp, mg, sc, seed, key in plan]
     return plan, runs

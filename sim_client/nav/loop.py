@@ -131,6 +131,15 @@ class Episode:
     summary: dict[str, Any]
     incidents: list[dict[str, Any]] = field(default_factory=list)
     replans: list[dict[str, Any]] = field(default_factory=list)
+    #: per replan: robot time, the session's waypoints and the MPC's predicted [x, y, yaw]
+    #: (what an episode recording shows, :mod:`sim_client.bags`)
+    plans: list[dict[str, Any]] = field(default_factory=list)
+    #: per pass of the loop: the state read (t, px, py, yaw, vx, vy, wz, phase or NaN) and the
+    #: command then held (cmd_vx, cmd_vy, cmd_wz), as rows of :data:`TRACE_FIELDS`
+    trace: list[tuple[float, ...]] = field(default_factory=list)
+
+
+TRACE_FIELDS = ("t", "px", "py", "yaw", "vx", "vy", "wz", "phase", "cmd_vx", "cmd_vy", "cmd_wz")
 
 
 def session_body(sc: Scenario, cfg: NavConfig, start: tuple[float, float],
@@ -163,6 +172,8 @@ class _Loop:
         self.service_goal = False
         self.incidents: list[dict[str, Any]] = []
         self.replans: list[dict[str, Any]] = []
+        self.plans: list[dict[str, Any]] = []
+        self.trace: list[tuple[float, ...]] = []
         self.history: list[tuple[float, float, float]] = []
         self.cmd = ZERO
         self.session: str | None = None
@@ -260,6 +271,8 @@ class _Loop:
                              "solve_ms": resp.get("solve_ms"), "rtt_ms": rtt_ms,
                              "min_clearance": resp.get("min_clearance"),
                              "path_remaining": resp.get("path_remaining")})
+        self.plans.append({"t": round(s.t, 3), "waypoints": resp.get("waypoints"),
+                           "predicted": resp.get("predicted")})
         self.service_goal = bool(resp.get("goal_reached"))
         if resp["status"] == "optimal" and resp.get("commands"):
             vx, vy, wz = map(float, resp["commands"][0])
@@ -310,13 +323,16 @@ def run_episode(sc: Scenario, cfg: NavConfig, client: SessionAPI, source: StateS
                 outcome = rejected
                 break
             spent = loop.spent
+        loop.trace.append((s.t, s.px, s.py, s.yaw, s.vx, s.vy, s.wz,
+                           math.nan if s.phase is None else s.phase, *loop.cmd))
         if period - spent > 1e-9:
             sink.apply(loop.cmd, period - spent)
     if loop.session is not None:
         client.delete_session(loop.session)
     final = source.read()
     return Episode(summary={"outcome": outcome, "t_end": round(final.t, 3)},
-                   incidents=loop.incidents, replans=loop.replans)
+                   incidents=loop.incidents, replans=loop.replans, plans=loop.plans,
+                   trace=loop.trace)
 
 
 # --- the episode's summary ----------------------------------------------------------------------

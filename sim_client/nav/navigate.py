@@ -13,6 +13,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
+from sim_client.bags import STATE_FIELDS, EpisodeTrace, write_episode
 from sim_client.client import ServiceClient
 from sim_client.nav.loop import Episode, NavConfig, run_episode, summarize, write_outputs
 from sim_client.nav.scenarios import Scenario, load
@@ -51,6 +54,8 @@ class NavRun:
     #: draw start/goal this far from the walls (None: the footprint's half width)
     sample_clearance: float | None = None
     latency: bool = False
+    #: write an episode recording (MCAP, :func:`sim_client.bags.write_episode`) to this file
+    record: Path | None = None
 
 
 def navigate(run: NavRun) -> dict[str, Any]:
@@ -70,5 +75,17 @@ def navigate(run: NavRun) -> dict[str, Any]:
                     "config": {k: v for k, v in asdict(cfg).items() if k != "model_id"}})
     if run.out is not None:
         write_outputs(Path(run.out), summary, ep, rows)
+    if run.record is not None:
+        write_episode(run.record, sim_trace(sc, goal, ep, rows))
     summary["incident_log"] = ep.incidents
     return summary
+
+
+def sim_trace(sc: Scenario, goal: tuple[float, float], ep: Episode,
+              rows: list[dict[str, Any]]) -> EpisodeTrace:
+    """What a simulated episode's recording shows: the 50 Hz tick rows (with wall contacts),
+    the replans' waypoints and predictions, the scenario's walls and footprint."""
+    states = np.array([[r.get(k, 0.0) for k in STATE_FIELDS] for r in rows], dtype=float)
+    return EpisodeTrace(obstacles=sc.obstacles, footprint=sc.footprint, goal=goal,
+                        states=states.reshape(-1, len(STATE_FIELDS)), plans=ep.plans,
+                        wall_height=sc.wall_height)

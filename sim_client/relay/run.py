@@ -13,6 +13,7 @@ from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from typing import TYPE_CHECKING, Any
 
+from sim_client.bags import loop_trace, write_episode
 from sim_client.client import ServiceClient
 from sim_client.nav.loop import Episode, NavConfig, run_episode
 from sim_client.nav.scenarios import load
@@ -54,6 +55,8 @@ class RelayRun:
     mocap_system: str = "vicon"
     mocap_host: str = ""
     mocap_body: str = "g1"
+    #: write an episode recording (MCAP, :func:`sim_client.bags.write_episode`) to this file
+    record: str | None = None
 
 
 def _domain(run: RelayRun) -> DdsDomain:
@@ -124,6 +127,10 @@ def relay(run: RelayRun) -> dict[str, Any]:
             raise
         finally:
             wd.close(f"episode ended: {outcome}")
+    if run.record is not None and ep is not None and ep.trace:
+        write_episode(run.record, loop_trace(ep.trace, ep.plans, sc.obstacles, sc.footprint,
+                                             goal, sc.wall_height))
+        log.info("episode recording in %s", run.record)
     return {"outcome": outcome, "goal": [round(v, 3) for v in goal],
             "t_end": ep.summary["t_end"] if ep else None, "commands_sent": len(wd.sent),
             "replans": len(ep.replans) if ep else 0,

@@ -16,6 +16,7 @@ service imports no solver package); a missing optional package is skipped.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import threading
 from collections.abc import Iterator, Mapping
 from typing import Any, Protocol
@@ -31,6 +32,9 @@ class SolveFn(Protocol):
     def __call__(self, qp: QP, warm: FloatArray | None, time_limit: float | None,
                  *, workspace: dict[str, Any] | None = None) -> Solution: ...
 
+
+#: how to get every optional solver package (the ``mpc`` extra holds them all)
+INSTALL_HINT = "pip install 'koopnav[mpc]' (or scripts/serve.sh, which installs it)"
 
 #: backend name -> module under service.mpc.solvers
 _BACKENDS: dict[str, str] = {
@@ -82,10 +86,17 @@ def available() -> list[str]:
 
 
 def get_solver(name: str) -> SolveFn:
-    """The backend called ``name``, or InvalidInput(field="solver") listing the valid names."""
+    """The backend called ``name``, or InvalidInput(field="solver") listing the valid names
+    (and, for a known backend whose package is missing, the command that installs it)."""
     try:
         return SOLVERS[name]
     except KeyError:
+        if name in _BACKENDS:
+            raise InvalidInput(
+                f"QP solver {name!r} is not installed on this server; install it with "
+                f"{INSTALL_HINT}; available here: {', '.join([*available(), 'ipopt']) or 'none'}",
+                field="solver",
+            ) from None
         raise InvalidInput(
             f"unknown or unavailable QP solver {name!r}; available: "
             f"{', '.join([*available(), 'ipopt'])}",
@@ -93,4 +104,14 @@ def get_solver(name: str) -> SolveFn:
         ) from None
 
 
-__all__ = ["SOLVERS", "SolveFn", "available", "get_solver"]
+def check_ipopt() -> None:
+    """InvalidInput(field="solver") naming the install command when CasADi (which brings
+    IPOPT) is missing; the NLP path imports it only when a request asks for ``ipopt``."""
+    if importlib.util.find_spec("casadi") is None:
+        raise InvalidInput(
+            f"solver 'ipopt' needs casadi, which is not installed on this server; install it "
+            f"with {INSTALL_HINT}; QP solvers available here: "
+            f"{', '.join(available()) or 'none'}", field="solver")
+
+
+__all__ = ["INSTALL_HINT", "SOLVERS", "SolveFn", "available", "check_ipopt", "get_solver"]

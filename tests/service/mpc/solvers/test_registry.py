@@ -108,3 +108,26 @@ def test_osqp_reuses_its_workspace(monkeypatch: pytest.MonkeyPatch) -> None:
     assert c.x is not None and fresh.x is not None
     np.testing.assert_allclose(c.x, fresh.x, atol=1e-6)
     assert np.max(np.abs(c.x - a.x)) > 1e-2  # it is a different problem
+
+
+def test_a_missing_backend_is_named_with_its_install_command(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import importlib.util
+
+    from service.mpc import solvers
+
+    # a registry in which the osqp backend's package does not import
+    reg = solvers._Registry({"osqp": "no_such_backend_module", "daqp": "daqp_"})
+    monkeypatch.setattr(solvers, "SOLVERS", reg)
+    with pytest.raises(InvalidInput) as e:
+        solvers.get_solver("osqp")
+    assert e.value.field == "solver"
+    assert "not installed" in e.value.message and "koopnav[mpc]" in e.value.message
+    assert "daqp" in e.value.message  # what is available instead
+    real_find_spec = importlib.util.find_spec
+    monkeypatch.setattr(importlib.util, "find_spec",
+                        lambda name, *a: None if name == "casadi" else real_find_spec(name, *a))
+    with pytest.raises(InvalidInput) as e:
+        solvers.check_ipopt()
+    assert e.value.field == "solver" and "needs casadi" in e.value.message
+    assert "koopnav[mpc]" in e.value.message
