@@ -16,6 +16,9 @@ ARG BASE_IMAGE=python:3.11-slim
 FROM ${BASE_IMAGE}
 
 ARG EXTRAS="mpc"
+# a CA bundle for pip behind a TLS-inspecting proxy (a file mounted for the build only); unset
+# by default
+ARG PIP_CERT
 ENV PYTHONDONTWRITEBYTECODE=1 \
     PYTHONUNBUFFERED=1 \
     PIP_NO_CACHE_DIR=1 \

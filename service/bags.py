@@ -253,7 +253,9 @@ def _resample(s: _Streams, rate_hz: float | None, max_samples: int) -> Trajector
                             (odom[:, 1], odom[:, 2], yaw, odom[:, 4], odom[:, 5], odom[:, 6]),
                             strict=True):
         cols[name] = np.interp(grid, t_odom, series)
-    held = np.searchsorted(s.cmd[:, 0], grid, side="right") - 1  # >= 0: grid starts at cmd[0]
+    # >= 0: the grid starts at cmd[0]; a command stamped within 1 us after a grid time counts as
+    # in force then (the grid's float sums and the bag's nanoseconds differ by rounding)
+    held = np.searchsorted(s.cmd[:, 0], grid + 1e-6, side="right") - 1
     for i, name in enumerate(("cmd_vx", "cmd_vy", "cmd_wz")):
         cols[name] = s.cmd[held, i + 1]
     if s.phase is not None:

@@ -23,13 +23,19 @@ def _loopback(host: str) -> bool:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(prog="koopnav-service", description=__doc__)
+    parser = argparse.ArgumentParser(
+        prog="koopnav-service",
+        description="Run the koopnav planning service (HTTP API and fit workers) under uvicorn. "
+        "Every other setting is a KOOPNAV_* environment variable (service/core/config.py, "
+        "docs/security.md).")
     parser.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
     parser.add_argument("--port", type=int, default=None, help="port (default 8000)")
     parser.add_argument(
         "--store", default=None, help="store directory (default $KOOPNAV_STORE or ./koopnav-store)"
     )
-    parser.add_argument("--log-level", default="info")
+    parser.add_argument("--log-level", default="info",
+                        choices=["critical", "error", "warning", "info", "debug"],
+                        help="server log level (default info)")
     args = parser.parse_args(argv)
 
     import uvicorn  # the server only: importing the CLI (e.g. for --help) needs no uvicorn

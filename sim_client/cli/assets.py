@@ -11,7 +11,8 @@ from sim_client.g1 import assets
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     a = add_command(sub, "assets", "check or fetch the G1 simulation assets")
-    asub = a.add_subparsers(dest="assets_cmd", required=True)
+    asub = a.add_subparsers(dest="assets_cmd", required=True, metavar="{check,fetch}",
+                            help="check: verify the files; fetch: download them")
     ac = asub.add_parser("check", help="verify every asset file by sha256",
                          formatter_class=HelpFormatter)
     ac.add_argument("--assets", help=ASSETS_HELP)

@@ -125,33 +125,55 @@ def _complex(values: list[list[float | None]] | None) -> np.ndarray:
     return np.array([complex(v[0] or 0.0, v[1] or 0.0) for v in values or []])
 
 
-def plot_eigenvalues(model: dict[str, Any], path: Path) -> None:
-    """The lifted A's eigenvalues before and after spectral clipping, with the unit circle."""
+def plot_eigenvalues(models: dict[str, dict[str, Any]], path: Path) -> None:
+    """Each model's lifted A eigenvalues before and after spectral clipping, one panel per model
+    that has eigenvalues, with the unit circle."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    eig = model.get("eigenvalues") or {}
-    fig, ax = plt.subplots(figsize=(4.2, 4.2), dpi=90)
+    shown = {label: m for label, m in models.items() if m.get("eigenvalues")}
+    fig, axes = plt.subplots(1, max(len(shown), 1), figsize=(4.6 * max(len(shown), 1), 4.6),
+                             dpi=100, squeeze=False)
     th = np.linspace(0, 2 * np.pi, 200)
-    ax.plot(np.cos(th), np.sin(th), color="0.6", lw=0.8)
     styles: tuple[tuple[str, dict[str, Any]], ...] = (
         ("before", dict(marker="x", color="tab:red", s=20)),
         ("after", dict(marker="o", facecolors="none", edgecolors="tab:blue", s=22)))
-    for key, style in styles:
-        z = _complex(eig.get(key))
-        if len(z):
-            ax.scatter(z.real, z.imag, label=f"{key} clipping (max |l| {np.abs(z).max():.3f})",
-                       **style)
-    ax.set_aspect("equal")
-    ax.set_xlabel("Re")
-    ax.set_ylabel("Im")
-    ax.set_title(f"{model.get('label') or model['id']}: eigenvalues of A", fontsize=8)
-    ax.legend(fontsize=6, loc="lower left")
+    for ax, (label, model) in zip(axes[0], shown.items(), strict=False):
+        eig = model["eigenvalues"]
+        ax.plot(np.cos(th), np.sin(th), color="0.6", lw=0.8, label="unit circle")
+        for key, style in styles:
+            z = _complex(eig.get(key))
+            if len(z):
+                ax.scatter(z.real, z.imag, label=f"{key} clipping (max |λ| "
+                           f"{np.abs(z).max():.4f})", **style)
+        ax.set_aspect("equal")
+        ax.set_xlabel("Re λ")
+        ax.set_ylabel("Im λ")
+        ax.set_title(f"{label}: eigenvalues of A ({clipping_text(model.get('clipping'))})",
+                     fontsize=8)
+        ax.legend(fontsize=7, loc="lower left")
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
+
+
+def clipping_text(clip: dict[str, Any] | None) -> str:
+    """What spectral clipping did, in words: how many eigenvalues were outside the unit circle,
+    how far (the spectral radius before, with enough digits to see it above 1) and how much A
+    moved. ``"4 eigenvalues clipped, radius 1.000 -> 1.000"`` read as a no-op."""
+    if not clip:
+        return "no spectral clipping"
+    n = int(clip.get("clipped") or 0)
+    before = float(clip.get("spectral_radius_before", float("nan")))
+    after = float(clip.get("spectral_radius_after", float("nan")))
+    if n == 0:
+        return f"stable as fitted (spectral radius {before:.4f}), nothing clipped"
+    change = clip.get("frobenius_change")
+    moved = f", A changed by {change:.3g} (Frobenius)" if change is not None else ""
+    return (f"{n} eigenvalue{'s' if n != 1 else ''} outside the unit circle (largest "
+            f"|λ| = 1 + {before - 1:.2g}) moved onto it (radius now {after:.6f}){moved}")
 
 
 def plot_prediction(models: dict[str, dict[str, Any]], const: dict[str, Any],
@@ -219,10 +241,9 @@ def _episodes(cfg: DemoConfig, server: str, ids: dict[str, str], t0: float
 def _figures(cfg: DemoConfig, info: dict[str, dict[str, Any]], const: dict[str, Any],
              truth: dict[str, Any], episodes: list[dict[str, Any]]) -> dict[str, str]:
     """The PNGs (name -> file): eigenvalues (when a model has them), prediction, paths."""
-    koop = next((label for label, m in info.items() if m.get("eigenvalues")), None)
     pngs = {"prediction": "prediction.png"}
-    if koop is not None:
-        plot_eigenvalues(info[koop], cfg.out / "eigenvalues.png")
+    if any(m.get("eigenvalues") for m in info.values()):
+        plot_eigenvalues(info, cfg.out / "eigenvalues.png")
         pngs["eigenvalues"] = "eigenvalues.png"
     plot_prediction(info, const, truth, cfg.out / "prediction.png")
     for sc in cfg.maps:
@@ -277,9 +298,7 @@ def markdown(report: dict[str, Any], cfg: DemoConfig) -> str:
         met = report["metrics"][label]
         roll = met.get("rollout_rmse_pos") or []
         clip = report["clipping"].get(label) or {}
-        rad = (f"{clip.get('clipped')} eigenvalues clipped, radius "
-               f"{clip.get('spectral_radius_before', float('nan')):.3f} -> "
-               f"{clip.get('spectral_radius_after', float('nan')):.3f}" if clip else "-")
+        rad = clipping_text(clip) if clip else "-"
         one = f"{met['rmse_phys']:.4f}" if met.get("rmse_phys") is not None else "-"
         rr = f"{roll[0]:.3f} / {roll[-1]:.3f} ({len(roll)} steps)" if roll else "-"
         lines.append(f"| {label} | `{mid}` | {one} | {rr} | {rad} |")

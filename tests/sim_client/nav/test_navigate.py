@@ -23,6 +23,7 @@ from sim_client.nav.loop import Command, NavConfig, run_episode, summarize
 from sim_client.nav.sim_robot import SimRobot
 from tests.helpers import stop_server
 from tests.sim_client.helpers import integrator_model, start_service
+from tests.sim_client.test_bags import read_recording
 
 Live = tuple[subprocess.Popen[bytes], str, str]
 
@@ -45,7 +46,8 @@ def test_corridor_episode_end_to_end(assets_dir: Path, live: Live, tmp_path: Pat
     _, url, model_id = live
     out = tmp_path / "ep"
     rc = main(["navigate", "--server", url, "--model", model_id, "--scenario", "corridor_70",
-               "--seed", "0", "--out", str(out), "--assets", str(assets_dir)])
+               "--seed", "0", "--out", str(out), "--assets", str(assets_dir),
+               "--record", str(out / "episode.mcap")])
     summary = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     for key in ("success", "time_s", "mean_violation", "max_violation", "contacts", "fell",
                 "solve_ms_p50", "solve_ms_p99"):
@@ -56,6 +58,10 @@ def test_corridor_episode_end_to_end(assets_dir: Path, live: Live, tmp_path: Pat
     assert saved["success"] and saved["incident_log"] == []
     traj = np.genfromtxt(out / "trajectory.csv", delimiter=",", names=True)
     assert len(traj) >= 100 and np.all(np.diff(traj["t"]) > 0)
+    # the recording, opened by the viewer's own reader (Foxglove's mcap + its ROS 2 decoder)
+    counts = read_recording(out / "episode.mcap")
+    assert counts["/odom"] == len(traj) and counts["/walls"] == 1
+    assert counts["/mpc/predicted"] == summary["replans"] >= 10
 
 
 @pytest.mark.sim
