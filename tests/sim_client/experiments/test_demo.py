@@ -5,6 +5,7 @@ own service, and the outputs must exist and be consistent.
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -44,8 +45,9 @@ def test_the_eigenvalue_figure_has_one_panel_per_model(tmp_path: Path) -> None:
     from sim_client.experiments.demo import plot_eigenvalues
 
     eig = {"before": [[1.0002, 0.0], [0.5, 0.2]], "after": [[1.0, 0.0], [0.5, 0.2]]}
-    models = {"A": {"id": "a", "eigenvalues": eig}, "B": {"id": "b", "eigenvalues": eig},
-              "MLP": {"id": "c"}}
+    models: dict[str, dict[str, Any]] = {"A": {"id": "a", "eigenvalues": eig},
+                                         "B": {"id": "b", "eigenvalues": eig},
+                                         "MLP": {"id": "c"}}
     plot_eigenvalues(models, tmp_path / "e.png")
     one = tmp_path / "one.png"
     plot_eigenvalues({"A": models["A"]}, one)
