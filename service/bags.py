@@ -26,6 +26,10 @@ median rate) over the span where odometry and commands both exist:
   robot's controller does with a command topic;
 * phase: linear interpolation of the unwrapped clock, taken mod 1.
 
+Before rosbags reads anything, :mod:`service.bag_guard` checks the file's declared sizes and
+counts (and, for MCAP, inflates each chunk with an output bound) against :class:`BagLimits`, so
+a hostile upload is refused with a 422 naming the problem instead of allocating what it declares.
+
 Service-state layer: it does file I/O (rosbags reads from a path, so the bytes go to a private
 temporary directory that is removed afterwards) but imports neither fastapi nor pydantic.
 """
@@ -34,7 +38,6 @@ from __future__ import annotations
 
 import math
 import tempfile
-from collections.abc import Iterable
 from dataclasses import dataclass
 from functools import cache
 from pathlib import Path
@@ -45,6 +48,7 @@ from rosbags.rosbag2 import Reader
 from rosbags.typesys import Stores, get_typestore
 
 from service.arrays import FloatArray
+from service.bag_guard import BagCensus, BagLimits, check_mcap, check_sqlite3
 from service.errors import LogFormatError
 from service.koopman.trajectory import Trajectory
 from service.logs import validate_columns
@@ -86,13 +90,15 @@ def bag_storage(data: bytes) -> str | None:
     return None
 
 
-def parse_bag(data: bytes, topics: BagTopics, *, max_samples: int) -> Trajectory:
+def parse_bag(data: bytes, topics: BagTopics, limits: BagLimits) -> Trajectory:
     """Read one bag file's odometry, command and phase topics into a validated trajectory.
 
     Raises:
-        LogFormatError: unreadable bag (``field="file"``), a missing/ambiguous/wrong-typed topic
-            (``field="odom_topic"`` / ``"cmd_topic"`` / ``"phase_topic"``, the message lists the
-            bag's topics), an odometry gap, too many samples, or any CSV validation failure.
+        LogFormatError: unreadable bag, or one over ``limits`` (``field="file"``), a
+            missing/ambiguous/wrong-typed topic (``field="odom_topic"`` / ``"cmd_topic"`` /
+            ``"phase_topic"``, the message lists the bag's topics), more messages on a topic
+            than ``limits.max_samples``, an odometry gap, too many samples, or any CSV
+            validation failure.
     """
     storage = bag_storage(data)
     if storage is None:
@@ -101,11 +107,14 @@ def parse_bag(data: bytes, topics: BagTopics, *, max_samples: int) -> Trajectory
     if topics.rate_hz is not None and not (math.isfinite(topics.rate_hz)
                                            and 0 < topics.rate_hz <= 10_000):
         raise LogFormatError("rate_hz must be in (0, 10000]", field="rate_hz")
+    census = check_mcap(data, limits) if storage == "mcap" else None
     with tempfile.TemporaryDirectory(prefix="koopnav-bag-") as tmp:
         path = Path(tmp) / ("log.mcap" if storage == "mcap" else "log.db3")
         path.write_bytes(data)
-        streams = _read(path, topics, max_samples)
-    return _resample(streams, topics.rate_hz, max_samples)
+        if census is None:
+            census = check_sqlite3(path, limits)
+        streams = _read(path, topics, census, limits.max_samples)
+    return _resample(streams, topics.rate_hz, limits.max_samples)
 
 
 # --------------------------------------------------------------------------- reading
@@ -123,7 +132,7 @@ def _typestore() -> Any:
     return get_typestore(Stores.ROS2_HUMBLE)
 
 
-def _read(path: Path, topics: BagTopics, max_samples: int) -> _Streams:
+def _read(path: Path, topics: BagTopics, census: BagCensus, max_samples: int) -> _Streams:
     try:
         reader = Reader(path)
         reader.open()
@@ -137,25 +146,34 @@ def _read(path: Path, topics: BagTopics, max_samples: int) -> _Streams:
         cmd = _pick(conns, topics.cmd, COMMAND_TYPES, "cmd_topic", listing)
         phase = _pick_phase(conns, topics.phase, listing)
         chosen = [c for c in (odom, cmd, phase) if c is not None]
+        # Each message becomes one row: refuse before decoding anything. The counts are the
+        # guard's, counted in the file (rosbags' msgcount is what the bag declares).
+        counts = {c.topic: census.messages.get(c.topic, 0) for c in chosen}
         for c, field in ((odom, "odom_topic"), (cmd, "cmd_topic"), (phase, "phase_topic")):
-            # Each message becomes at least one row: refuse before decoding anything.
-            if c is not None and c.msgcount > max_samples:
+            if c is not None and counts[c.topic] > max_samples:
                 raise LogFormatError(
-                    f"topic {c.topic} has {c.msgcount} messages; at most {max_samples} "
+                    f"topic {c.topic} has {counts[c.topic]} messages; at most {max_samples} "
                     "samples are accepted", field=field)
         store = _typestore()
-        rows: dict[str, list[tuple[float, ...]]] = {c.topic: [] for c in chosen}
+        width = {odom.topic: 7, cmd.topic: 4, **({phase.topic: 2} if phase is not None else {})}
+        rows = {t: np.empty((counts[t], w)) for t, w in width.items()}
+        filled = dict.fromkeys(rows, 0)
         try:
             for c, ns, raw in reader.messages(connections=chosen):
+                k = filled[c.topic]
+                if k == len(rows[c.topic]):  # more than counted: the file changed under us
+                    raise LogFormatError(f"topic {c.topic} holds more messages than counted",
+                                         field="file")
                 msg = store.deserialize_cdr(raw, c.msgtype)
                 t = ns * 1e-9
                 if c is odom:
-                    rows[c.topic].append(_odom_row(t, msg))
+                    rows[c.topic][k] = _odom_row(t, msg)
                 elif c is cmd:
                     tw = msg.twist if c.msgtype.endswith("Stamped") else msg
-                    rows[c.topic].append((t, tw.linear.x, tw.linear.y, tw.angular.z))
+                    rows[c.topic][k] = (t, tw.linear.x, tw.linear.y, tw.angular.z)
                 else:
-                    rows[c.topic].append((t, float(msg.data)))
+                    rows[c.topic][k] = (t, float(msg.data))
+                filled[c.topic] = k + 1
         except LogFormatError:
             raise
         except Exception as exc:
@@ -163,6 +181,7 @@ def _read(path: Path, topics: BagTopics, max_samples: int) -> _Streams:
                                  field="file") from None
     finally:
         reader.close()
+    rows = {t: r[:filled[t]] for t, r in rows.items()}
     return _Streams(odom=_table(rows[odom.topic], 7, "odom_topic", odom.topic),
                     cmd=_table(rows[cmd.topic], 4, "cmd_topic", cmd.topic),
                     phase=_table(rows[phase.topic], 2, "phase_topic", phase.topic)
@@ -205,8 +224,9 @@ def _odom_row(t: float, msg: Any) -> tuple[float, ...]:
     return (t, p.x, p.y, yaw, tw.linear.x, tw.linear.y, tw.angular.z)
 
 
-def _table(rows: Iterable[tuple[float, ...]], width: int, field: str, topic: str) -> FloatArray:
-    arr = np.asarray(list(rows), dtype=np.float64).reshape(-1, width)
+def _table(arr: FloatArray, width: int, field: str, topic: str) -> FloatArray:
+    """The rows of one topic (``width`` columns, time first), sorted by time and checked."""
+    arr = arr.reshape(-1, width)
     if arr.shape[0] < 2:
         raise LogFormatError(f"topic {topic} has {arr.shape[0]} messages; at least 2 are needed",
                              field=field)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import itertools
 import json
@@ -160,6 +161,77 @@ def bag_bytes(
 
 
 _bag_count = itertools.count()
+
+
+# ---------------------------------------------------------------- tampered MCAP files
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def mcap_records(data: bytes) -> list[Any]:
+    """The records of an MCAP file in file order, chunks as they are (the ``mcap`` library's
+    stream reader, ``emit_chunks``): edit them, then :func:`mcap_file` writes them back."""
+    from mcap.stream_reader import StreamReader
+
+    return list(StreamReader(io.BytesIO(data), emit_chunks=True).records)
+
+
+def mcap_file(records: Sequence[Any], *, sync_index: bool = True) -> bytes:
+    """``records`` written as an MCAP file by the ``mcap`` library's record writers, with every
+    offset recomputed: the i-th chunk index points at the i-th chunk and the message indexes
+    after it, the summary offsets at their groups, the footer at the summary. With
+    ``sync_index`` each chunk index also takes its chunk's compression and sizes; without, it
+    keeps what the caller put in it (an index that lies)."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import (
+        Chunk,
+        ChunkIndex,
+        DataEnd,
+        Footer,
+        MessageIndex,
+        SummaryOffset,
+    )
+
+    def raw(record: Any) -> bytes:
+        b = RecordBuilder()
+        record.write(b)
+        return bytes(b.end())
+
+    out = bytearray(MCAP_MAGIC)
+    chunks: list[tuple[int, int, dict[int, int], list[int], Any]] = []
+    groups: dict[int, list[int]] = {}  # opcode -> [start, end] in the summary
+    in_summary = False
+    indexed = 0
+    for r in records:
+        if isinstance(r, SummaryOffset | Footer):
+            continue  # written anew below
+        start = len(out)
+        if isinstance(r, ChunkIndex):
+            c_start, c_len, mi, mi_len, chunk = chunks[indexed]
+            indexed += 1
+            r = dataclasses.replace(r, chunk_start_offset=c_start, chunk_length=c_len,
+                                    message_index_offsets=mi, message_index_length=mi_len[0])
+            if sync_index:
+                r = dataclasses.replace(r, compression=chunk.compression,
+                                        compressed_size=len(chunk.data),
+                                        uncompressed_size=chunk.uncompressed_size)
+        rec = raw(r)
+        out += rec
+        if isinstance(r, Chunk):
+            chunks.append((start, len(rec), {}, [0], r))
+        elif isinstance(r, MessageIndex) and chunks and not in_summary:
+            chunks[-1][2][r.channel_id] = start
+            chunks[-1][3][0] += len(rec)
+        if in_summary:
+            groups.setdefault(rec[0], [start, 0])[1] = len(out)
+        in_summary = in_summary or isinstance(r, DataEnd)
+    summary_start = min((a for a, _ in groups.values()), default=0)
+    offsets_start = len(out)
+    for op, (a, b) in groups.items():
+        out += raw(SummaryOffset(group_opcode=op, group_start=a, group_length=b - a))
+    out += raw(Footer(summary_start=summary_start,
+                      summary_offset_start=offsets_start if groups else 0, summary_crc=0))
+    return bytes(out + MCAP_MAGIC)
 
 
 # ---------------------------------------------------------------- a real server

@@ -8,6 +8,7 @@ from fastapi import Depends, Request
 
 from models_store import Store
 from service.api.model_cache import ModelCache
+from service.bag_guard import BagLimits
 from service.core.config import Settings, get_settings
 from service.jobs import JobManager
 from service.sessions import SessionManager
@@ -40,6 +41,13 @@ def get_model_cache(request: Request) -> ModelCache:
 def get_sessions(request: Request) -> SessionManager:
     """The in-memory MPC sessions created by the app's lifespan."""
     return _state(request, "sessions", SessionManager)
+
+
+def bag_limits(settings: Settings) -> BagLimits:
+    """The caps a ROS 2 bag upload is checked against, from the settings."""
+    return BagLimits(max_samples=settings.max_samples_per_log,
+                     max_messages=settings.max_bag_messages,
+                     max_decompressed_bytes=settings.max_bag_decompressed_bytes)
 
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]

@@ -31,6 +31,14 @@ class Settings(BaseSettings):
     max_upload_bytes: int = Field(default=64 * MiB, ge=1024, le=4096 * MiB)
     #: largest accepted log, in samples (2e6 samples = 11 h at 50 Hz)
     max_samples_per_log: int = Field(default=2_000_000, ge=2, le=50_000_000)
+    #: most messages a ROS 2 bag upload may hold, all topics together, counted in the file
+    #: before it is read (each is walked, and those of the chosen topics kept, ~150 bytes
+    #: each). A 64 MiB bag of 50 Hz odometry + commands holds ~150,000.
+    max_bag_messages: int = Field(default=1_000_000, ge=100, le=100_000_000)
+    #: most bytes the compressed chunks of an MCAP bag upload may inflate to, all together;
+    #: each chunk is inflated with this bound before rosbags reads it (a decompression bomb
+    #: stops here). 4x the default upload cap: odometry compresses ~3-5x with zstd.
+    max_bag_decompressed_bytes: int = Field(default=256 * MiB, ge=1 * MiB, le=16_384 * MiB)
     #: most logs one fit or sweep may name
     max_logs_per_fit: int = Field(default=1000, ge=1, le=100_000)
     #: worker processes running fits; each holds a full dataset in memory

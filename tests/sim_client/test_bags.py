@@ -12,6 +12,7 @@ import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 
+from service.bag_guard import BagLimits
 from service.bags import BagTopics, parse_bag
 from sim_client.bags import TOPICS, loop_trace, write_episode, write_log
 from sim_client.nav import scenarios as S
@@ -48,7 +49,8 @@ def test_a_log_written_as_a_bag_is_the_log_the_service_reads(tmp_path: Path) -> 
     path = write_log(tmp_path / "log.mcap", traj.to_arrays())
     counts = read_recording(path)
     assert counts == {"/odom": traj.samples, "/cmd_vel": traj.samples, "/phase": traj.samples}
-    got = parse_bag(path.read_bytes(), BagTopics(), max_samples=10**6)
+    limits = BagLimits(max_samples=10**6, max_messages=10**6, max_decompressed_bytes=1 << 28)
+    got = parse_bag(path.read_bytes(), BagTopics(), limits)
     np.testing.assert_allclose(got.state[:, :2], traj.state[:, :2], atol=1e-9)
     np.testing.assert_allclose(got.command, traj.command, atol=1e-12)
     assert not list(tmp_path.glob(".bag-*"))  # the writer's temporary directory is gone

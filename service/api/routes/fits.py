@@ -29,8 +29,9 @@ from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
 from models_store import Store
-from service.api.deps import JobsDep, SettingsDep, StoreDep
+from service.api.deps import JobsDep, SettingsDep, StoreDep, bag_limits
 from service.api.schemas import ErrorBody, FitAccepted, FitBody
+from service.bag_guard import BagLimits
 from service.bags import BagTopics, bag_storage, parse_bag
 from service.core.config import Settings
 from service.errors import InvalidInput, LogFormatError, UnsupportedContentType
@@ -148,7 +149,7 @@ async def _read_request(request: Request, *, multipart: bool) -> tuple[FitBody, 
     )
 
 
-def _bags_as_npz(uploads: Uploads, max_samples: int) -> Uploads:
+def _bags_as_npz(uploads: Uploads, limits: BagLimits) -> Uploads:
     """ROS 2 bag uploads (default topic mapping) converted to NPZ bytes of the same columns,
     so the fit's upload path (CSV/NPZ) stores them like any log; other files pass as they are.
     """
@@ -158,7 +159,7 @@ def _bags_as_npz(uploads: Uploads, max_samples: int) -> Uploads:
             out.append((data, filename))
             continue
         try:
-            traj = parse_bag(data, BagTopics(), max_samples=max_samples)
+            traj = parse_bag(data, BagTopics(), limits)
         except LogFormatError as exc:
             name = f" ({filename})" if filename else ""
             raise LogFormatError(f"file[{i}]{name}: {exc.message}",
@@ -204,7 +205,7 @@ def _submit(
     settings: Settings,
 ) -> FitAccepted:
     body, notes = _validation_split(body, len(body.logs) + len(uploads))
-    uploads = _bags_as_npz(uploads, settings.max_samples_per_log)
+    uploads = _bags_as_npz(uploads, bag_limits(settings))
     record = submit_job(
         store,
         jobs,

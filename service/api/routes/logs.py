@@ -12,7 +12,7 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, File, Form, Response, UploadFile, status
 
-from service.api.deps import JobsDep, SettingsDep, StoreDep
+from service.api.deps import JobsDep, SettingsDep, StoreDep, bag_limits
 from service.api.schemas import ErrorBody, LogList, LogPublic
 from service.bags import BagTopics, bag_storage, parse_bag
 from service.errors import Conflict, InvalidInput
@@ -53,7 +53,7 @@ def upload_log(
     data = file.file.read()
     if bag_storage(data) is not None:
         topics = BagTopics(odom=odom_topic, cmd=cmd_topic, phase=phase_topic, rate_hz=rate_hz)
-        traj = parse_bag(data, topics, max_samples=settings.max_samples_per_log)
+        traj = parse_bag(data, topics, bag_limits(settings))
         return LogPublic.model_validate(store_log(store, traj, file.filename))
     given = [n for n, v in (("odom_topic", odom_topic), ("cmd_topic", cmd_topic),
                             ("phase_topic", phase_topic), ("rate_hz", rate_hz)) if v is not None]
