@@ -23,3 +23,21 @@ class ObjectNotFound(StoreError):
 
 class CorruptObject(StoreError):
     """A stored object failed its checksum, lost a payload or cannot be decoded."""
+
+
+class StoreFull(StoreError):
+    """The disk under the store is full (ENOSPC / EDQUOT): nothing was written (HTTP 507).
+
+    Recoverable: once space is freed the same write succeeds; ``field`` is None (the request
+    is fine, the server's disk is not).
+    """
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, field=None)
+
+
+class StoreLocked(StoreError):
+    """Another server process owns the store (its exclusive owner lock is held)."""
+
+    def __init__(self, message: str) -> None:
+        super().__init__(message, field="store")

@@ -16,6 +16,7 @@ sidecar, read by listings, stays small.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fcntl
 import hashlib
 import io
@@ -35,7 +36,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from models_store.errors import CorruptObject, ObjectNotFound
+from models_store.errors import CorruptObject, ObjectNotFound, StoreFull, StoreLocked
 
 Arrays = dict[str, NDArray[Any]]
 
@@ -44,7 +45,26 @@ _PREFIX = {"logs": "log", "models": "mdl", "jobs": "job"}
 _NOUN = {"logs": "log", "models": "model", "jobs": "job"}
 #: model matrices kept out of the sidecar (see module docstring)
 MATRIX_KEYS: tuple[str, ...] = ("A", "B")
-TERMINAL_STATUSES = frozenset({"succeeded", "failed"})
+
+# The job lifecycle, in one place (the HTTP process, the workers and a later distributed queue
+# all go through :meth:`Store.update_job`, which refuses any other transition):
+#
+#   queued --> running --> succeeded
+#     |           |------> failed      (the fit raised, the worker died, the time limit passed)
+#     |           '------> cancelled   (DELETE /v1/jobs/{id}: the worker is killed)
+#     |------> failed                  (interrupted by a restart, no worker could start)
+#     '------> cancelled
+JOB_STATUSES: tuple[str, ...] = ("queued", "running", "succeeded", "failed", "cancelled")
+ACTIVE_STATUSES = frozenset({"queued", "running"})
+TERMINAL_STATUSES = frozenset({"succeeded", "failed", "cancelled"})
+JOB_TRANSITIONS: dict[str, frozenset[str]] = {
+    "queued": frozenset({"running", "failed", "cancelled"}),
+    "running": frozenset({"succeeded", "failed", "cancelled"}),
+}
+#: free space held back as a file (``<root>/.reserve``) and released when a job record cannot
+#: be written for lack of space, so a job can still be marked failed on a full disk
+RESERVE_BYTES = 1024 * 1024
+_DISK_FULL = frozenset({errno.ENOSPC, errno.EDQUOT})
 
 
 def new_id(prefix: str) -> str:
@@ -110,18 +130,36 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+def disk_full(path: Path) -> StoreFull:
+    """The error for a write under ``path`` that found no space."""
+    return StoreFull(
+        f"the store's disk is full (no space left writing {path.parent.name}/{path.name}); "
+        "nothing was stored: free space on the store's disk and retry"
+    )
+
+
 def write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` so that readers see the old file or the whole new one."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    """Write ``data`` to ``path`` so that readers see the old file or the whole new one.
+
+    Raises :class:`StoreFull` (and leaves nothing behind) when the disk has no space.
+    """
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    except OSError as exc:
+        if exc.errno in _DISK_FULL:
+            raise disk_full(path) from None
+        raise
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
             f.flush()
             os.fsync(f.fileno())
         os.replace(tmp, path)
-    except BaseException:
+    except BaseException as exc:
         with contextlib.suppress(FileNotFoundError):
             os.unlink(tmp)
+        if isinstance(exc, OSError) and exc.errno in _DISK_FULL:
+            raise disk_full(path) from None
         raise
     _fsync_dir(path.parent)
 
@@ -167,6 +205,58 @@ class Store:
         # payload path -> (mtime_ns, size) already verified, so listings do not rehash
         self._verified: dict[Path, tuple[int, int]] = {}
         self._lock = threading.Lock()
+        self._owner_fd: int | None = None
+
+    # ------------------------------------------------------------------ ownership
+
+    def acquire_owner(self) -> None:
+        """Take the store's exclusive owner lock (``<root>/.owner``), or raise StoreLocked.
+
+        One server process owns a store: it recovers interrupted jobs at start-up, which would
+        fail a live job of another server. The lock is an ``flock`` on an open file, so the
+        kernel drops it when the owner dies, however it dies; spawned workers do not inherit it.
+        """
+        path = self.root / ".owner"
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise StoreLocked(
+                f"the store {self.root} is in use by another koopnav server (pid {holder}); "
+                "stop that server or give this one another --store"
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        self._owner_fd = fd
+
+    def release_owner(self) -> None:
+        fd, self._owner_fd = self._owner_fd, None
+        if fd is not None:
+            os.close(fd)  # closing the descriptor drops the flock
+
+    # ------------------------------------------------------------------ space
+
+    def ensure_reserve(self) -> bool:
+        """Hold :data:`RESERVE_BYTES` of disk in ``<root>/.reserve``; False if there is no room
+        for it (the disk is full: the caller should refuse new work with 507)."""
+        path = self.root / ".reserve"
+        with contextlib.suppress(OSError):
+            if path.stat().st_size >= RESERVE_BYTES:
+                return True
+        try:
+            write_atomic(path, bytes(RESERVE_BYTES))
+        except StoreFull:
+            return False
+        return True
+
+    def _release_reserve(self) -> bool:
+        try:
+            (self.root / ".reserve").unlink()
+        except FileNotFoundError:
+            return False
+        return True
 
     # ------------------------------------------------------------------ generic objects
 
@@ -242,9 +332,17 @@ class Store:
         meta["sha256"] = meta["checksums"].get(f"{item_id}.npz")
         meta_bytes = _dumps(meta)  # serialise first: a bad meta must not leave payloads behind
         d = self.root / kind
-        for name, data in payloads.items():
-            write_atomic(d / name, data)
-        write_atomic(d / f"{item_id}.json", meta_bytes)  # the commit marker, last
+        written: list[Path] = []
+        try:
+            for name, data in payloads.items():
+                write_atomic(d / name, data)
+                written.append(d / name)
+            write_atomic(d / f"{item_id}.json", meta_bytes)  # the commit marker, last
+        except BaseException:
+            for path in written:  # e.g. the disk filled up: no orphan payloads left behind
+                with contextlib.suppress(OSError):
+                    path.unlink()
+            raise
         return _loads(meta_bytes)
 
     def _delete(self, kind: str, item_id: str) -> None:
@@ -434,17 +532,33 @@ class Store:
     def update_job(self, job_id: str, *, force: bool = False, **fields: Any) -> dict[str, Any]:
         """Merge ``fields`` into a job record atomically; returns the new record.
 
-        A finished job (succeeded/failed) is left unchanged unless ``force``: a late progress
-        write from a worker must not resurrect a job already marked failed.
+        A finished job (succeeded/failed/cancelled) is left unchanged unless ``force``: a late
+        progress write from a worker must not resurrect a job already marked failed. A
+        ``status`` that :data:`JOB_TRANSITIONS` does not allow from the current one leaves the
+        record unchanged too (compare the returned status to see whether it applied).
+
+        On a full disk the write is retried once after releasing the reserve (see
+        :meth:`ensure_reserve`), so a job can always be marked failed.
         """
         with self._job_lock():
             record = self.get_job(job_id)
-            if record.get("status") in TERMINAL_STATUSES and not force:
+            current = record.get("status")
+            if current in TERMINAL_STATUSES and not force:
+                return record
+            new = fields.get("status", current)
+            allowed = JOB_TRANSITIONS.get(str(current), frozenset())
+            if new != current and not force and new not in allowed:
                 return record
             record.update(fields)
             record["updated_at"] = now_iso()
             data = _dumps(record)
-            write_atomic(self.root / "jobs" / f"{job_id}.json", data)
+            path = self.root / "jobs" / f"{job_id}.json"
+            try:
+                write_atomic(path, data)
+            except StoreFull:
+                if not self._release_reserve():
+                    raise
+                write_atomic(path, data)
         return _loads(data)
 
     def list_jobs(self) -> Listing:

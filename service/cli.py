@@ -1,14 +1,18 @@
-"""``koopnav-service --host H --port P --store DIR``: run the service under uvicorn."""
+"""``koopnav-service --host H --port P --store DIR``: run the service under uvicorn
+(``service.api.server``: connection limits, timeouts, graceful shutdown)."""
 
 from __future__ import annotations
 
 import argparse
 import logging
 import os
+import sys
 from collections.abc import Sequence
 
 from pydantic import ValidationError
 
+from models_store import Store, StoreLocked
+from service.api.server import serve
 from service.core.config import Settings
 from service.main import create_app
 
@@ -23,8 +27,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--log-level", default="info")
     args = parser.parse_args(argv)
 
-    import uvicorn  # the server only: importing the CLI (e.g. for --help) needs no uvicorn
-
     overrides = {k: v for k in ("host", "port", "store") if (v := getattr(args, k)) is not None}
     try:
         settings = Settings(**overrides)
@@ -32,9 +34,16 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser.error(str(exc))
     logging.basicConfig(level=args.log_level.upper(), format="%(levelname)s %(name)s: %(message)s")
     os.makedirs(settings.store, exist_ok=True)
-    uvicorn.run(
-        create_app(settings), host=settings.host, port=settings.port, log_level=args.log_level
-    )
+    # A clear one-line refusal when another server owns the store (the app's lifespan takes
+    # the lock for real; this only spares the operator uvicorn's start-up traceback).
+    probe = Store(settings.store)
+    try:
+        probe.acquire_owner()
+    except StoreLocked as exc:
+        print(f"koopnav-service: error: {exc.message}", file=sys.stderr)
+        return 2
+    probe.release_owner()
+    serve(create_app(settings), settings, log_level=args.log_level)
     return 0
 
 

@@ -21,6 +21,12 @@ import numpy as np
 from service.arrays import BoolArray, FloatArray
 from service.errors import InvalidInput
 
+#: largest magnitude (m) of any obstacle coordinate or size, map bound or position. A shape
+#: of size 1e308 overflows the squared distances (inf - inf = nan), and a nan distance is a
+#: constraint nobody enforces; 1e6 m (1000 km) keeps every square and sum far from overflow
+#: and still leaves 1e-10 m of float resolution.
+MAX_COORDINATE: float = 1e6
+
 
 @dataclass(frozen=True)
 class Circle:
@@ -51,9 +57,14 @@ Obstacle = Circle | Box | Polygon | Segment
 
 def validate(obs: Obstacle, field: str = "obstacles") -> None:
     """Refuse degenerate or non-finite shapes with a message naming ``field``."""
-    vals = np.asarray(_numbers(obs), dtype=np.float64)
-    if not np.all(np.isfinite(vals)):
-        raise InvalidInput("obstacle coordinates must be finite", field=field)
+    for part, numbers in _parts(obs):
+        vals = np.asarray(numbers, dtype=np.float64)
+        if not np.all(np.isfinite(vals)):
+            raise InvalidInput("obstacle coordinates must be finite", field=f"{field}.{part}")
+        if np.any(np.abs(vals) > MAX_COORDINATE):
+            # refused, never dropped: a shape too large to compute with must not be ignored
+            raise InvalidInput(f"obstacle {part} must be within +-{MAX_COORDINATE:g} m",
+                               field=f"{field}.{part}")
     if isinstance(obs, Circle) and not obs.radius > 0:
         raise InvalidInput("circle radius must be > 0", field=f"{field}.radius")
     if isinstance(obs, Box) and not (obs.size[0] > 0 and obs.size[1] > 0):
@@ -72,14 +83,26 @@ def validate(obs: Obstacle, field: str = "obstacles") -> None:
         raise InvalidInput("segment end points must differ", field=f"{field}.b")
 
 
-def _numbers(obs: Obstacle) -> list[float]:
+def _parts(obs: Obstacle) -> list[tuple[str, list[float]]]:
+    """The shape's numbers by field name (for error messages that name the field)."""
     if isinstance(obs, Circle):
-        return [*obs.center, obs.radius]
+        return [("center", [*obs.center]), ("radius", [obs.radius])]
     if isinstance(obs, Box):
-        return [*obs.center, *obs.size, obs.yaw]
+        return [("center", [*obs.center]), ("size", [*obs.size]), ("yaw", [obs.yaw])]
     if isinstance(obs, Polygon):
-        return [c for v in obs.vertices for c in v]
-    return [*obs.a, *obs.b]
+        return [("vertices", [c for v in obs.vertices for c in v])]
+    return [("a", [*obs.a]), ("b", [*obs.b])]
+
+
+def vertex_count(obs: Obstacle) -> int:
+    """Vertices of a shape as the cost caps count them (circle 1, segment 2, box 4)."""
+    if isinstance(obs, Circle):
+        return 1
+    if isinstance(obs, Segment):
+        return 2
+    if isinstance(obs, Box):
+        return 4
+    return len(obs.vertices)
 
 
 def box_vertices(box: Box) -> FloatArray:

@@ -1,30 +1,45 @@
 """Fit and sweep jobs, run in worker processes so the event loop never does numerical work.
 
-The job record in the store is the single source of truth: the HTTP process creates it
-(``queued``), the worker moves it through ``running`` (with throttled progress) to
-``succeeded``/``failed``, and the HTTP process marks it failed itself if the worker dies.
-Workers are ``spawn``ed (not forked): the server process holds threads and sockets that a fork
-would copy in an undefined state, and torch (MLP training) is not fork-safe.
+The job record in the store is the single source of truth, and its lifecycle is the store's
+(``models_store.JOB_TRANSITIONS``): the HTTP process creates it ``queued``, the worker moves it
+to ``running`` (with throttled progress) and ``succeeded``/``failed``; the HTTP process marks it
+``failed`` when the worker dies or runs past ``max_job_seconds``, and ``cancelled`` on
+``DELETE /v1/jobs/{id}``. Models a job stored but did not finish with are deleted.
+
+One process per job, ``spawn``ed (not forked: the server holds threads and sockets a fork would
+copy in an undefined state, and torch is not fork-safe), by one supervisor thread
+(:class:`JobManager`) that also watches them; killing a job's process stops exactly that job.
+Worker liveness is tied to the server in one place, :func:`_watch_parent` (called first in
+every worker): the worker asks the kernel for SIGKILL when its parent dies
+(``PR_SET_PDEATHSIG``, Linux) and also watches a pipe whose other end only the server holds;
+when the server dies, however it dies, the pipe reads EOF and the worker exits. So no worker
+outlives its server to write into a store that a new server has taken over.
 """
 
 from __future__ import annotations
 
 import contextlib
-import functools
+import ctypes
+import itertools
 import logging
+import math
 import multiprocessing
 import os
+import signal
+import sys
 import threading
 import time
-from concurrent.futures import Future, ProcessPoolExecutor
-from concurrent.futures.process import BrokenProcessPool
-from dataclasses import replace
+from collections import deque
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, replace
+from multiprocessing.connection import Connection
+from multiprocessing.process import BaseProcess
 from typing import Any
 
 from threadpoolctl import threadpool_limits
 
-from models_store import ObjectNotFound, Store, StoreError
-from service.errors import InvalidInput, KoopnavError, LimitExceeded, NotFound
+from models_store import ACTIVE_STATUSES, ObjectNotFound, Store, StoreError, StoreFull
+from service.errors import Conflict, InvalidInput, KoopnavError, LimitExceeded, NotFound
 from service.koopman.fitting import leaderboard, run_fit, run_sweep
 from service.koopman.models import label, lift_dim
 from service.koopman.spec import DatasetSpec, ModelSpec
@@ -32,8 +47,14 @@ from service.logs import ingest_logs, load_trajectory
 
 log = logging.getLogger("koopnav.jobs")
 
-ACTIVE_STATUSES = frozenset({"queued", "running"})
 INTERRUPTED = "interrupted: the server restarted"
+STOPPED = "interrupted: the server stopped"
+WORKER_DIED = ("internal error: the worker process running this job died (out of memory or "
+               "crashed)")
+#: how often the supervisor looks at its workers (s) when nothing wakes it earlier
+SUPERVISOR_TICK_S = 0.2
+#: exit code of a worker whose server went away
+_ORPHANED = 70
 #: at most one progress write per this many seconds (each write is an fsynced file replace)
 PROGRESS_INTERVAL_S = 0.5
 
@@ -85,6 +106,31 @@ def model_meta(result: Any, *, job_id: str, log_ids: list[str], dt: float) -> di
     return meta
 
 
+def _watch_parent(conn: Connection, parent_pid: int) -> None:
+    """Tie this worker's life to its server's (the one place that does; see the module doc)."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            libc = ctypes.CDLL(None, use_errno=True)
+            libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
+    if os.getppid() != parent_pid:  # the server died before the line above ran
+        os._exit(_ORPHANED)
+
+    def wait_for_eof() -> None:
+        with contextlib.suppress(EOFError, OSError):
+            conn.recv_bytes()  # the server never sends: this returns only at EOF
+        os._exit(_ORPHANED)
+
+    threading.Thread(target=wait_for_eof, name="koopnav-parent-watch", daemon=True).start()
+
+
+def worker_main(store_root: str, job_id: str, conn: Connection, parent_pid: int,
+                nice: int) -> None:
+    """Entry point of a job's process (module level, so ``spawn`` can import it)."""
+    _watch_parent(conn, parent_pid)
+    _lower_priority(nice)
+    run_job(store_root, job_id)
+
+
 def run_job(store_root: str, job_id: str) -> None:
     """Worker entry point (module level, so it pickles): run one job to completion.
 
@@ -93,7 +139,7 @@ def run_job(store_root: str, job_id: str) -> None:
     store = Store(store_root)
     try:
         _run_job(store, job_id)
-    except Exception as exc:  # any failure belongs to this job, not to the pool
+    except Exception as exc:  # any failure belongs to this job, not to the worker
         if not isinstance(exc, KoopnavError | StoreError):
             log.exception("job %s failed", job_id)
         store.update_job(job_id, status="failed", error=error_message(exc), message="failed")
@@ -117,7 +163,9 @@ def _run_job(store: Store, job_id: str) -> None:
         if now - last < PROGRESS_INTERVAL_S:
             return
         last = now
-        store.update_job(job_id, progress=max(0.0, min(1.0, float(fraction))), message=message)
+        with contextlib.suppress(StoreFull):  # progress is optional; the result is not
+            store.update_job(job_id, progress=max(0.0, min(1.0, float(fraction))),
+                             message=message)
 
     if record["kind"] == "fit":
         spec = ModelSpec.from_dict(request.get("model") or {})
@@ -160,8 +208,24 @@ def _run_job(store: Store, job_id: str) -> None:
     )
 
 
+@dataclass
+class _Worker:
+    """A running job's process, the server's end of its parent pipe, and its start time."""
+
+    process: BaseProcess
+    pipe: Connection
+    started: float
+
+
 class JobManager:
-    """Owns the worker pool; submits jobs and repairs the records of jobs whose worker died."""
+    """Queues jobs, runs each in its own process, watches, times out and cancels them.
+
+    All bookkeeping is in memory under one lock and mirrors the store: ``_queue`` (queued job
+    ids, FIFO), ``_running`` (job id -> worker), ``_reserved`` (slots held by submissions still
+    storing their uploads) and ``_logs`` (active job -> its log ids, for the delete guard).
+    The store's owner lock (``Store.acquire_owner``) makes this process the only one that
+    queues, so the in-memory view is complete.
+    """
 
     def __init__(
         self,
@@ -170,49 +234,59 @@ class JobManager:
         max_workers: int = 1,
         max_queued_jobs: int = 16,
         worker_nice: int = 10,
+        max_job_seconds: float = 3600.0,
     ) -> None:
         self.store = store
         self.max_workers = max_workers
         self.worker_nice = worker_nice
         self.max_queued_jobs = max_queued_jobs
-        self._pool: ProcessPoolExecutor | None = None
-        self._futures: dict[str, Future[None]] = {}
-        #: dispatches per job; a job is redispatched after a pool break at most once, so a
-        #: pool that cannot even start its workers fails the jobs instead of looping forever
-        self._attempts: dict[str, int] = {}
+        self.max_job_seconds = max_job_seconds
+        self._ctx = multiprocessing.get_context("spawn")
+        self._queue: deque[str] = deque()
+        self._running: dict[str, _Worker] = {}
+        self._logs: dict[str, list[str]] = {}
+        self._reserved = 0
+        #: jobs whose failure could not be written yet (full disk): retried every tick
+        self._unwritten: dict[str, str] = {}
         self._lock = threading.Lock()
+        #: serialises "these logs exist -> a job uses them" against "unused -> delete the log"
+        self._refs = threading.Lock()
+        self._wake = threading.Event()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
 
     # ------------------------------------------------------------------ lifecycle
 
     def start(self) -> None:
-        """Fail jobs a previous server left behind, then start the pool (lazily spawned)."""
+        """Fail jobs a previous server left behind, then start the supervisor thread."""
         self.recover_interrupted()
-        with self._lock:
-            if self._pool is None:
-                self._pool = self._new_pool()
+        self.store.ensure_reserve()
+        if self._thread is None:
+            self._stop.clear()
+            # Processes are started from this one long-lived thread only: PR_SET_PDEATHSIG
+            # fires when the *thread* that started a child exits, and request threads come
+            # and go.
+            self._thread = threading.Thread(target=self._supervise, name="koopnav-jobs",
+                                            daemon=True)
+            self._thread.start()
 
     def shutdown(self) -> None:
-        """Stop the pool; running jobs are abandoned and will read as interrupted on restart."""
+        """Stop the supervisor and kill every worker; their jobs are marked interrupted."""
+        self._stop.set()
+        self._wake.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+            self._thread = None
         with self._lock:
-            pool, self._pool = self._pool, None
-        if pool is not None:
-            # Kill what is still running instead of letting a long fit keep the process alive
-            # (the executor forgets its processes on shutdown, so take them first).
-            procs = list((getattr(pool, "_processes", None) or {}).values())
-            pool.shutdown(wait=False, cancel_futures=True)
-            for proc in procs:
-                if proc.is_alive():
-                    proc.terminate()
-            for proc in procs:
-                proc.join(timeout=5)
-
-    def _new_pool(self) -> ProcessPoolExecutor:
-        return ProcessPoolExecutor(
-            max_workers=self.max_workers,
-            mp_context=multiprocessing.get_context("spawn"),
-            initializer=_lower_priority,
-            initargs=(self.worker_nice,),
-        )
+            running, self._running = self._running, {}
+            queued = list(self._queue)
+            self._queue.clear()
+        for worker in running.values():
+            _kill(worker)
+        for job_id in [*running, *queued]:
+            with contextlib.suppress(StoreError):
+                self.store.update_job(job_id, status="failed", error=STOPPED, message="failed")
+                self._drop_orphan_models(job_id)
 
     def recover_interrupted(self) -> list[str]:
         """Mark every queued or running job failed; used once at start-up."""
@@ -222,6 +296,7 @@ class JobManager:
                 self.store.update_job(
                     record["id"], status="failed", error=INTERRUPTED, message="failed"
                 )
+                self._drop_orphan_models(record["id"])
                 failed.append(record["id"])
         if failed:
             log.warning("marked %d interrupted job(s) failed: %s", len(failed), ", ".join(failed))
@@ -230,101 +305,215 @@ class JobManager:
     # ------------------------------------------------------------------ submission
 
     def active_count(self) -> int:
+        """Queued + running jobs, plus slots held by submissions in progress."""
         with self._lock:
-            return sum(1 for f in self._futures.values() if not f.done())
+            return len(self._queue) + len(self._running) + self._reserved
 
     def jobs_using_log(self, log_id: str) -> list[str]:
-        """Ids of queued or running jobs whose request names ``log_id``."""
-        return [
-            r["id"]
-            for r in self.store.list_jobs().items
-            if r.get("status") in ACTIVE_STATUSES
-            and log_id in (r.get("request") or {}).get("logs", [])
-        ]
+        """Ids of queued or running jobs whose request names ``log_id`` (a job whose record
+        has finished no longer counts, even while its process is still exiting)."""
+        with self._lock:
+            candidates = [j for j, logs in self._logs.items() if log_id in logs]
+        out = []
+        for job_id in candidates:
+            with contextlib.suppress(StoreError):
+                if self.store.get_job(job_id).get("status") not in ACTIVE_STATUSES:
+                    continue
+            out.append(job_id)
+        return out
 
     def check_capacity(self) -> None:
-        """Raise LimitExceeded when the queue is full (call before storing anything)."""
+        """Raise LimitExceeded when the queue is full (a hint; :meth:`reservation` decides)."""
         if self.active_count() >= self.max_queued_jobs:
-            raise LimitExceeded(
-                f"{self.max_queued_jobs} jobs are already queued or running; retry later",
-                retry_after=10,
-            )
+            raise self._full()
 
-    def submit(self, kind: str, request: dict[str, Any]) -> dict[str, Any]:
-        """Persist a queued job and hand it to a worker; returns the job record."""
-        self.check_capacity()
-        record = self.store.create_job(kind, request)
-        self._dispatch(record["id"])
+    def _full(self) -> LimitExceeded:
+        return LimitExceeded(
+            f"{self.max_queued_jobs} jobs are already queued or running; retry later",
+            retry_after=10,
+        )
+
+    @contextlib.contextmanager
+    def reservation(self) -> Iterator[None]:
+        """Hold one queue slot while a submission stores its uploads (atomic with the count,
+        so concurrent submissions can never exceed ``max_queued_jobs``)."""
+        with self._lock:
+            if len(self._queue) + len(self._running) + self._reserved >= self.max_queued_jobs:
+                raise self._full()
+            self._reserved += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._reserved -= 1
+
+    def submit(self, kind: str, request: dict[str, Any] | Callable[[], dict[str, Any]],
+               *, reserved: bool = False) -> dict[str, Any]:
+        """Persist a queued job and queue it; returns the job record.
+
+        ``request`` may be a function that validates and builds the request (checking that its
+        logs exist): it then runs under the same lock as :meth:`delete_log`, so no log can
+        disappear between that check and the job's creation. ``reserved``: the caller holds a
+        :meth:`reservation`, which this job takes over.
+        """
+        with self._refs:
+            req = request() if callable(request) else request
+            with self._lock:
+                used = len(self._queue) + len(self._running) + self._reserved
+                if used - (1 if reserved else 0) >= self.max_queued_jobs:
+                    raise self._full()
+            if not self.store.ensure_reserve():
+                raise StoreFull("the store's disk is full: no job can be queued until space "
+                                "is freed on the store's disk")
+            record = self.store.create_job(kind, req)
+            with self._lock:
+                self._queue.append(record["id"])
+                self._logs[record["id"]] = list(req.get("logs") or [])
+        self._wake.set()
         return record
 
-    def _dispatch(self, job_id: str) -> None:
+    def delete_log(self, log_id: str) -> None:
+        """Delete a stored log unless a queued or running job needs it (Conflict, 409)."""
+        with self._refs:
+            self.store.get_log_meta(log_id)  # 404 first
+            busy = self.jobs_using_log(log_id)
+            if busy:
+                raise Conflict(f"log {log_id} is used by active job {busy[0]}", field="id")
+            self.store.delete_log(log_id)
+
+    def cancel(self, job_id: str) -> dict[str, Any]:
+        """Cancel a queued or running job (a running one's process is killed); returns the
+        record. Conflict (409) when the job has already finished."""
+        record = self.store.get_job(job_id)  # 404 for an unknown id
         with self._lock:
-            if self._pool is None:
-                self._pool = self._new_pool()
-            pool = self._pool
+            queued = job_id in self._queue
+            if queued:
+                self._queue.remove(job_id)
+            worker = self._running.pop(job_id, None)
+        # The record first: once it reads "cancelled", the store refuses the worker's writes.
+        record = self.store.update_job(job_id, status="cancelled", message="cancelled",
+                                       error="cancelled by request")
+        if worker is not None:
+            _kill(worker)
+        with self._lock:
+            self._logs.pop(job_id, None)
+        if record["status"] != "cancelled":
+            raise Conflict(f"job {job_id} has already {record['status']}; only queued or "
+                           "running jobs can be cancelled", field="id")
+        self._drop_orphan_models(job_id)
+        self._wake.set()
+        return record
+
+    # ------------------------------------------------------------------ the supervisor
+
+    def _supervise(self) -> None:
+        while not self._stop.is_set():
+            self._wake.wait(SUPERVISOR_TICK_S)
+            self._wake.clear()
+            if self._stop.is_set():
+                return
             try:
-                fut = pool.submit(run_job, str(self.store.root), job_id)
-            except BrokenProcessPool:
-                self._pool = self._new_pool()
-                fut = self._pool.submit(run_job, str(self.store.root), job_id)
-            self._futures[job_id] = fut
-            self._attempts[job_id] = self._attempts.get(job_id, 0) + 1
-        fut.add_done_callback(functools.partial(self._on_done, job_id))
+                self._reap()
+                self._start_queued()
+                self._write_pending()
+            except Exception:  # the supervisor must outlive any one job's trouble
+                log.exception("job supervisor error")
 
-    def _on_done(self, job_id: str, fut: Future[None]) -> None:
+    def _reap(self) -> None:
+        """Finish jobs whose worker exited; kill and fail those past the time limit."""
+        now = time.monotonic()
         with self._lock:
-            self._futures.pop(job_id, None)
-            attempts = self._attempts.get(job_id, 0)
-            broken = not fut.cancelled() and isinstance(fut.exception(), BrokenProcessPool)
-            if not broken:
-                self._attempts.pop(job_id, None)
-        if fut.cancelled():
-            return  # shutdown: left queued, failed as interrupted at next start
-        exc = fut.exception()
-        if exc is None:
-            return
-        if broken:
-            self._handle_broken_pool(job_id, attempts)
-        else:  # run_job catches everything, so this is a pickling or pool error
-            self.store.update_job(
-                job_id, status="failed", error=error_message(exc), message="failed"
-            )
-
-    def _handle_broken_pool(self, job_id: str, attempts: int = 1) -> None:
-        """A worker died (OOM kill, segfault): fail its job, replace the pool, requeue the rest."""
-        record = self.store.get_job(job_id)
-        if record.get("status") != "queued" or attempts >= 2:
+            items = list(self._running.items())
+        for job_id, worker in items:
+            over = now - worker.started > self.max_job_seconds
+            if worker.process.is_alive() and not over:
+                continue
+            if over:
+                _kill(worker)
+            else:
+                worker.process.join(timeout=1)
+                worker.pipe.close()
             with self._lock:
-                self._attempts.pop(job_id, None)
-        if record.get("status") == "running":
-            self.store.update_job(
-                job_id,
-                status="failed",
-                message="failed",
-                error="internal error: the worker process running this job died "
-                "(out of memory or crashed)",
-            )
-            return
-        if record.get("status") != "queued":
-            return
-        if attempts >= 2:
-            self.store.update_job(
-                job_id,
-                status="failed",
-                message="failed",
-                error="internal error: no worker process could be started for this job",
-            )
-            return
-        # The job never started: it only shared the broken pool. Give it a fresh one.
-        with self._lock:
-            if self._pool is not None and getattr(self._pool, "_broken", False):
-                self._pool = self._new_pool()
+                self._running.pop(job_id, None)
+                self._logs.pop(job_id, None)
+            if over:
+                reason = (f"the job ran past its time limit of {self.max_job_seconds:g} s "
+                          "(KOOPNAV_MAX_JOB_SECONDS) and was stopped")
+            else:
+                reason = f"{WORKER_DIED} (exit code {worker.process.exitcode})"
+            self._fail_if_active(job_id, reason)
+
+    def _fail_if_active(self, job_id: str, reason: str) -> None:
         try:
-            self._dispatch(job_id)
-        except Exception as exc:
-            self.store.update_job(
-                job_id, status="failed", error=error_message(exc), message="failed"
-            )
+            record = self.store.get_job(job_id)
+            if record.get("status") in ACTIVE_STATUSES:
+                self.store.update_job(job_id, status="failed", error=reason, message="failed")
+            if self.store.get_job(job_id).get("status") != "succeeded":
+                self._drop_orphan_models(job_id)
+        except StoreFull:
+            self._unwritten[job_id] = reason  # retried every tick until the disk has room
+        except StoreError:
+            log.exception("could not finish job %s", job_id)
+
+    def _write_pending(self) -> None:
+        for job_id, reason in list(self._unwritten.items()):
+            del self._unwritten[job_id]
+            self._fail_if_active(job_id, reason)
+
+    def _start_queued(self) -> None:
+        while True:
+            with self._lock:
+                if len(self._running) >= self.max_workers or not self._queue:
+                    return
+                job_id = self._queue.popleft()
+            try:
+                worker = self._spawn(job_id)
+            except Exception as exc:
+                log.exception("could not start a worker for job %s", job_id)
+                with self._lock:
+                    self._logs.pop(job_id, None)
+                self._fail_if_active(job_id, "internal error: no worker process could be "
+                                     f"started for this job ({type(exc).__name__})")
+                continue
+            with self._lock:
+                if job_id in self._logs:  # not cancelled while it started
+                    self._running[job_id] = worker
+                    continue
+            _kill(worker)
+
+    def _spawn(self, job_id: str) -> _Worker:
+        theirs, ours = self._ctx.Pipe(duplex=False)
+        proc = self._ctx.Process(
+            target=worker_main,
+            args=(str(self.store.root), job_id, theirs, os.getpid(), self.worker_nice),
+            name=f"koopnav-{job_id}",
+            daemon=True,
+        )
+        proc.start()
+        theirs.close()  # only the worker holds the read end; EOF on it = the server is gone
+        return _Worker(proc, ours, time.monotonic())
+
+    def _drop_orphan_models(self, job_id: str) -> None:
+        """Delete models a job stored without finishing (killed mid-sweep, cancelled)."""
+        try:
+            keep = set(self.store.get_job(job_id).get("model_ids") or [])
+            if self.store.get_job(job_id).get("status") == "succeeded":
+                return
+            for meta in self.store.list_models().items:
+                if meta.get("job_id") == job_id and meta["id"] not in keep:
+                    with contextlib.suppress(StoreError):
+                        self.store.delete_model(meta["id"])
+        except StoreError:
+            log.exception("could not remove the models of job %s", job_id)
+
+
+def _kill(worker: _Worker) -> None:
+    """SIGKILL a worker and reap it (a fit in C code would not see a gentler signal soon)."""
+    if worker.process.is_alive():
+        with contextlib.suppress(OSError, AttributeError):
+            worker.process.kill()
+    worker.process.join(timeout=10)
+    worker.pipe.close()
 
 
 def check_lift_dim(spec: ModelSpec, kind: str, max_lift_dim: int) -> None:
@@ -343,6 +532,44 @@ def check_lift_dim(spec: ModelSpec, kind: str, max_lift_dim: int) -> None:
         )
 
 
+@dataclass(frozen=True)
+class FitLimits:
+    """What one fit or sweep spec may ask for (``Settings.max_lift_dim``, ``max_mlp_*``)."""
+
+    max_lift_dim: int | None = None
+    max_mlp_work: float = math.inf
+    max_mlp_steps: float = math.inf
+
+
+def mlp_parameters(spec: ModelSpec, state_dim: int = 9, outputs: int = 6) -> int:
+    """Weights and biases of the MLP baseline for ``spec`` (inputs: state + phase + commands)."""
+    sizes = [state_dim + 3, *spec.hidden, outputs]
+    return sum((a + 1) * b for a, b in itertools.pairwise(sizes))
+
+
+def check_mlp_work(spec: ModelSpec, kind: str, limits: FitLimits) -> None:
+    """Refuse MLP training a worker would hold for hours: epochs x training samples x
+    parameters above ``max_mlp_work`` multiply-adds, or epochs x batches above
+    ``max_mlp_steps`` optimiser steps. Checked from the spec alone (the training set is at most
+    ``max_train_samples``), so before anything is queued. A sweep trains the MLP too."""
+    if spec.kind != "mlp" and kind != "sweep":
+        return
+    work = float(spec.epochs) * spec.max_train_samples * mlp_parameters(spec)
+    if work > limits.max_mlp_work:
+        raise InvalidInput(
+            f"MLP training of {spec.epochs} epochs x {spec.max_train_samples} samples x "
+            f"{mlp_parameters(spec)} parameters ({work:.3g} multiply-adds) exceeds the cap of "
+            f"{limits.max_mlp_work:.3g} (KOOPNAV_MAX_MLP_WORK); lower epochs, "
+            "max_train_samples or hidden", field="model.epochs")
+    steps = float(spec.epochs) * math.ceil(spec.max_train_samples / spec.batch_size)
+    if steps > limits.max_mlp_steps:
+        raise InvalidInput(
+            f"MLP training of {spec.epochs} epochs x "
+            f"{math.ceil(spec.max_train_samples / spec.batch_size)} batches ({steps:.3g} "
+            f"optimiser steps) exceeds the cap of {limits.max_mlp_steps:.3g} "
+            "(KOOPNAV_MAX_MLP_STEPS); raise batch_size or lower epochs", field="model.batch_size")
+
+
 def build_request(
     store: Store,
     *,
@@ -353,6 +580,7 @@ def build_request(
     require_logs: bool = True,
     kind: str = "fit",
     max_lift_dim: int | None = None,
+    limits: FitLimits | None = None,
 ) -> dict[str, Any]:
     """Validate a fit/sweep request against the core's specs and the store; return it as JSON.
 
@@ -361,8 +589,10 @@ def build_request(
     """
     model_spec = ModelSpec.from_dict(model)  # raises InvalidInput(field="model.<name>")
     dataset_spec = DatasetSpec(**dataset)
-    if max_lift_dim is not None:
-        check_lift_dim(model_spec, kind, max_lift_dim)
+    limits = limits or FitLimits(max_lift_dim=max_lift_dim)
+    if limits.max_lift_dim is not None:
+        check_lift_dim(model_spec, kind, limits.max_lift_dim)
+    check_mlp_work(model_spec, kind, limits)
     if require_logs and not logs:
         raise InvalidInput("at least one log is needed: give log ids or upload files", field="logs")
     if len(logs) > max_logs:
@@ -398,41 +628,36 @@ def submit_job(
     max_logs: int,
     max_samples: int,
     max_lift_dim: int | None = None,
+    limits: FitLimits | None = None,
+    parse_slot: Callable[[], contextlib.AbstractContextManager[None]] | None = None,
 ) -> dict[str, Any]:
     """Validate a fit/sweep, store its uploaded logs, queue it; returns the job record.
 
-    Order matters for "a refused request stores nothing": specs, counts, named log ids and
-    queue capacity are checked first; all uploads are parsed before any is stored; and if
-    queueing still fails, the uploads just stored are deleted again.
+    Order matters for "a refused request stores nothing": specs, counts and named log ids are
+    checked first; a queue slot is reserved (atomically: concurrent submissions cannot exceed
+    the cap); all uploads are parsed before any is stored; the job is created under the lock
+    that log deletion takes, after checking once more that every log exists; and if queueing
+    still fails, the uploads just stored are deleted again.
     """
     if len(logs) + len(uploads) > max_logs:
         raise InvalidInput(
             f"at most {max_logs} logs per fit, got {len(logs) + len(uploads)}", field="logs"
         )
-    build_request(
-        store,
-        logs=logs,
-        model=model,
-        dataset=dataset,
-        max_logs=max_logs,
-        require_logs=not uploads,
-        kind=kind,
-        max_lift_dim=max_lift_dim,
-    )
-    jobs.check_capacity()
-    new_ids = [m["id"] for m in ingest_logs(store, uploads, max_samples=max_samples)]
-    try:
-        request = build_request(
-            store,
-            logs=[*logs, *new_ids],
-            model=model,
-            dataset=dataset,
-            max_logs=max_logs,
-            kind=kind,
-        )
-        return jobs.submit(kind, request)
-    except BaseException:
-        for log_id in new_ids:
-            with contextlib.suppress(Exception):
-                store.delete_log(log_id)
-        raise
+    limits = limits or FitLimits(max_lift_dim=max_lift_dim)
+    args: dict[str, Any] = {"model": model, "dataset": dataset, "max_logs": max_logs,
+                            "kind": kind, "limits": limits}
+    build_request(store, logs=logs, require_logs=not uploads, **args)
+    with jobs.reservation():
+        slot = parse_slot() if parse_slot is not None and uploads else contextlib.nullcontext()
+        with slot:
+            new_ids = [m["id"] for m in ingest_logs(store, uploads, max_samples=max_samples)]
+        try:
+            return jobs.submit(
+                kind, lambda: build_request(store, logs=[*logs, *new_ids], **args),
+                reserved=True,
+            )
+        except BaseException:
+            for log_id in new_ids:
+                with contextlib.suppress(Exception):
+                    store.delete_log(log_id)
+            raise

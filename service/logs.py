@@ -14,20 +14,31 @@ from __future__ import annotations
 import contextlib
 import csv
 import io
+import threading
 import zipfile
+from collections.abc import Iterator
 from typing import Any, Protocol
 
 import numpy as np
 
 from models_store import Arrays
 from service.arrays import FloatArray
-from service.errors import CorruptData, LogFormatError
+from service.errors import CorruptData, LimitExceeded, LogFormatError
 from service.koopman.trajectory import OPTIONAL_COLUMNS, REQUIRED_COLUMNS, Trajectory
 
 #: a sample interval may differ from the median interval by this fraction before the rate is
 #: called irregular. Dropped samples (100 % off) and real jitter are caught; timestamps written
 #: with 3-4 decimals (up to ~2 % rounding at 30 Hz) are not rejected.
 RATE_TOLERANCE = 0.05
+#: accepted sample intervals (s): 10 kHz to one sample a minute. Outside it the rate is no
+#: robot log (a step of 5e-324 s made the rate infinite, and a stored inf broke every listing)
+MIN_DT, MAX_DT = 1e-4, 60.0
+#: CSV lines parsed per ``numpy.loadtxt`` call; a bad row is then searched in one block only
+CSV_BLOCK = 1 << 16
+#: the block a bad row is bisected down to before Python looks at it cell by cell
+CSV_SLOW_ROWS = 256
+#: members an NPZ may hold (a log has at most 11 columns; extra members are ignored but counted)
+MAX_NPZ_MEMBERS = 64
 
 ZIP_MAGIC = b"PK\x03\x04"
 _USED_COLUMNS: tuple[str, ...] = (*REQUIRED_COLUMNS, *OPTIONAL_COLUMNS)
@@ -86,21 +97,43 @@ def _read_csv(data: bytes, max_samples: int) -> dict[str, FloatArray]:
             f"the log has {len(body)} samples; at most {max_samples} are accepted", field="file"
         )
     index = _column_index(header)
-    n_fields = len(header)
 
     if not body:
         return {name: np.empty(0) for name in index}
-    try:
-        table = np.loadtxt(
-            body, delimiter=",", dtype=np.float64, ndmin=2, quotechar='"', comments=None
-        )
-        ok = table.shape == (len(body), n_fields)
-    except ValueError:
-        ok = False
-    if not ok:
-        # Slow path only to find and name the first bad cell; the fast path above is C code.
-        table = _csv_slow(body, header)
+    # C-speed parsing block by block (numpy.loadtxt); only a block that fails is searched for
+    # its first bad row, by bisection, and only the last few hundred rows are looked at cell
+    # by cell in Python to name the culprit. (Parsing all 2e6 rows in Python took 13 s.)
+    blocks = [_csv_block(body, k, min(k + CSV_BLOCK, len(body)), header)
+              for k in range(0, len(body), CSV_BLOCK)]
+    table = np.vstack(blocks)
     return {name: table[:, i] for name, i in index.items()}
+
+
+def _loadtxt(lines: list[str], n_fields: int) -> FloatArray | None:
+    """The lines as an (n, n_fields) table, or None if any line is not n_fields numbers."""
+    try:
+        table = np.loadtxt(lines, delimiter=",", dtype=np.float64, ndmin=2, quotechar='"',
+                           comments=None)
+    except ValueError:
+        return None
+    return table if table.shape == (len(lines), n_fields) else None
+
+
+def _csv_block(body: list[str], lo: int, hi: int, header: list[str]) -> FloatArray:
+    """Rows ``lo:hi`` of the body parsed, or the LogFormatError of the first bad row."""
+    table = _loadtxt(body[lo:hi], len(header))
+    if table is not None:
+        return table
+    while hi - lo > CSV_SLOW_ROWS:  # bisect: the first half that fails holds the first bad row
+        mid = (lo + hi) // 2
+        if _loadtxt(body[lo:mid], len(header)) is None:
+            hi = mid
+        else:
+            lo = mid
+    _csv_slow(body[lo:hi], header, first_row=lo + 1)
+    # loadtxt refused a block that Python reads fine (e.g. a quoted field): accept Python's
+    return np.vstack([_csv_slow(body[k:k + CSV_SLOW_ROWS], header, first_row=k + 1)
+                      for k in range(lo, hi, CSV_SLOW_ROWS)])
 
 
 def _column_index(header: list[str]) -> dict[str, int]:
@@ -120,10 +153,11 @@ def _column_index(header: list[str]) -> dict[str, int]:
     return {c: seen[c] for c in _USED_COLUMNS if c in seen}
 
 
-def _csv_slow(body: list[str], header: list[str]) -> FloatArray:
+def _csv_slow(body: list[str], header: list[str], first_row: int = 1) -> FloatArray:
+    """Parse cell by cell (rows numbered from ``first_row``), naming the first bad cell."""
     out = np.empty((len(body), len(header)))
     for r, fields in enumerate(csv.reader(body)):
-        row = r + 1
+        row = r + first_row
         if not fields or all(not f.strip() for f in fields):
             raise LogFormatError(f"row {row} (line {row + 1}) is empty", field=f"row {row}")
         if len(fields) != len(header):
@@ -147,74 +181,93 @@ def _csv_slow(body: list[str], header: list[str]) -> FloatArray:
 # --------------------------------------------------------------------------- NPZ
 
 
-def _open_npz(data: bytes) -> tuple[Any, dict[str, int]]:
-    """The archive (``NpzFile``) and the uncompressed size of each member."""
+def _npz_members(data: bytes) -> tuple[zipfile.ZipFile, dict[str, zipfile.ZipInfo]]:
+    """The archive and its members by column name (``t.npy`` and ``t`` both name ``t``, as
+    ``numpy.load`` reads them: a guard that looked only for ``t.npy`` let ``t`` through)."""
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
-        sizes = {info.filename: info.file_size for info in archive.infolist()}
-        npz = np.load(io.BytesIO(data), allow_pickle=False)
+        infos = archive.infolist()
     except Exception:
-        # zipfile/numpy raise many types (BadZipFile, ValueError, OSError, EOFError...);
-        # all of them mean the same thing to the caller.
+        # zipfile raises many types (BadZipFile, ValueError, OSError, EOFError...); all of
+        # them mean the same thing to the caller.
         raise LogFormatError(
             "unreadable NPZ archive (not a valid .npz written by numpy.savez)", field="file"
         ) from None
-    if not isinstance(npz, np.lib.npyio.NpzFile):
-        raise LogFormatError("expected an .npz archive of named columns", field="file")
-    return npz, sizes
+    if len(infos) > MAX_NPZ_MEMBERS:
+        raise LogFormatError(f"the NPZ holds {len(infos)} members; a log has at most "
+                             f"{len(_USED_COLUMNS)} columns", field="file")
+    members: dict[str, zipfile.ZipInfo] = {}
+    for info in infos:
+        name = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+        if name not in _USED_COLUMNS:
+            continue  # never read
+        if name in members:
+            raise LogFormatError(f"column {name!r} appears more than once", field=name)
+        members[name] = info
+    return archive, members
 
 
-def _npz_column(npz: Any, name: str, size: int, max_samples: int) -> FloatArray:
-    """Column ``name`` as float64, refused unless a 1-D real array within the sample cap."""
-    # Guard against zip bombs: a member's uncompressed size bounds its array size.
-    if size > max_samples * 8 + 4096:
-        raise LogFormatError(
-            f"column {name!r} holds more than {max_samples} samples", field=name
-        )
+def _npz_column(archive: zipfile.ZipFile, info: zipfile.ZipInfo, name: str,
+                max_samples: int) -> FloatArray:
+    """Column ``name`` as float64, refused unless a 1-D real array within the sample cap.
+
+    Never trusts the archive: the declared uncompressed size is checked first, then the
+    ``.npy`` header (dtype, shape) is read and checked *before* any array is allocated, and
+    only the bytes that shape needs are decompressed (``numpy.load`` would allocate whatever
+    the header claims and inflate whatever the member holds: a zip bomb).
+    """
+    if info.file_size > max_samples * 8 + 4096:
+        raise LogFormatError(f"column {name!r} holds more than {max_samples} samples; at most "
+                             f"{max_samples} are accepted", field="file")
     try:
-        arr = npz[name]
-    except Exception:
-        # allow_pickle=False turns object arrays into a ValueError here.
-        raise LogFormatError(
-            f"column {name!r} is not a plain numeric array (object arrays are refused)",
-            field=name,
-        ) from None
-    if arr.dtype.kind not in "fiu":
-        raise LogFormatError(
-            f"column {name!r} has dtype {arr.dtype}; expected a real number type",
-            field=name,
-        )
-    if arr.ndim != 1:
-        raise LogFormatError(
-            f"column {name!r} must be one-dimensional, got shape {list(arr.shape)}",
-            field=name,
-        )
-    col: FloatArray = arr.astype(np.float64)
+        with archive.open(info) as f:
+            version = np.lib.format.read_magic(f)
+            read_header = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                           else np.lib.format.read_array_header_2_0)
+            shape, _fortran_order, dtype = read_header(f)
+            if dtype.hasobject or dtype.kind not in "fiu" or dtype.itemsize > 8:
+                raise LogFormatError(
+                    f"column {name!r} has dtype {dtype}; expected a plain real number type "
+                    "(object arrays are refused)", field=name)
+            if len(shape) != 1:
+                raise LogFormatError(
+                    f"column {name!r} must be one-dimensional, got shape {list(shape)}",
+                    field=name)
+            if shape[0] > max_samples:
+                raise LogFormatError(f"the log has {shape[0]} samples; at most {max_samples} "
+                                     "are accepted", field="file")
+            nbytes = int(shape[0]) * dtype.itemsize
+            raw = f.read(nbytes)
+            if len(raw) != nbytes or f.read(1):
+                raise LogFormatError(f"column {name!r} is truncated or longer than its header "
+                                     "says", field=name)
+    except LogFormatError:
+        raise
+    except Exception:  # BadZipFile (CRC), zlib.error, ValueError (bad header), EOFError...
+        raise LogFormatError(f"column {name!r} is not a readable numpy array", field=name
+                             ) from None
+    col: FloatArray = np.frombuffer(raw, dtype=dtype).astype(np.float64)
     return col
 
 
 def _read_npz(data: bytes, max_samples: int) -> dict[str, FloatArray]:
-    npz, sizes = _open_npz(data)
-    with npz:
-        missing = [c for c in REQUIRED_COLUMNS if c not in npz.files]
+    archive, members = _npz_members(data)
+    with archive:
+        missing = [c for c in REQUIRED_COLUMNS if c not in members]
         if missing:
             raise LogFormatError(
                 f"missing column {missing[0]!r} (missing: {', '.join(missing)}); the NPZ needs "
                 f"arrays named {', '.join(REQUIRED_COLUMNS)} and optionally phase",
                 field=missing[0],
             )
-        cols = {name: _npz_column(npz, name, sizes.get(f"{name}.npy", 0), max_samples)
-                for name in _USED_COLUMNS if name in npz.files}
+        cols = {name: _npz_column(archive, members[name], name, max_samples)
+                for name in _USED_COLUMNS if name in members}
     n = cols["t"].shape[0]
     for name, arr in cols.items():
         if arr.shape[0] != n:
             raise LogFormatError(
                 f"column {name!r} has {arr.shape[0]} samples but 't' has {n}", field=name
             )
-    if n > max_samples:
-        raise LogFormatError(
-            f"the log has {n} samples; at most {max_samples} are accepted", field="file"
-        )
     return cols
 
 
@@ -252,6 +305,10 @@ def _validate(cols: dict[str, FloatArray], max_samples: int) -> Trajectory:
             field="t",
         )
     median = float(np.median(dt))
+    if not MIN_DT <= median <= MAX_DT:
+        raise LogFormatError(
+            f"the sample interval {median:.3g} s is outside [{MIN_DT:g}, {MAX_DT:g}] s "
+            f"(a rate between {1 / MAX_DT:.3g} Hz and {1 / MIN_DT:g} Hz)", field="t")
     bad = np.flatnonzero(np.abs(dt - median) > RATE_TOLERANCE * median)
     if bad.size:
         row = int(bad[0]) + 2
@@ -340,3 +397,26 @@ def load_trajectory(store: LogSource, log_id: str) -> Trajectory:
         return Trajectory.from_arrays(columns)
     except (KeyError, ValueError, TypeError):
         raise CorruptData(f"log {log_id} is corrupt: undecodable arrays", field="id") from None
+
+
+class ParseSlots:
+    """At most ``n`` uploads parsed at once: each holds several times its size in memory while
+    it is decoded, so concurrency, not only size, bounds the memory uploads can take. A request
+    that finds no slot within ``wait_s`` gets LimitExceeded (429 with Retry-After)."""
+
+    def __init__(self, n: int, wait_s: float) -> None:
+        self._sem = threading.BoundedSemaphore(n)
+        self.n = n
+        self.wait_s = wait_s
+
+    @contextlib.contextmanager
+    def slot(self) -> Iterator[None]:
+        if not self._sem.acquire(timeout=self.wait_s):
+            raise LimitExceeded(
+                f"{self.n} uploads are being parsed already (KOOPNAV_MAX_CONCURRENT_UPLOADS); "
+                "retry shortly", field="file", retry_after=2,
+            )
+        try:
+            yield
+        finally:
+            self._sem.release()

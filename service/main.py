@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import AsyncIterator
 from contextlib import asynccontextmanager
 
@@ -12,12 +13,15 @@ from service import __version__
 from service.api.auth import BearerAuth
 from service.api.errors import install_error_handlers
 from service.api.main import api_router
-from service.api.middleware import BodySizeLimit
+from service.api.middleware import BodySizeLimit, CatchAll
 from service.api.model_cache import ModelCache
 from service.api.openapi import install_openapi
 from service.core.config import Settings, get_settings
 from service.jobs import JobManager
+from service.logs import ParseSlots
 from service.sessions import SessionManager
+
+log = logging.getLogger("koopnav")
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -27,26 +31,39 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = Store(settings.store)
-        store.cleanup()  # nothing else writes yet: safe to drop half-written leftovers
-        jobs = JobManager(
-            store,
-            max_workers=settings.max_fit_workers,
-            max_queued_jobs=settings.max_queued_jobs,
-            worker_nice=settings.fit_worker_nice,
-        )
-        jobs.start()  # fails jobs a previous server process left queued or running
+        store.acquire_owner()  # StoreLocked when another server runs on this store
+        try:
+            store.cleanup()  # we own the store: safe to drop half-written leftovers
+            jobs = JobManager(
+                store,
+                max_workers=settings.max_fit_workers,
+                max_queued_jobs=settings.max_queued_jobs,
+                worker_nice=settings.fit_worker_nice,
+                max_job_seconds=settings.max_job_seconds,
+            )
+            jobs.start()  # fails jobs a previous server process left queued or running
+        except BaseException:
+            store.release_owner()
+            raise
+        if not settings.tokens:
+            log.warning("auth is off (KOOPNAV_TOKEN unset): every client on %s can use the "
+                        "API; see docs/security.md", settings.host)
         app.state.store = store
         app.state.jobs = jobs
+        app.state.parse_slots = ParseSlots(settings.max_concurrent_uploads,
+                                           settings.upload_wait_s)
         app.state.model_cache = ModelCache(settings.model_cache_size)
         app.state.sessions = SessionManager(
             settings.max_sessions,
             settings.session_idle_s,
             max_grid_cells=settings.max_grid_cells,
+            max_plan_work=settings.max_plan_work,
         )
         try:
             yield
         finally:
             jobs.shutdown()
+            store.release_owner()
 
     app = FastAPI(
         title="koopnav",
@@ -57,10 +74,13 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         lifespan=lifespan,
     )
     app.dependency_overrides[get_settings] = lambda: settings
-    app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes)
-    # Added last = outermost: a request without a valid token is refused before anything
+    app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes,
+                       max_json_bytes=settings.max_json_bytes, timeout_s=settings.body_timeout_s)
+    # Added after = outside: a request without a valid token is refused before anything
     # else (even the size check) looks at it.
     app.add_middleware(BearerAuth, tokens=settings.tokens)
+    # Outermost: whatever goes wrong inside becomes a 500 that keeps the connection usable.
+    app.add_middleware(CatchAll)
     install_error_handlers(app)
     app.include_router(api_router)
     install_openapi(app)

@@ -133,11 +133,13 @@ class SessionManager:
         idle_s: float,
         *,
         max_grid_cells: int = 1_000_000,
+        max_plan_work: float = 5e7,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.max_sessions = max_sessions
         self.idle_s = idle_s
         self.max_grid_cells = max_grid_cells
+        self.max_plan_work = max_plan_work
         self._clock = clock
         self._sessions: dict[str, Session] = {}
         self._lock = threading.Lock()
@@ -219,7 +221,7 @@ class SessionManager:
         assert config.bounds is not None  # the API requires bounds unless a path is given
         return plan_path(config.bounds, config.obstacles, start, config.goal,
                          config.plan_clearance(), config.resolution,
-                         max_cells=self.max_grid_cells)
+                         max_cells=self.max_grid_cells, max_work=self.max_plan_work)
 
     def step(self, session_id: str, state: FloatArray) -> StepResult:
         """One control tick from ``state`` (7,: px, py, yaw, vx, vy, wz, phase or nan)."""

@@ -8,11 +8,12 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, TypeVar
 
 import numpy as np
+from pydantic import BaseModel, ValidationError
 
-from models_store import ObjectNotFound, Store
+from models_store import Listing, ObjectNotFound, Store
 from service.api.model_cache import ModelCache
 from service.api.schemas import (
     BoxObstacle,
@@ -24,8 +25,8 @@ from service.api.schemas import (
 )
 from service.arrays import FloatArray
 from service.core.config import Settings
-from service.errors import InvalidInput, NotFound, SolverError
-from service.geometry import Box, Circle, Obstacle, Polygon, Segment, validate
+from service.errors import CorruptData, InvalidInput, NotFound, SolverError
+from service.geometry import Box, Circle, Obstacle, Polygon, Segment, validate, vertex_count
 from service.koopman.models import DynamicsModel
 from service.mpc.problem import FootprintCircle, MPCResult
 
@@ -50,7 +51,28 @@ def obstacles(bodies: Sequence[ObstacleBody], settings: Settings) -> tuple[Obsta
             obs = Segment((b.a[0], b.a[1]), (b.b[0], b.b[1]))
         validate(obs, field=f"obstacles[{i}]")
         out.append(obs)
+    vertices = sum(vertex_count(o) for o in out)
+    if vertices > settings.max_obstacle_vertices:
+        raise InvalidInput(
+            f"the obstacles have {vertices} vertices together, above the cap of "
+            f"{settings.max_obstacle_vertices} (KOOPNAV_MAX_OBSTACLE_VERTICES)",
+            field="obstacles",
+        )
     return tuple(out)
+
+
+def check_mpc_size(horizon: int, circles: int, n_obstacles: int, settings: Settings) -> None:
+    """Refuse an MPC problem whose distance rows (horizon x footprint circles x obstacles)
+    exceed ``max_mpc_rows``, before anything is built: each row is a dense QP row and, in the
+    slack relaxation, a variable, so the solver's cost grows with its cube."""
+    rows = horizon * circles * n_obstacles
+    if rows > settings.max_mpc_rows:
+        raise InvalidInput(
+            f"horizon {horizon} x {circles} footprint circle(s) x {n_obstacles} obstacles = "
+            f"{rows} distance constraints, above the cap of {settings.max_mpc_rows} "
+            "(KOOPNAV_MAX_MPC_ROWS); send only the obstacles near the robot or a shorter horizon",
+            field="obstacles",
+        )
 
 
 def footprint(bodies: Sequence[FootprintCircleBody], settings: Settings
@@ -119,3 +141,32 @@ def mpc_result(result: MPCResult) -> dict[str, Any]:
         "solver": str(result.solver),
         "message": str(result.message),
     }
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+def public(model: type[M], meta: dict[str, Any], noun: str) -> M:
+    """One stored record as its public schema; a record that does not fit the schema (written
+    by an older version, edited by hand) is reported as corrupt (500 naming it), never as a bare
+    serialisation error."""
+    try:
+        return model.model_validate(meta)
+    except ValidationError as exc:
+        raise CorruptData(f"{noun} {str(meta.get('id'))[:80]} is corrupt: its record does not "
+                          f"match the schema ({exc.errors()[0].get('msg', 'invalid')})",
+                          field="id") from None
+
+
+def public_listing(model: type[M], listing: Listing) -> dict[str, Any]:
+    """``{"items", "corrupt"}`` of a listing: a record that does not fit ``model`` moves to
+    ``corrupt``, so one bad item can never make the whole list fail."""
+    items: list[M] = []
+    corrupt = list(listing.corrupt)
+    for meta in listing.items:
+        try:
+            items.append(model.model_validate(meta))
+        except ValidationError as exc:
+            corrupt.append({"id": str(meta.get("id"))[:80], "error": "record does not match "
+                            f"the schema ({exc.errors()[0].get('msg', 'invalid')})"})
+    return {"items": items, "corrupt": corrupt}

@@ -10,6 +10,7 @@ from models_store import Store
 from service.api.model_cache import ModelCache
 from service.core.config import Settings, get_settings
 from service.jobs import JobManager
+from service.logs import ParseSlots
 from service.sessions import SessionManager
 
 T = TypeVar("T")
@@ -42,8 +43,14 @@ def get_sessions(request: Request) -> SessionManager:
     return _state(request, "sessions", SessionManager)
 
 
+def get_parse_slots(request: Request) -> ParseSlots:
+    """The bound on uploads parsed at once."""
+    return _state(request, "parse_slots", ParseSlots)
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[Store, Depends(get_store)]
 JobsDep = Annotated[JobManager, Depends(get_jobs)]
 ModelCacheDep = Annotated[ModelCache, Depends(get_model_cache)]
 SessionsDep = Annotated[SessionManager, Depends(get_sessions)]
+ParseSlotsDep = Annotated[ParseSlots, Depends(get_parse_slots)]

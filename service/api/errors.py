@@ -4,7 +4,7 @@ Every error body is ``{"detail": {"code", "message", "field"}}``: ``KoopnavError
 carry their own status code; the store's own errors (``models_store.errors``) are mapped here
 (:data:`STORE_ERRORS`), the store knowing nothing of HTTP; request validation names the field
 path (``model.poly_degree``); anything unexpected is logged and answered with a generic 500
-that leaks nothing.
+that leaks nothing (``service.api.middleware.CatchAll``).
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.responses import JSONResponse
 from starlette.exceptions import HTTPException as StarletteHTTPException
 
-from models_store import CorruptObject, ObjectNotFound, StoreError
+from models_store import CorruptObject, ObjectNotFound, StoreError, StoreFull, StoreLocked
 from service.api.schemas import OBSTACLE_TYPES
 from service.errors import KoopnavError, LimitExceeded
 
@@ -35,6 +35,8 @@ _UNION_TAGS = frozenset(OBSTACLE_TYPES)
 STORE_ERRORS: dict[type[StoreError], tuple[int, str]] = {
     ObjectNotFound: (404, "not_found"),
     CorruptObject: (500, "corrupt_data"),
+    StoreFull: (507, "insufficient_storage"),
+    StoreLocked: (503, "store_locked"),
 }
 
 
@@ -101,6 +103,11 @@ async def validation_error_handler(request: Request, exc: Exception) -> JSONResp
 
 async def http_error_handler(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, StarletteHTTPException)
+    if exc.status_code == 400:
+        # Starlette's answer to a body it cannot parse (a broken multipart form): the same
+        # 422 as any other unreadable body, so the API has one documented status for it.
+        return JSONResponse(error_body("invalid_input", f"body: {exc.detail}", "body"),
+                            status_code=422)
     code = {404: "not_found", 405: "method_not_allowed"}.get(exc.status_code, "http_error")
     return JSONResponse(
         error_body(code, str(exc.detail)),
@@ -109,17 +116,11 @@ async def http_error_handler(request: Request, exc: Exception) -> JSONResponse:
     )
 
 
-async def unhandled_error_handler(request: Request, exc: Exception) -> JSONResponse:
-    log.exception("unhandled error on %s %s", request.method, request.url.path)
-    return JSONResponse(
-        error_body("internal_error", "internal server error; see the server log"),
-        status_code=500,
-    )
-
-
 def install_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(KoopnavError, koopnav_error_handler)
     app.add_exception_handler(StoreError, store_error_handler)
     app.add_exception_handler(RequestValidationError, validation_error_handler)
     app.add_exception_handler(StarletteHTTPException, http_error_handler)
-    app.add_exception_handler(Exception, unhandled_error_handler)
+    # No handler for Exception here: Starlette would answer and then re-raise, and uvicorn
+    # closes the connection on a raised exception. service.api.middleware.CatchAll answers
+    # unexpected errors with a 500 that leaves the connection usable.

@@ -9,9 +9,28 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from service.geometry import MAX_COORDINATE
 from service.koopman.spec import ModelKind
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+#: a world coordinate, heading or length (m, rad): finite and within +-MAX_COORDINATE, so that
+#: no sum, difference or square of two of them overflows (bounds of +-1e308 used to)
+Coordinate = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_COORDINATE, le=MAX_COORDINATE)]
+#: a body velocity or command (m/s, rad/s); 100 is far beyond any walking robot, and keeps a
+#: cubic dictionary's terms (1e6) and the MPC's costs finite
+MAX_VELOCITY = 100.0
+Velocity = Annotated[float, Field(allow_inf_nan=False, ge=-MAX_VELOCITY, le=MAX_VELOCITY)]
+#: a positive length (m), bounded like coordinates
+Length = Annotated[float, Field(allow_inf_nan=False, gt=0, le=MAX_COORDINATE)]
+NonNegLength = Annotated[float, Field(allow_inf_nan=False, ge=0, le=MAX_COORDINATE)]
+
+
+class Body(BaseModel):
+    """Base of every request body: unknown fields are refused, and types are strict (``true``
+    is no number, ``"1"`` no integer, ``1.5`` no integer): what the OpenAPI document says is
+    exactly what is accepted."""
+
+    model_config = ConfigDict(extra="forbid", strict=True)
 
 
 class ErrorDetail(BaseModel):
@@ -60,10 +79,8 @@ class LogList(BaseModel):
 # ---------------------------------------------------------------- fits
 
 
-class ModelBody(BaseModel):
+class ModelBody(Body):
     """Any subset of ``service.koopman.spec.ModelSpec``; omitted fields take its defaults."""
-
-    model_config = ConfigDict(extra="forbid")
 
     kind: ModelKind | None = None
     poly_degree: int | None = Field(default=None, ge=1, le=3)
@@ -71,26 +88,26 @@ class ModelBody(BaseModel):
     trig: bool | None = None
     phase: bool | None = None
     spectral_clipping: bool | None = None
-    ridge: FiniteFloat | None = Field(default=None, ge=0)
+    ridge: FiniteFloat | None = Field(default=None, ge=0, le=1e12)
     hidden: list[Annotated[int, Field(ge=1, le=4096)]] | None = Field(default=None, max_length=8)
-    epochs: int | None = Field(default=None, ge=1, le=100_000)
-    learning_rate: FiniteFloat | None = Field(default=None, gt=0)
-    batch_size: int | None = Field(default=None, ge=1)
-    max_train_samples: int | None = Field(default=None, ge=1)
+    epochs: int | None = Field(default=None, ge=1, le=100_000, description="MLP epochs; "
+                               "epochs x samples x parameters is capped (KOOPNAV_MAX_MLP_WORK)")
+    learning_rate: FiniteFloat | None = Field(default=None, gt=0, le=10)
+    batch_size: int | None = Field(default=None, ge=1, le=1_000_000)
+    max_train_samples: int | None = Field(default=None, ge=1, le=10_000_000)
 
 
-class FitBody(BaseModel):
+class FitBody(Body):
     """A fit (one model) or sweep (``model`` is then the base of the grid) request."""
-
-    model_config = ConfigDict(extra="forbid")
 
     logs: list[str] = Field(default_factory=list, description="ids of stored logs")
     model: ModelBody = Field(default_factory=ModelBody)
-    dt: FiniteFloat | None = Field(default=None, gt=0, description="model step in seconds")
-    window: int | None = Field(default=None, ge=2, description="steps per window")
-    window_stride: int | None = Field(default=None, ge=1, description="raw samples between starts")
+    dt: FiniteFloat | None = Field(default=None, gt=0, le=3600, description="model step in seconds")
+    window: int | None = Field(default=None, ge=2, le=10_000, description="steps per window")
+    window_stride: int | None = Field(default=None, ge=1, le=1_000_000,
+                                      description="raw samples between starts")
     validation_fraction: FiniteFloat | None = Field(default=None, ge=0, lt=1)
-    seed: int | None = None
+    seed: int | None = Field(default=None, ge=0, le=2**32 - 1)
     rollout_horizon: int | None = Field(default=None, ge=1, le=1000)
 
 
@@ -106,7 +123,7 @@ class FitAccepted(BaseModel):
 class JobPublic(BaseModel):
     id: str
     kind: Literal["fit", "sweep"]
-    status: Literal["queued", "running", "succeeded", "failed"]
+    status: Literal["queued", "running", "succeeded", "failed", "cancelled"]
     progress: float
     message: str | None = None
     model_id: str | None = None
@@ -161,25 +178,22 @@ class ModelList(BaseModel):
     corrupt: list[CorruptItem] = []
 
 
-class RobotState(BaseModel):
+class RobotState(Body):
     """Pose in the world frame, velocities in the body frame, optional gait phase in [0, 1)."""
 
-    model_config = ConfigDict(extra="forbid")
-
-    px: FiniteFloat
-    py: FiniteFloat
-    yaw: FiniteFloat
-    vx: FiniteFloat
-    vy: FiniteFloat
-    wz: FiniteFloat
+    px: Coordinate
+    py: Coordinate
+    yaw: Coordinate
+    vx: Velocity
+    vy: Velocity
+    wz: Velocity
     phase: FiniteFloat | None = Field(default=None, ge=0, lt=1)
 
 
-class PredictBody(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class PredictBody(Body):
 
     state: RobotState
-    commands: list[Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]] = Field(
+    commands: list[Annotated[list[Velocity], Field(min_length=3, max_length=3)]] = Field(
         min_length=1, max_length=10_000, description="body-frame [vx, vy, wz] per model step"
     )
 
@@ -203,8 +217,7 @@ class PredictOut(BaseModel):
 
 # ---------------------------------------------------------------- obstacles (MPC, plan, sessions)
 
-Point = Annotated[list[FiniteFloat], Field(min_length=2, max_length=2, description="[x, y] (m)")]
-PositiveFinite = Annotated[float, Field(allow_inf_nan=False, gt=0)]
+Point = Annotated[list[Coordinate], Field(min_length=2, max_length=2, description="[x, y] (m)")]
 
 #: the ``type`` tags of the obstacle union. ``service.api.errors.field_path`` drops them from
 #: error locations, so a bad radius is reported as ``obstacles[3].radius``, not
@@ -212,38 +225,31 @@ PositiveFinite = Annotated[float, Field(allow_inf_nan=False, gt=0)]
 OBSTACLE_TYPES: tuple[str, ...] = ("circle", "box", "polygon", "segment")
 
 
-class CircleObstacle(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class CircleObstacle(Body):
 
     type: Literal["circle"]
     center: Point
-    radius: PositiveFinite
+    radius: Length
 
 
-class BoxObstacle(BaseModel):
+class BoxObstacle(Body):
     """A rectangle of full ``size`` [width, height] centred at ``center``, rotated by ``yaw``."""
-
-    model_config = ConfigDict(extra="forbid")
 
     type: Literal["box"]
     center: Point
-    size: Annotated[list[PositiveFinite], Field(min_length=2, max_length=2)]
-    yaw: FiniteFloat = 0.0
+    size: Annotated[list[Length], Field(min_length=2, max_length=2)]
+    yaw: Coordinate = 0.0
 
 
-class PolygonObstacle(BaseModel):
+class PolygonObstacle(Body):
     """A convex polygon (either orientation)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     type: Literal["polygon"]
     vertices: list[Point] = Field(min_length=3, max_length=1000)
 
 
-class SegmentObstacle(BaseModel):
+class SegmentObstacle(Body):
     """A line segment (a wall without thickness)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     type: Literal["segment"]
     a: Point
@@ -256,10 +262,8 @@ ObstacleBody = Annotated[
 ]
 
 
-class FootprintCircleBody(BaseModel):
+class FootprintCircleBody(Body):
     """One circle of the robot footprint, at ``offset`` [dx, dy] in the robot's body frame."""
-
-    model_config = ConfigDict(extra="forbid")
 
     offset: Point = Field(default_factory=lambda: [0.0, 0.0])
     radius: Annotated[float, Field(allow_inf_nan=False, gt=0, le=10)]
@@ -269,7 +273,7 @@ def _default_footprint() -> list[FootprintCircleBody]:
     return [FootprintCircleBody(offset=[0.0, 0.0], radius=0.2)]
 
 
-Command = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
+Command = Annotated[list[Velocity], Field(min_length=3, max_length=3)]
 #: static ceilings (parse cost); the configured caps (``Settings.max_*``) are checked by the routes
 _MAX_ITEMS = 100_000
 
@@ -277,17 +281,17 @@ _MAX_ITEMS = 100_000
 # ---------------------------------------------------------------- plan
 
 
-class PlanBody(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class PlanBody(Body):
 
-    bounds: Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)] = Field(
+    bounds: Annotated[list[Coordinate], Field(min_length=4, max_length=4)] = Field(
         description="[xmin, ymin, xmax, ymax] (m)"
     )
     obstacles: list[ObstacleBody] = Field(default_factory=list, max_length=_MAX_ITEMS)
     start: Point
     goal: Point
-    clearance: FiniteFloat = Field(default=0.2, ge=0, description="inflation radius (m)")
-    resolution: FiniteFloat = Field(default=0.05, gt=0, description="grid cell side (m)")
+    clearance: NonNegLength = Field(default=0.2, description="inflation radius (m)")
+    resolution: Length = Field(default=0.05, description="grid cell side (m); cells x obstacle "
+                               "edges are capped (KOOPNAV_MAX_GRID_CELLS, KOOPNAV_MAX_PLAN_WORK)")
 
 
 class PlanOut(BaseModel):
@@ -298,10 +302,8 @@ class PlanOut(BaseModel):
 # ---------------------------------------------------------------- mpc
 
 
-class _ControllerFields(BaseModel):
+class _ControllerFields(Body):
     """What the MPC needs besides the state and reference (shared by /v1/mpc and sessions)."""
-
-    model_config = ConfigDict(extra="forbid")
 
     model_id: str
     obstacles: list[ObstacleBody] = Field(default_factory=list, max_length=_MAX_ITEMS)
@@ -309,7 +311,8 @@ class _ControllerFields(BaseModel):
         default_factory=_default_footprint, min_length=1, max_length=1000
     )
     horizon: int = Field(default=4, ge=1, description="steps of the model's dt")
-    speed: FiniteFloat = Field(default=0.4, gt=0, description="nominal speed along the path (m/s)")
+    speed: FiniteFloat = Field(default=0.4, gt=0, le=MAX_VELOCITY,
+                               description="nominal speed along the path (m/s)")
     cbf_gamma: FiniteFloat | None = Field(
         default=None, ge=0, lt=1,
         description="discrete CBF h(x_{k+1}) >= gamma h(x_k), gamma in [0, 1); null: plain "
@@ -317,7 +320,7 @@ class _ControllerFields(BaseModel):
     )
     solver: str = Field(default="osqp", min_length=1, max_length=64,
                         description='"osqp" (default), "ipopt" or another registered backend')
-    margin: FiniteFloat = Field(default=0.0, ge=0, description="extra clearance (m)")
+    margin: NonNegLength = Field(default=0.0, description="extra clearance (m)")
 
 
 class MPCBody(_ControllerFields):
@@ -351,7 +354,7 @@ class MPCOut(BaseModel):
 
 
 class SessionBody(_ControllerFields):
-    bounds: Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)] | None = Field(
+    bounds: Annotated[list[Coordinate], Field(min_length=4, max_length=4)] | None = Field(
         default=None,
         description="[xmin, ymin, xmax, ymax] (m) of the planning map; required unless `path`"
     )
@@ -367,12 +370,12 @@ class SessionBody(_ControllerFields):
         "loop driven several times); the goal is the last point, reached on the last segment. "
         "Excludes `goal` and `start`",
     )
-    clearance: FiniteFloat | None = Field(
-        default=None, ge=0,
+    clearance: NonNegLength | None = Field(
+        default=None,
         description="A* inflation (m); default: the footprint's circumscribed radius + margin",
     )
-    resolution: FiniteFloat | None = Field(default=None, gt=0, description="A* grid cell (m)")
-    goal_tolerance: FiniteFloat = Field(default=0.2, gt=0, description="goal reached within (m)")
+    resolution: Length | None = Field(default=None, description="A* grid cell (m)")
+    goal_tolerance: Length = Field(default=0.2, description="goal reached within (m)")
 
 
 class SessionCreated(BaseModel):
@@ -395,8 +398,7 @@ class SessionPublic(BaseModel):
     idle_timeout_s: float
 
 
-class StepBody(BaseModel):
-    model_config = ConfigDict(extra="forbid")
+class StepBody(Body):
 
     state: RobotState
 

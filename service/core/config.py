@@ -44,10 +44,44 @@ class Settings(BaseSettings):
     #: largest lifted dimension (Table I count: observables + 3 commands) a fit may ask for;
     #: the dictionary's Gram matrices grow with its square. The paper's largest is 72.
     max_lift_dim: int = Field(default=128, ge=4, le=4096)
+    #: wall-clock limit of one fit or sweep job (s); the worker is killed past it and the job
+    #: fails. The paper-size sweep takes minutes; a day-long job is a mistake or an attack.
+    max_job_seconds: float = Field(default=3600.0, gt=0, le=7 * 86_400)
+    #: MLP training cost a spec may ask for, in multiply-adds (epochs x training samples x
+    #: network parameters); the paper's 400 epochs x 200k samples x [32, 32] is 1.3e11
+    max_mlp_work: float = Field(default=1.5e12, gt=0)
+    #: MLP optimiser steps a spec may ask for (epochs x batches per epoch); the per-step Python
+    #: overhead dominates tiny batches. The paper's settings take 78k steps.
+    max_mlp_steps: int = Field(default=1_000_000, ge=1)
+    #: uploaded logs parsed at the same time (each holds ~7x its upload size while parsing);
+    #: further uploads wait up to ``upload_wait_s`` for a slot, then get 429
+    max_concurrent_uploads: int = Field(default=2, ge=1, le=64)
+    upload_wait_s: float = Field(default=10.0, ge=0, le=600)
+
+    #: largest JSON request body (bytes); JSON bodies are parsed in memory, so they get a far
+    #: smaller limit than file uploads (``max_upload_bytes``). 413 beyond it.
+    max_json_bytes: int = Field(default=1 * MiB, ge=1024, le=256 * MiB)
+
+    # ---- the HTTP server (uvicorn; service/api/server.py)
+    #: open connections above which the oldest idle one is closed to make room; a new one is
+    #: refused with 503 only when every open connection has a request in flight. Also lowered
+    #: to fit the process's file-descriptor limit.
+    max_connections: int = Field(default=256, ge=4, le=100_000)
+    #: an idle keep-alive connection is closed after this many seconds
+    keepalive_timeout_s: float = Field(default=5.0, gt=0, le=3600)
+    #: a connection must deliver a complete request head within this many seconds of opening
+    #: (or of its previous response); slow or silent clients are cut off, token or not
+    header_timeout_s: float = Field(default=10.0, gt=0, le=3600)
+    #: longest pause (s) between two chunks of a request body before the request gets 408
+    body_timeout_s: float = Field(default=30.0, gt=0, le=3600)
+    #: on SIGTERM, requests in flight get this long (s) to finish before they are cancelled
+    shutdown_timeout_s: float = Field(default=5.0, ge=0, le=3600)
 
     # ---- auth (docs/security.md)
     #: bearer tokens, any of which is accepted; empty = auth off. From ``KOOPNAV_TOKEN``, several
-    #: separated by commas (NoDecode: the env value is split here, not parsed as JSON).
+    #: separated by commas (NoDecode: the env value is split here, not parsed as JSON). A
+    #: ``KOOPNAV_TOKEN`` that is set but holds no token ("", ",", spaces) is refused: it would
+    #: silently mean "auth off".
     tokens: Annotated[tuple[str, ...], NoDecode] = Field(
         default=(), validation_alias=AliasChoices("KOOPNAV_TOKEN", "tokens")
     )
@@ -57,6 +91,15 @@ class Settings(BaseSettings):
     max_horizon: int = Field(default=50, ge=1, le=1000)
     #: most obstacles in one MPC, plan or session request
     max_obstacles: int = Field(default=500, ge=0, le=100_000)
+    #: most obstacle vertices in one request, all obstacles together (a circle counts 1, a
+    #: segment 2, a box 4); bounds the edge loops of A* and of the MPC's distance rows
+    max_obstacle_vertices: int = Field(default=10_000, ge=4, le=10_000_000)
+    #: most point-to-edge distance evaluations of one A* occupancy grid (cells near each
+    #: obstacle x its edges), checked before any grid is allocated
+    max_plan_work: float = Field(default=5e7, ge=1e4)
+    #: most distance constraint rows an MPC problem can have (horizon x footprint circles x
+    #: obstacles): each is a row of the dense QP and a slack of its relaxation
+    max_mpc_rows: int = Field(default=2000, ge=1, le=1_000_000)
     #: most circles in a robot footprint
     max_footprint_circles: int = Field(default=8, ge=1, le=64)
     #: most reference waypoints in one MPC request
@@ -93,7 +136,15 @@ class Settings(BaseSettings):
     @classmethod
     def _split_tokens(cls, v: object) -> object:
         if isinstance(v, str):
-            v = v.split(",")
+            tokens = tuple(t.strip() for t in v.split(",") if t.strip())
+            if not tokens:
+                # Only an explicit string gets here (the env var is set): "" or "," or "  "
+                # would otherwise start the server with auth off, without a word.
+                raise ValueError(
+                    "KOOPNAV_TOKEN is set but holds no token; unset it to run without auth, "
+                    "or give one or more comma-separated tokens of >= 16 characters"
+                )
+            return tokens
         if isinstance(v, list | tuple):
             return tuple(t.strip() for t in v if isinstance(t, str) and t.strip())
         return v

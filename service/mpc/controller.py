@@ -322,7 +322,9 @@ def run_iterations(ctx: Context, step: StepFn) -> tuple[Iterate | None, int, str
             break
         try:
             out = step(ctx, U_bar, X_bar, near, relaxed, ws)
-            if not out.found and not relaxed and out.status != "time_limit":
+            left = ctx.remaining()
+            if (not out.found and not relaxed and out.status != "time_limit"
+                    and (left is None or left > 0)):
                 # hard linearised problem infeasible (or the backend failed): relax it
                 relaxed = True
                 ws.pop("osqp", None)  # the relaxed problem has another shape

@@ -28,6 +28,7 @@ import numpy as np
 from service.arrays import BoolArray, FloatArray
 from service.errors import InvalidInput, PlanningError
 from service.geometry import (
+    MAX_COORDINATE,
     Box,
     Circle,
     Obstacle,
@@ -35,14 +36,20 @@ from service.geometry import (
     Segment,
     box_vertices,
     signed_distance,
+    vertex_count,
 )
 
 __all__ = ["plan_path"]
 
 #: octile constant: a diagonal step saves (2 - sqrt 2) over two orthogonal ones
 _SQRT2 = math.sqrt(2.0)
-#: candidate end points tested per vectorised line-of-sight batch (bounds memory at E edges)
+#: candidate end points tested per vectorised line-of-sight batch
 _LOS_CHUNK = 128
+#: elements of one (points x edges) temporary array: distances are evaluated in blocks of at
+#: most this many point-edge pairs, so memory stays ~16 MiB per temporary whatever the request
+_PAIR_BLOCK = 1 << 20
+#: default cap on point-edge distance evaluations of one occupancy grid (see ``plan_path``)
+DEFAULT_MAX_WORK = 5e7
 
 
 def plan_path(
@@ -54,6 +61,7 @@ def plan_path(
     resolution: float,
     *,
     max_cells: int = 1_000_000,
+    max_work: float = DEFAULT_MAX_WORK,
 ) -> tuple[FloatArray, float]:
     """Shortest-ish collision-free polyline from ``start`` to ``goal``.
 
@@ -64,6 +72,12 @@ def plan_path(
     including a grid above ``max_cells``) and ``PlanningError`` (field ``start`` / ``goal``) when
     an end point is outside the bounds, inside an obstacle or within ``clearance`` of one, or when
     no path exists.
+
+    Cost is bounded before anything is allocated: the grid has at most ``max_cells`` cells, and
+    building it evaluates at most ``max_work`` point-to-edge distances (each obstacle is
+    evaluated on the cells of its bounding box grown by ``clearance``, once per edge; a circle
+    counts one edge). Beyond either, ``InvalidInput`` names ``resolution`` or the obstacle
+    that costs most (``obstacles[3]``). Grid refinement stays within both caps.
     """
     xmin, ymin, xmax, ymax = _check_bounds(bounds)
     c = _check_scalar(clearance, "clearance", allow_zero=True)
@@ -72,18 +86,32 @@ def plan_path(
     p_start = _check_point(start, "start", obstacles, (xmin, ymin, xmax, ymax), c)
     p_goal = _check_point(goal, "goal", obstacles, (xmin, ymin, xmax, ymax), c)
 
-    nx = max(1, math.ceil((xmax - xmin) / res - 1e-9))
-    ny = max(1, math.ceil((ymax - ymin) / res - 1e-9))
+    # In floats first: (xmax - xmin) / 5e-324 is inf, and ceil(inf) raises.
+    fx, fy = (xmax - xmin) / res, (ymax - ymin) / res
+    if not (math.isfinite(fx) and math.isfinite(fy)) or fx * fy > 4.0 * max_cells:
+        fx = fy = math.inf
+    nx = max(1, math.ceil(fx - 1e-9)) if math.isfinite(fx) else max_cells + 1
+    ny = max(1, math.ceil(fy - 1e-9)) if math.isfinite(fy) else max_cells + 1
     if nx * ny > max_cells:
         finest = math.sqrt((xmax - xmin) * (ymax - ymin) / max_cells)
+        size = f"a {nx} x {ny} grid ({nx * ny} cells)" if math.isfinite(fx) else "the grid"
         raise InvalidInput(
-            f"a {nx} x {ny} grid ({nx * ny} cells) exceeds the cap of {max_cells} cells; "
+            f"{size} exceeds the cap of {max_cells} cells; "
             f"use a resolution of at least {finest:.4g} m for these bounds",
             field="resolution",
         )
+    box = (xmin, ymin, xmax, ymax)
+    work, worst = occupancy_work(obstacles, box, c, res, nx, ny)
+    if work > max_work:
+        raise InvalidInput(
+            f"building the grid would take {work:.3g} point-edge distance evaluations, above "
+            f"the cap of {max_work:.3g} (KOOPNAV_MAX_PLAN_WORK); obstacles[{worst}] costs most: "
+            "use fewer vertices, a coarser resolution or smaller bounds",
+            field=f"obstacles[{worst}]" if worst >= 0 else "resolution",
+        )
 
     origin = np.array([xmin, ymin])
-    cells, res = _search_refining(obstacles, (xmin, ymin, xmax, ymax), c, res, max_cells,
+    cells, res = _search_refining(obstacles, box, c, res, (max_cells, max_work),
                                   p_start, p_goal)
     centres = origin + (np.asarray(cells, dtype=np.float64)[:, ::-1] + 0.5) * res  # (ix, iy)
     pts = np.vstack([p_start, _turning_points(centres), p_goal])
@@ -97,7 +125,7 @@ def _search_refining(
     box: tuple[float, float, float, float],
     c: float,
     res: float,
-    max_cells: int,
+    caps: tuple[int, float],
     p_start: FloatArray,
     p_goal: FloatArray,
 ) -> tuple[list[tuple[int, int]], float]:
@@ -105,7 +133,8 @@ def _search_refining(
 
     A passage narrower than the grid can hide between cell centres (a 46 cm gap with 0.213 m
     clearance leaves a 3.4 cm free band). When the grid finds no path, the grid is refined
-    (halving the resolution) while it stays small; only then is there really no path.
+    (halving the resolution) while it stays small and within the work cap (``caps`` = max
+    cells, max point-edge evaluations); only then is there really no path.
     """
     xmin, ymin, xmax, ymax = box
     origin = np.array([xmin, ymin])
@@ -120,11 +149,11 @@ def _search_refining(
             cells = _astar(blocked, s_cell, g_cell)
         except PlanningError:
             cells = None
-            if not _can_refine(r, res, box, max_cells):
+            if not _can_refine(r, res, box, caps, obstacles, c):
                 raise
         if cells is not None:
             return cells, r
-        if not _can_refine(r, res, box, max_cells):
+        if not _can_refine(r, res, box, caps, obstacles, c):
             raise PlanningError(
                 f"no collision-free path from start to goal with clearance {c:g} m (grid refined "
                 f"from {res:g} m to {r:g} m): the goal is not reachable from the start (closed "
@@ -139,10 +168,14 @@ MAX_REFINE = 3
 REFINE_MAX_CELLS = 250_000
 
 
-def _can_refine(r: float, res: float, bounds: Sequence[float], max_cells: int) -> bool:
+def _can_refine(r: float, res: float, bounds: tuple[float, float, float, float],
+                caps: tuple[int, float], obstacles: tuple[Obstacle, ...], c: float) -> bool:
     finer = r / 2.0
-    cells = math.ceil((bounds[2] - bounds[0]) / finer) * math.ceil((bounds[3] - bounds[1]) / finer)
-    return finer >= res / 2**MAX_REFINE and cells <= min(max_cells, REFINE_MAX_CELLS)
+    mx = math.ceil((bounds[2] - bounds[0]) / finer)
+    my = math.ceil((bounds[3] - bounds[1]) / finer)
+    if finer < res / 2**MAX_REFINE or mx * my > min(caps[0], REFINE_MAX_CELLS):
+        return False
+    return occupancy_work(obstacles, bounds, c, finer, mx, my)[0] <= caps[1]
 
 
 # ---------------------------------------------------------------- argument checks
@@ -153,6 +186,8 @@ def _check_bounds(bounds: Sequence[float]) -> tuple[float, float, float, float]:
     if b.shape != (4,) or not np.all(np.isfinite(b)):
         raise InvalidInput("bounds must be 4 finite numbers [xmin, ymin, xmax, ymax]",
                            field="bounds")
+    if np.any(np.abs(b) > MAX_COORDINATE):
+        raise InvalidInput(f"bounds must be within +-{MAX_COORDINATE:g} m", field="bounds")
     if not (b[0] < b[2] and b[1] < b[3]):
         raise InvalidInput("bounds must satisfy xmin < xmax and ymin < ymax", field="bounds")
     return float(b[0]), float(b[1]), float(b[2]), float(b[3])
@@ -160,9 +195,9 @@ def _check_bounds(bounds: Sequence[float]) -> tuple[float, float, float, float]:
 
 def _check_scalar(v: float, field: str, *, allow_zero: bool) -> float:
     x = float(v)
-    if not math.isfinite(x) or x < 0 or (x == 0 and not allow_zero):
-        raise InvalidInput(f"{field} must be a finite number {'>=' if allow_zero else '>'} 0",
-                           field=field)
+    if not math.isfinite(x) or x < 0 or (x == 0 and not allow_zero) or x > MAX_COORDINATE:
+        raise InvalidInput(f"{field} must be a finite number {'>=' if allow_zero else '>'} 0 "
+                           f"and <= {MAX_COORDINATE:g}", field=field)
     return x
 
 
@@ -218,6 +253,47 @@ def _aabb(obs: Obstacle) -> tuple[float, float, float, float]:
     return float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1])
 
 
+def _window(obs: Obstacle, bounds: tuple[float, float, float, float], c: float, res: float,
+            nx: int, ny: int) -> tuple[int, int, int, int]:
+    """Cell index window (i0, i1, j0, j1) within ``clearance`` of the shape's bounding box."""
+    xmin, ymin = bounds[0], bounds[1]
+    lo_x, lo_y, hi_x, hi_y = _aabb(obs)
+    i0 = max(0, math.floor((lo_x - c - xmin) / res - 0.5))
+    i1 = min(nx, math.ceil((hi_x + c - xmin) / res + 0.5))
+    j0 = max(0, math.floor((lo_y - c - ymin) / res - 0.5))
+    j1 = min(ny, math.ceil((hi_y + c - ymin) / res + 0.5))
+    return i0, i1, j0, j1
+
+
+def occupancy_work(
+    obstacles: Sequence[Obstacle],
+    bounds: tuple[float, float, float, float],
+    c: float,
+    res: float,
+    nx: int,
+    ny: int,
+) -> tuple[float, int]:
+    """Point-edge distance evaluations :func:`_occupancy` would do on an ``nx`` x ``ny`` grid,
+    and the index of the obstacle that costs most (-1 without obstacles); arithmetic only."""
+    total, worst, most = 0.0, -1, -1.0
+    for k, obs in enumerate(obstacles):
+        i0, i1, j0, j1 = _window(obs, bounds, c, res, nx, ny)
+        w = float(max(0, i1 - i0) * max(0, j1 - j0) * vertex_count(obs))
+        total += w
+        if w > most:
+            worst, most = k, w
+    return total, worst
+
+
+def _blocked_points(obs: Obstacle, pts: FloatArray, c: float) -> BoolArray:
+    """sd(obs, pts) < c, in blocks so the (points x edges) temporaries stay small."""
+    step = max(1, _PAIR_BLOCK // vertex_count(obs))
+    out = np.empty(pts.shape[0], dtype=bool)
+    for k in range(0, pts.shape[0], step):
+        out[k:k + step] = signed_distance(obs, pts[k:k + step]) < c
+    return out
+
+
 def _occupancy(
     obstacles: tuple[Obstacle, ...],
     bounds: tuple[float, float, float, float],
@@ -241,16 +317,12 @@ def _occupancy(
     by = (ys - ymin < c) | (ymax - ys < c)
     blocked = by[:, None] | bx[None, :]
     for obs in obstacles:
-        lo_x, lo_y, hi_x, hi_y = _aabb(obs)
-        i0 = max(0, math.floor((lo_x - c - xmin) / res - 0.5))
-        i1 = min(nx, math.ceil((hi_x + c - xmin) / res + 0.5))
-        j0 = max(0, math.floor((lo_y - c - ymin) / res - 0.5))
-        j1 = min(ny, math.ceil((hi_y + c - ymin) / res + 0.5))
+        i0, i1, j0, j1 = _window(obs, bounds, c, res, nx, ny)
         if i0 >= i1 or j0 >= j1:
             continue  # entirely outside the map
         gx, gy = np.meshgrid(xs[i0:i1], ys[j0:j1])
-        d = signed_distance(obs, np.column_stack([gx.ravel(), gy.ravel()]))
-        blocked[j0:j1, i0:i1] |= (d < c).reshape(gx.shape)
+        near = _blocked_points(obs, np.column_stack([gx.ravel(), gy.ravel()]), c)
+        blocked[j0:j1, i0:i1] |= near.reshape(gx.shape)
     return blocked
 
 
@@ -421,8 +493,9 @@ def _visible(
         d = _point_segment_distance(cen[None, :, :], p[None, None, :], qs[:, None, :])
         ok &= np.all(d - rad[None, :] >= thresh, axis=1)
     edges_a, edges_b = _edges(obstacles)
-    if len(edges_a):
-        d = _segment_segment_distance(p, qs, edges_a, edges_b)
+    step = max(1, _PAIR_BLOCK // max(1, len(qs)))
+    for k in range(0, len(edges_a), step):  # edge blocks: (N x E) temporaries stay small
+        d = _segment_segment_distance(p, qs, edges_a[k:k + step], edges_b[k:k + step])
         ok &= np.all(d >= thresh, axis=1)
     return ok
 

@@ -1,9 +1,7 @@
-"""JobManager: restart recovery, dead workers, queue limit, and worker error reporting."""
+"""JobManager: restart recovery, dead workers, the queue cap, and worker error reporting."""
 
 from __future__ import annotations
 
-from concurrent.futures import Future
-from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
 
 import pytest
@@ -23,6 +21,7 @@ def test_restart_fails_jobs_left_queued_or_running(store: Store) -> None:
     running = store.create_job("fit", {"logs": []})
     store.update_job(running["id"], status="running", progress=0.4)
     done = store.create_job("fit", {"logs": []})
+    store.update_job(done["id"], status="running")
     store.update_job(done["id"], status="succeeded", progress=1.0, model_id="mdl_0123456789ab")
     manager = JobManager(store)
     assert set(manager.recover_interrupted()) == {queued["id"], running["id"]}
@@ -32,24 +31,41 @@ def test_restart_fails_jobs_left_queued_or_running(store: Store) -> None:
     assert store.get_job(done["id"])["status"] == "succeeded"
 
 
-def test_dead_worker_fails_its_job(store: Store) -> None:
-    manager = JobManager(store)
-    job = store.create_job("fit", {"logs": []})
-    store.update_job(job["id"], status="running")
-    fut: Future[None] = Future()
-    fut.set_exception(BrokenProcessPool("killed"))
-    manager._on_done(job["id"], fut)
-    record = store.get_job(job["id"])
-    assert record["status"] == "failed" and "worker process" in record["error"]
-
-
 def test_queue_limit_is_429_with_retry_after(store: Store) -> None:
     manager = JobManager(store, max_queued_jobs=1)
-    manager._futures["job_0123456789ab"] = Future()  # one job in flight
-    with pytest.raises(LimitExceeded) as info:
-        manager.submit("fit", {"logs": []})
+    with manager.reservation():  # one submission in flight holds the only slot
+        with pytest.raises(LimitExceeded) as info:
+            manager.submit("fit", {"logs": []})
+        with pytest.raises(LimitExceeded), manager.reservation():
+            pass
     assert info.value.retry_after > 0
     assert store.list_jobs().items == []  # refused before anything was stored
+
+
+def test_concurrent_submissions_never_exceed_the_cap(store: Store) -> None:
+    """issue 14: 19 jobs were accepted against a cap of 16 (check, then submit, not atomic)."""
+    import threading
+
+    manager = JobManager(store, max_queued_jobs=4)  # not started: jobs stay queued
+    barrier = threading.Barrier(12)
+    accepted: list[str] = []
+    refused: list[int] = []
+
+    def submit() -> None:
+        barrier.wait()
+        try:
+            with manager.reservation():
+                accepted.append(manager.submit("fit", {"logs": []}, reserved=True)["id"])
+        except LimitExceeded:
+            refused.append(1)
+
+    threads = [threading.Thread(target=submit) for _ in range(12)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    assert len(accepted) == 4 and len(refused) == 8
+    assert len(store.list_jobs().items) == 4
 
 
 def test_worker_reports_missing_log_as_failed_job(store: Store) -> None:
@@ -64,22 +80,7 @@ def test_error_messages() -> None:
     assert error_message(ValueError("x")) == "internal error: ValueError: x"
 
 
-def test_queued_job_of_a_broken_pool_is_retried_once(
-    store: Store, monkeypatch: pytest.MonkeyPatch
-) -> None:
-    manager = JobManager(store)
-    job = store.create_job("fit", {"logs": []})
-    redispatched: list[str] = []
-    monkeypatch.setattr(manager, "_dispatch", redispatched.append)
-    manager._handle_broken_pool(job["id"], attempts=1)
-    assert redispatched == [job["id"]] and store.get_job(job["id"])["status"] == "queued"
-    manager._handle_broken_pool(job["id"], attempts=2)  # the fresh pool broke too
-    assert redispatched == [job["id"]]
-    record = store.get_job(job["id"])
-    assert record["status"] == "failed" and "no worker process" in record["error"]
-
-
-def test_killed_worker_fails_job_and_pool_recovers(store: Store) -> None:
+def test_killed_worker_fails_job_and_next_job_runs(store: Store) -> None:
     """End to end with real processes: SIGKILL the worker mid-fit, then run another job."""
     import time
 
@@ -99,10 +100,10 @@ def test_killed_worker_fails_job_and_pool_recovers(store: Store) -> None:
         while store.get_job(job["id"])["status"] == "queued":
             assert time.monotonic() < deadline, "job never started"
             time.sleep(0.05)
-        pool = manager._pool
-        assert pool is not None
-        for proc in list(pool._processes.values()):
-            proc.kill()
+        workers = list(manager._running.values())
+        assert workers, "no worker process"
+        for worker in workers:
+            worker.process.kill()
         while store.get_job(job["id"])["status"] == "running":
             assert time.monotonic() < deadline, "dead worker not noticed"
             time.sleep(0.05)
@@ -110,7 +111,7 @@ def test_killed_worker_fails_job_and_pool_recovers(store: Store) -> None:
         assert record["status"] in ("failed", "succeeded")  # it may have won the race
         if record["status"] == "failed":
             assert "worker process" in record["error"]
-        # the next job gets a fresh pool and runs (and fails cleanly: no such log)
+        # the next job gets its own process and runs (and fails cleanly: no such log)
         bad = manager.submit("fit", {**request, "logs": ["log_0123456789ab"]})
         while store.get_job(bad["id"])["status"] in ("queued", "running"):
             assert time.monotonic() < deadline + 60, "pool did not recover"

@@ -12,7 +12,6 @@ request schema is documented through ``openapi_extra``.
 
 from __future__ import annotations
 
-import json
 from typing import Any
 
 from fastapi import APIRouter, Request, status
@@ -22,13 +21,15 @@ from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
 from models_store import Store
-from service.api.deps import JobsDep, SettingsDep, StoreDep
+from service.api.deps import JobsDep, ParseSlotsDep, SettingsDep, StoreDep
+from service.api.routing import JSONRoute, parse_json
 from service.api.schemas import ErrorBody, FitAccepted, FitBody
 from service.core.config import Settings
 from service.errors import InvalidInput
-from service.jobs import JobManager, submit_job
+from service.jobs import FitLimits, JobManager, submit_job
+from service.logs import ParseSlots
 
-router = APIRouter(prefix="/v1", tags=["fits"])
+router = APIRouter(prefix="/v1", tags=["fits"], route_class=JSONRoute)
 
 _DATASET_FIELDS = (
     "dt",
@@ -94,12 +95,8 @@ async def _read_request(request: Request) -> tuple[FitBody, list[tuple[bytes, st
             spec_raw = form.get("spec")
             if isinstance(spec_raw, UploadFile):  # `-F spec=@spec.json` sends it as a file
                 spec_raw = (await spec_raw.read()).decode("utf-8", errors="replace")
-            try:
-                spec = json.loads(spec_raw) if spec_raw and spec_raw.strip() else {}
-            except ValueError as exc:
-                raise InvalidInput(
-                    f"the spec field is not valid JSON: {exc}", field="spec"
-                ) from None
+            spec = (await run_in_threadpool(parse_json, spec_raw, "spec")
+                    if spec_raw and spec_raw.strip() else {})
             body = _parse_body(spec)
             uploads = []
             for i, item in enumerate(form.getlist("file")):
@@ -109,10 +106,7 @@ async def _read_request(request: Request) -> tuple[FitBody, list[tuple[bytes, st
         return body, uploads
     if ctype in ("application/json", ""):
         raw = await request.body()
-        try:
-            data = json.loads(raw) if raw else {}
-        except ValueError as exc:
-            raise InvalidInput(f"the body is not valid JSON: {exc}", field="body") from None
+        data = await run_in_threadpool(parse_json, raw) if raw else {}
         return _parse_body(data), []
     raise InvalidInput(
         f"unsupported content type {ctype!r}; send application/json or multipart/form-data",
@@ -127,6 +121,7 @@ def _submit(
     store: Store,
     jobs: JobManager,
     settings: Settings,
+    slots: ParseSlots,
 ) -> FitAccepted:
     record = submit_job(
         store,
@@ -138,7 +133,8 @@ def _submit(
         uploads=uploads,
         max_logs=settings.max_logs_per_fit,
         max_samples=settings.max_samples_per_log,
-        max_lift_dim=settings.max_lift_dim,
+        limits=FitLimits(settings.max_lift_dim, settings.max_mlp_work, settings.max_mlp_steps),
+        parse_slot=slots.slot,
     )
     return FitAccepted(job_id=record["id"], log_ids=record["request"]["logs"], status="queued")
 
@@ -151,11 +147,12 @@ def _submit(
     openapi_extra=_openapi("fit"),
 )
 async def start_fit(
-    request: Request, store: StoreDep, jobs: JobsDep, settings: SettingsDep
+    request: Request, store: StoreDep, jobs: JobsDep, settings: SettingsDep, slots: ParseSlotsDep
 ) -> FitAccepted:
-    """Queue a fit of one model; poll ``GET /v1/jobs/{job_id}``."""
+    """Queue a fit of one model; poll ``GET /v1/jobs/{job_id}``, cancel with
+    ``DELETE /v1/jobs/{job_id}``."""
     body, uploads = await _read_request(request)
-    return await run_in_threadpool(_submit, "fit", body, uploads, store, jobs, settings)
+    return await run_in_threadpool(_submit, "fit", body, uploads, store, jobs, settings, slots)
 
 
 @router.post(
@@ -166,8 +163,8 @@ async def start_fit(
     openapi_extra=_openapi("sweep"),
 )
 async def start_sweep(
-    request: Request, store: StoreDep, jobs: JobsDep, settings: SettingsDep
+    request: Request, store: StoreDep, jobs: JobsDep, settings: SettingsDep, slots: ParseSlotsDep
 ) -> FitAccepted:
     """Queue the Table I sweep (grid + baselines on one split); the job returns a leaderboard."""
     body, uploads = await _read_request(request)
-    return await run_in_threadpool(_submit, "sweep", body, uploads, store, jobs, settings)
+    return await run_in_threadpool(_submit, "sweep", body, uploads, store, jobs, settings, slots)

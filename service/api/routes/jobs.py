@@ -1,22 +1,35 @@
-"""Fit and sweep jobs: poll their status."""
+"""Fit and sweep jobs: poll their status, cancel them."""
 
 from __future__ import annotations
 
 from fastapi import APIRouter
 
-from service.api.deps import StoreDep
+from service.api import convert
+from service.api.deps import JobsDep, StoreDep
+from service.api.routing import JSONRoute
 from service.api.schemas import ErrorBody, JobList, JobPublic
 
-router = APIRouter(prefix="/v1/jobs", tags=["jobs"])
+router = APIRouter(prefix="/v1/jobs", tags=["jobs"], route_class=JSONRoute)
 
 
 @router.get("", response_model=JobList)
 def list_jobs(store: StoreDep) -> JobList:
-    listing = store.list_jobs()
-    return JobList.model_validate({"items": listing.items, "corrupt": listing.corrupt})
+    return JobList.model_validate(convert.public_listing(JobPublic, store.list_jobs()))
 
 
 @router.get("/{job_id}", response_model=JobPublic, responses={404: {"model": ErrorBody}})
 def get_job(job_id: str, store: StoreDep) -> JobPublic:
     """Status, progress (0..1), and on success ``model_id`` (sweeps: ``model_ids``, leaderboard)."""
-    return JobPublic.model_validate(store.get_job(job_id))
+    return convert.public(JobPublic, store.get_job(job_id), "job")
+
+
+@router.delete(
+    "/{job_id}",
+    response_model=JobPublic,
+    responses={404: {"model": ErrorBody},
+               409: {"model": ErrorBody, "description": "the job has already finished"}},
+)
+def cancel_job(job_id: str, jobs: JobsDep) -> JobPublic:
+    """Cancel a queued or running job: a running job's worker process is killed at once and
+    the models it stored are removed; the record stays, with status ``cancelled``."""
+    return convert.public(JobPublic, jobs.cancel(job_id), "job")

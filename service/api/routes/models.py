@@ -9,11 +9,19 @@ from fastapi import APIRouter, Response, status
 
 from service.api import convert
 from service.api.deps import ModelCacheDep, StoreDep
-from service.api.schemas import ErrorBody, ModelList, ModelPublic, PredictBody, PredictOut
+from service.api.routing import JSONRoute
+from service.api.schemas import (
+    ErrorBody,
+    ModelList,
+    ModelPublic,
+    ModelSummary,
+    PredictBody,
+    PredictOut,
+)
 from service.errors import InvalidInput
 from service.koopman.fitting import predict_world
 
-router = APIRouter(prefix="/v1/models", tags=["models"])
+router = APIRouter(prefix="/v1/models", tags=["models"], route_class=JSONRoute)
 
 _ERRORS: dict[int | str, dict[str, Any]] = {404: {"model": ErrorBody}, 422: {"model": ErrorBody}}
 
@@ -21,15 +29,14 @@ _ERRORS: dict[int | str, dict[str, Any]] = {404: {"model": ErrorBody}, 422: {"mo
 @router.get("", response_model=ModelList)
 def list_models(store: StoreDep) -> ModelList:
     """All models, oldest first, without their matrices (fetch one model for A and B)."""
-    listing = store.list_models()
-    return ModelList.model_validate({"items": listing.items, "corrupt": listing.corrupt})
+    return ModelList.model_validate(convert.public_listing(ModelSummary, store.list_models()))
 
 
 @router.get("/{model_id}", response_model=ModelPublic, responses=_ERRORS)
 def get_model(model_id: str, store: StoreDep) -> ModelPublic:
     """One model with A, B and eigenvalues before/after clipping (null for kinds without)."""
     meta = store.get_model_meta(model_id)
-    return ModelPublic.model_validate({**meta, **store.load_model_matrices(model_id)})
+    return convert.public(ModelPublic, {**meta, **store.load_model_matrices(model_id)}, "model")
 
 
 @router.get(

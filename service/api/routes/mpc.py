@@ -9,12 +9,13 @@ from fastapi import APIRouter
 
 from service.api import convert
 from service.api.deps import ModelCacheDep, SettingsDep, StoreDep
+from service.api.routing import JSONRoute
 from service.api.schemas import ErrorBody, MPCBody, MPCOut
 from service.errors import InvalidInput
 from service.mpc.problem import MPCRequest
 from service.sessions import run_mpc
 
-router = APIRouter(prefix="/v1", tags=["mpc"])
+router = APIRouter(prefix="/v1", tags=["mpc"], route_class=JSONRoute)
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorBody, "description": "unknown `model_id`"},
@@ -45,6 +46,8 @@ def mpc(body: MPCBody, store: StoreDep, cache: ModelCacheDep, settings: Settings
         "margin": body.margin,
         "time_budget_s": settings.mpc_time_budget_s,
     }
+    convert.check_mpc_size(body.horizon, len(kwargs["footprint"]), len(kwargs["obstacles"]),
+                           settings)
     if body.warm_start is not None:
         if len(body.warm_start) != body.horizon:
             raise InvalidInput(f"warm_start needs {body.horizon} commands (the horizon), got "

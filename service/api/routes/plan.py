@@ -8,10 +8,11 @@ from fastapi import APIRouter
 
 from service.api import convert
 from service.api.deps import SettingsDep
+from service.api.routing import JSONRoute
 from service.api.schemas import ErrorBody, PlanBody, PlanOut
 from service.planning import plan_path
 
-router = APIRouter(prefix="/v1", tags=["planning"])
+router = APIRouter(prefix="/v1", tags=["planning"], route_class=JSONRoute)
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
     422: {"model": ErrorBody, "description": "bad input, or no path (`code` = `no_path`); "
@@ -35,5 +36,6 @@ def plan(body: PlanBody, settings: SettingsDep) -> PlanOut:
         body.clearance,
         body.resolution,
         max_cells=settings.max_grid_cells,
+        max_work=settings.max_plan_work,
     )
     return PlanOut(waypoints=waypoints.tolist(), length=length)

@@ -9,6 +9,7 @@ from fastapi import APIRouter, Response, status
 
 from service.api import convert
 from service.api.deps import ModelCacheDep, SessionsDep, SettingsDep, StoreDep
+from service.api.routing import JSONRoute
 from service.api.schemas import (
     ErrorBody,
     SessionBody,
@@ -20,7 +21,7 @@ from service.api.schemas import (
 from service.errors import InvalidInput
 from service.sessions import Session, SessionConfig
 
-router = APIRouter(prefix="/v1/sessions", tags=["sessions"])
+router = APIRouter(prefix="/v1/sessions", tags=["sessions"], route_class=JSONRoute)
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorBody, "description": "unknown (or expired) session, or unknown model"},
@@ -92,6 +93,7 @@ def create_session(
         goal_tolerance=body.goal_tolerance,
         time_budget_s=settings.mpc_time_budget_s,
     )
+    convert.check_mpc_size(body.horizon, len(config.footprint), len(config.obstacles), settings)
     start = None if body.start is None else (body.start[0], body.start[1])
     s = sessions.create(config, start)
     return SessionCreated(id=s.id, waypoints=None if s.waypoints is None else s.waypoints.tolist())

@@ -3,6 +3,9 @@
 The fastest backend measured on the condensed MPC problems (tens of variables, dense): see
 docs/mpc.md and benchmarks/bench_mpc.py. Simple bounds are passed natively (the first n
 entries of the bound vectors), general rows after them.
+
+Time limit: honoured through DAQP's own ``time_limit`` setting (checked between active-set
+iterations); without it an active-set method can cycle for minutes on a degenerate problem.
 """
 
 from __future__ import annotations
@@ -17,7 +20,10 @@ from service.arrays import FloatArray
 from service.mpc.qp import QP, Solution
 
 _INF = 1e30  # DAQP's infinity
-_STATUS = {1: "optimal", 2: "optimal", -1: "infeasible", -4: "max_iter", -3: "error"}
+#: DAQP exit flags (daqp/include/constants.h): -2 cycling, -3 unbounded, -4 iteration limit,
+#: -5 non-convex, -6 overdetermined initial active set, -7 time limit
+_STATUS = {1: "optimal", 2: "optimal", -1: "infeasible", -4: "max_iter", -3: "error",
+           -7: "time_limit"}
 
 
 def solve(qp: QP, warm: FloatArray | None, time_limit: float | None,
@@ -33,6 +39,8 @@ def solve(qp: QP, warm: FloatArray | None, time_limit: float | None,
     A = np.ascontiguousarray(qp.A) if qp.m else np.zeros((0, n))
     try:
         kwargs: dict[str, Any] = {}
+        if time_limit is not None:
+            kwargs["time_limit"] = max(float(time_limit), 1e-4)  # 0 would mean "no limit"
         if warm is not None:
             kwargs["primal_start"] = np.asarray(warm, dtype=np.float64)
         x, _fval, flag, info = daqp.solve(

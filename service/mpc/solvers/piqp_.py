@@ -1,4 +1,11 @@
-"""PIQP backend (proximal interior point, dense solver; https://predict-epfl.github.io/piqp)."""
+"""PIQP backend (proximal interior point, dense solver; https://predict-epfl.github.io/piqp).
+
+Time limit: PIQP has no wall-clock setting, so the budget is honoured through its iteration
+cap: each iteration factors a dense n x n system built from m rows, about n^3 / 3 + m n^2
+multiply-adds, and the cap allows as many iterations as fit the remaining time at
+``FLOPS_PER_S`` (a conservative single-core rate). When not even ``MIN_ITERATIONS`` fit, the
+solve is not started at all (status ``time_limit``).
+"""
 
 from __future__ import annotations
 
@@ -12,18 +19,32 @@ from service.arrays import FloatArray
 from service.mpc.qp import QP, Solution
 
 _INF = 1e30
+MAX_ITERATIONS = 200
+MIN_ITERATIONS = 5
+#: multiply-adds per second assumed for the dense factorisations (one core, conservative)
+FLOPS_PER_S = 1e9
+
+
+def iteration_cap(n: int, m: int, time_limit: float | None) -> int:
+    """Iterations that fit ``time_limit`` for n variables and m rows (see the module doc)."""
+    if time_limit is None:
+        return MAX_ITERATIONS
+    per_iteration = n**3 / 3.0 + m * n**2 + 1.0
+    return int(min(MAX_ITERATIONS, max(0.0, time_limit) * FLOPS_PER_S / per_iteration))
 
 
 def solve(qp: QP, warm: FloatArray | None, time_limit: float | None,
           *, workspace: dict[str, Any] | None = None) -> Solution:
     t0 = time.perf_counter()
+    cap = iteration_cap(qp.n, qp.m, time_limit)
+    if cap < MIN_ITERATIONS:
+        return Solution(False, "time_limit", solve_time=time.perf_counter() - t0, solver="piqp")
     try:
         s = piqp.DenseSolver()
         s.settings.verbose = False
         s.settings.eps_abs = 1e-7
         s.settings.eps_rel = 1e-7
-        # PIQP has no wall-clock limit; its iteration cap bounds the time instead
-        s.settings.max_iter = 200
+        s.settings.max_iter = cap
         eq = qp.l == qp.u
         ineq = ~eq
         G = np.asfortranarray(qp.A[ineq]) if np.any(ineq) else None
@@ -45,5 +66,6 @@ def solve(qp: QP, warm: FloatArray | None, time_limit: float | None,
                         iterations=int(s.result.info.iter),
                         solve_time=time.perf_counter() - t0, solver="piqp")
     name = ("infeasible" if status in (piqp.PIQP_PRIMAL_INFEASIBLE,) else
-            "max_iter" if status == piqp.PIQP_MAX_ITER_REACHED else "error")
+            ("time_limit" if cap < MAX_ITERATIONS else "max_iter")
+            if status == piqp.PIQP_MAX_ITER_REACHED else "error")
     return Solution(False, name, solve_time=time.perf_counter() - t0, solver="piqp")

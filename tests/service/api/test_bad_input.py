@@ -168,10 +168,15 @@ def test_overflowing_rollout_is_422_not_null(client: httpx.Client, log_id: str) 
     job = wait_job(client, client.post("/v1/fits", json=body).json()["job_id"])
     assert job["status"] == "succeeded", job["error"]
     url = f"/v1/models/{job['model_id']}/predict"
+    # issue 14: such numbers are now refused at the boundary, naming the field and the bound
     r = client.post(url, json={"state": {**STATE, "px": 1.79e308, "vx": 1e308},
                                "commands": [[1e308, 0, 0]] * 3})
-    _check(r, 422, None, in_message="overflowed")
-    assert r.json()["detail"]["field"] in ("state", "commands")
+    _check(r, 422, "state.px", in_message="less than or equal to 1000000")
+    # the largest accepted numbers roll out to finite states
+    r = client.post(url, json={"state": {**STATE, "px": 1e6, "vx": 100.0},
+                               "commands": [[100.0, -100.0, 100.0]] * 50})
+    assert r.status_code == 200, r.text
+    assert all(abs(s["px"]) < 1e300 for s in r.json()["states"])
 
 
 def test_phase_out_of_range(client: httpx.Client, model_id: str) -> None:

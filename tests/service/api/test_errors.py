@@ -54,7 +54,7 @@ def test_limit_exceeded_sets_retry_after(
     def full() -> None:
         raise LimitExceeded("queue full", retry_after=7)
 
-    monkeypatch.setattr(_app(app_client).state.jobs, "check_capacity", full)
+    monkeypatch.setattr(_app(app_client).state.jobs, "reservation", full)
     log = app_client.post("/v1/logs", files={"file": ("a.csv", _tiny_csv())}).json()["id"]
     r = app_client.post("/v1/fits", json={"logs": [log]})
     assert r.status_code == 429 and r.headers["retry-after"] == "7"
