@@ -561,6 +561,17 @@ class Store:
                 write_atomic(path, data)
         return _loads(data)
 
+    def delete_job(self, job_id: str) -> None:
+        """Remove a job record (ObjectNotFound if there is none)."""
+        validate_id("jobs", job_id)
+        with self._job_lock():
+            path = self.root / "jobs" / f"{job_id}.json"
+            try:
+                path.unlink()
+            except FileNotFoundError:
+                raise ObjectNotFound(f"no job with id {job_id!r}") from None
+            _fsync_dir(path.parent)
+
     def list_jobs(self) -> Listing:
         out = Listing()
         for path in (self.root / "jobs").glob("*.json"):

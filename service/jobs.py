@@ -404,6 +404,15 @@ class JobManager:
         self._wake.set()
         return record
 
+    def delete(self, job_id: str) -> None:
+        """Remove a job's record; a queued or running job is cancelled first (its worker is
+        killed), so nothing writes to a record that is gone. Models it finished are kept."""
+        record = self.store.get_job(job_id)
+        if record.get("status") in ACTIVE_STATUSES:
+            with contextlib.suppress(Conflict):  # it may finish meanwhile: then just delete
+                self.cancel(job_id)
+        self.store.delete_job(job_id)
+
     # ------------------------------------------------------------------ the supervisor
 
     def _supervise(self) -> None:

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Response, status
 
 from service.api import convert
 from service.api.deps import JobsDep, StoreDep
@@ -23,8 +23,8 @@ def get_job(job_id: str, store: StoreDep) -> JobPublic:
     return convert.public(JobPublic, store.get_job(job_id), "job")
 
 
-@router.delete(
-    "/{job_id}",
+@router.post(
+    "/{job_id}/cancel",
     response_model=JobPublic,
     responses={404: {"model": ErrorBody},
                409: {"model": ErrorBody, "description": "the job has already finished"}},
@@ -33,3 +33,12 @@ def cancel_job(job_id: str, jobs: JobsDep) -> JobPublic:
     """Cancel a queued or running job: a running job's worker process is killed at once and
     the models it stored are removed; the record stays, with status ``cancelled``."""
     return convert.public(JobPublic, jobs.cancel(job_id), "job")
+
+
+@router.delete("/{job_id}", status_code=status.HTTP_204_NO_CONTENT,
+               responses={404: {"model": ErrorBody}})
+def delete_job(job_id: str, jobs: JobsDep) -> Response:
+    """Delete a job's record; a queued or running job is cancelled first (its worker killed).
+    The models of a finished job are kept (delete them under ``/v1/models``)."""
+    jobs.delete(job_id)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)

@@ -48,7 +48,9 @@ def get_log(log_id: str, store: StoreDep) -> LogPublic:
     return convert.public(LogPublic, store.get_log_meta(log_id), "log")
 
 
-@router.delete("/{log_id}", status_code=status.HTTP_204_NO_CONTENT, responses=_ERRORS)
+@router.delete("/{log_id}", status_code=status.HTTP_204_NO_CONTENT,
+               responses={**_ERRORS, 409: {"model": ErrorBody,
+                                           "description": "a queued or running job uses it"}})
 def delete_log(log_id: str, jobs: JobsDep) -> Response:
     """Delete a log; 409 while a queued or running job still needs it."""
     jobs.delete_log(log_id)  # check and delete under the lock job creation takes
