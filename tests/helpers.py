@@ -99,16 +99,23 @@ def free_port() -> int:
         return int(s.getsockname()[1])
 
 
+#: address-space cap (bytes) for servers under attack in the bomb tests (``prlimit --as``): the
+#: idle server maps ~0.6 GB; a decompression or allocation bomb that gets through dies here
+#: instead of taking the machine's memory
+BOMB_AS_LIMIT = 1_600_000_000
+
+
 def spawn_server(
-    store: Path, env: dict[str, str] | None = None
+    store: Path, env: dict[str, str] | None = None, prefix: Sequence[str] = ()
 ) -> tuple[subprocess.Popen[bytes], str]:
     """Start ``python -m service`` on 127.0.0.1 and wait for ``/healthz``; returns the process
     and its base URL. The server leads its own process group (``start_new_session``), so a
-    crash test can SIGKILL it together with its fit workers (``os.killpg``).
+    crash test can SIGKILL it together with its fit workers (``os.killpg``). ``prefix`` runs it
+    under another command (``prlimit --as=... --``).
     """
     port = free_port()
     proc = subprocess.Popen(
-        [sys.executable, "-m", "service", "--host", "127.0.0.1", "--port", str(port),
+        [*prefix, sys.executable, "-m", "service", "--host", "127.0.0.1", "--port", str(port),
          "--store", str(store), "--log-level", "warning"],
         cwd=ROOT,
         env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})},
@@ -142,12 +149,13 @@ def stop_server(proc: subprocess.Popen[bytes]) -> None:
 
 
 @contextlib.contextmanager
-def running_server(store: Path, env: dict[str, str] | None = None) -> Iterator[str]:
+def running_server(store: Path, env: dict[str, str] | None = None,
+                   prefix: Sequence[str] = ()) -> Iterator[str]:
     """``python -m service`` on 127.0.0.1 (a subprocess, real uvicorn); yields its base URL.
 
     ``env`` adds ``KOOPNAV_*`` settings (e.g. ``{"KOOPNAV_MAX_SESSIONS": "2"}``).
     """
-    proc, base = spawn_server(store, env)
+    proc, base = spawn_server(store, env, prefix)
     try:
         yield base
     finally:

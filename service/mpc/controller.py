@@ -54,7 +54,7 @@ from service.mpc.dynamics import Predictor
 from service.mpc.loop import Context, StepFn, StepOutcome
 from service.mpc.nlp import nlp_step
 from service.mpc.problem import NO_OBSTACLE_CLEARANCE, MPCRequest, MPCResult
-from service.mpc.qp import QP
+from service.mpc.qp import QP, dense_solve_seconds
 from service.mpc.reference import build_reference
 from service.mpc.solvers import available, get_solver
 
@@ -276,6 +276,13 @@ def qp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, rela
     Xl, J = ctx.predictor.linearize(U_bar)
     Jc = centre_jacobian(Xl, J, ctx.field.footprint)
     G, b = ctx.field.rows(near, Jc, U_bar)
+    remaining = ctx.remaining()
+    n = 3 * ctx.H + (G.shape[0] if relaxed else 0)
+    if remaining is not None and dense_solve_seconds(n, G.shape[0]) > remaining:
+        # Admission, before anything is built: no backend's time limit can interrupt its
+        # first factorisation (DAQP spent 27 s in one on a 2150-variable relaxed problem).
+        ctx.add_time("build", time.perf_counter() - t)
+        return StepOutcome(False, "time_limit")
     qp = build_qp(ctx, Xl, J, U_bar, G, b, relaxed)
     ctx.add_time("build", time.perf_counter() - t)
     remaining = ctx.remaining()

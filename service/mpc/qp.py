@@ -87,6 +87,17 @@ class QP:
                 np.concatenate([ub, self.u]))
 
 
+#: multiply-adds per second assumed for a dense QP factorisation (one core, conservative)
+FLOPS_PER_S = 1e9
+
+
+def dense_solve_seconds(n: int, m: int) -> float:
+    """Seconds one dense factorisation of an n-variable, m-row QP takes at :data:`FLOPS_PER_S`
+    (n^3 / 3 for the Hessian plus m n^2 for the rows): what every backend pays at least once,
+    and what no time limit inside a backend can interrupt."""
+    return (n**3 / 3.0 + m * float(n) ** 2) / FLOPS_PER_S
+
+
 @dataclass
 class Solution:
     """What a backend found. ``found`` is True only for an optimal (or solved-inaccurate but

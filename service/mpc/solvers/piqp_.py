@@ -3,8 +3,8 @@
 Time limit: PIQP has no wall-clock setting, so the budget is honoured through its iteration
 cap: each iteration factors a dense n x n system built from m rows, about n^3 / 3 + m n^2
 multiply-adds, and the cap allows as many iterations as fit the remaining time at
-``FLOPS_PER_S`` (a conservative single-core rate). When not even ``MIN_ITERATIONS`` fit, the
-solve is not started at all (status ``time_limit``).
+``service.mpc.qp.FLOPS_PER_S`` (a conservative single-core rate). When not even
+``MIN_ITERATIONS`` fit, the solve is not started at all (status ``time_limit``).
 """
 
 from __future__ import annotations
@@ -16,21 +16,19 @@ import numpy as np
 import piqp
 
 from service.arrays import FloatArray
-from service.mpc.qp import QP, Solution
+from service.mpc.qp import QP, Solution, dense_solve_seconds
 
 _INF = 1e30
 MAX_ITERATIONS = 200
 MIN_ITERATIONS = 5
-#: multiply-adds per second assumed for the dense factorisations (one core, conservative)
-FLOPS_PER_S = 1e9
 
 
 def iteration_cap(n: int, m: int, time_limit: float | None) -> int:
     """Iterations that fit ``time_limit`` for n variables and m rows (see the module doc)."""
     if time_limit is None:
         return MAX_ITERATIONS
-    per_iteration = n**3 / 3.0 + m * n**2 + 1.0
-    return int(min(MAX_ITERATIONS, max(0.0, time_limit) * FLOPS_PER_S / per_iteration))
+    per_iteration = dense_solve_seconds(n, m) + 1e-9
+    return int(min(MAX_ITERATIONS, max(0.0, time_limit) / per_iteration))
 
 
 def solve(qp: QP, warm: FloatArray | None, time_limit: float | None,
