@@ -385,6 +385,9 @@ class JobManager:
         """Cancel a queued or running job (a running one's process is killed); returns the
         record. Conflict (409) when the job has already finished."""
         record = self.store.get_job(job_id)  # 404 for an unknown id
+        if record.get("status") not in ACTIVE_STATUSES:
+            raise Conflict(f"job {job_id} has already {record['status']}; only queued or "
+                           "running jobs can be cancelled", field="id")
         with self._lock:
             queued = job_id in self._queue
             if queued:
