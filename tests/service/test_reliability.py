@@ -118,14 +118,17 @@ def test_delete_and_fit_of_one_log_never_both_succeed(tmp_path: Path) -> None:
                 out: dict[str, int] = {}
                 barrier = threading.Barrier(2)
 
-                def fit(lid: str = log_id) -> None:
+                def fit(lid: str = log_id, out: dict[str, int] = out,
+                        barrier: threading.Barrier = barrier) -> None:
                     barrier.wait()
                     out["fit"] = httpx.post(f"{base}/v1/fits", json={
                         "logs": [lid], "model": {"kind": "linear"}}, timeout=30).status_code
 
-                def delete(lid: str = log_id) -> None:
+                def delete(lid: str = log_id, out: dict[str, int] = out,
+                           barrier: threading.Barrier = barrier) -> None:
                     barrier.wait()
-                    out["delete"] = httpx.delete(f"{base}/v1/logs/{lid}", timeout=30).status_code
+                    out["delete"] = httpx.delete(f"{base}/v1/logs/{lid}",
+                                                 timeout=30).status_code
 
                 threads = [threading.Thread(target=fit), threading.Thread(target=delete)]
                 for t in threads:

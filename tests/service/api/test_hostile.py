@@ -18,6 +18,7 @@ import httpx
 import numpy as np
 import pytest
 
+from service.errors import LogFormatError
 from tests.helpers import (
     BOMB_AS_LIMIT,
     csv_bytes,
@@ -249,7 +250,7 @@ def test_csv_bad_last_row_is_named_without_python_parsing_every_row(
         return real(body, header, first_row)
 
     monkeypatch.setattr(logs, "_csv_slow", counting)
-    with pytest.raises(logs.LogFormatError) as info:
+    with pytest.raises(LogFormatError) as info:
         logs.parse_log(data, "big.csv", max_samples=n)
     assert info.value.field == f"row {n}"
     assert sum(seen) <= logs.CSV_SLOW_ROWS
@@ -261,7 +262,7 @@ def test_csv_bad_last_row_is_named_without_python_parsing_every_row(
 def test_log_failing_validation_is_not_stored_and_listing_survives(client: httpx.Client) -> None:
     """Timestamps stepping by 5e-324 s: 500 *and* stored, then GET /v1/logs was 500 for all."""
     cols = synthetic_trajectory(9, duration=1.0).to_arrays()
-    cols["t"] = np.arange(len(cols["t"])) * 5e-324
+    cols["t"] = np.arange(len(cols["t"]), dtype=np.float64) * np.float64(5e-324)
     before = client.get("/v1/logs").json()["items"]
     r = client.post("/v1/logs", files={"file": ("tiny-dt.csv", csv_bytes(cols))})
     _error(r, 422, "t")
