@@ -10,9 +10,7 @@ import signal
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
-from typing import Any
 
 import httpx
 import pytest
@@ -26,16 +24,13 @@ from tests.helpers import (
     synthetic_trajectory,
     wait_job,
 )
-from tests.service.test_crash_recovery import _children, _group_alive, _start_slow, _upload_all
-
-DEADLINE_S = 60.0
-
-
-def _wait(predicate: Any, what: str, timeout: float = DEADLINE_S) -> None:
-    deadline = time.monotonic() + timeout
-    while not predicate():
-        assert time.monotonic() < deadline, f"timed out waiting for {what}"
-        time.sleep(0.05)
+from tests.service.test_crash_recovery import (
+    _children,
+    _group_alive,
+    _start_slow,
+    _upload_all,
+    _wait,
+)
 
 
 def _alive(pid: int) -> bool:
