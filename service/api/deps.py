@@ -11,6 +11,7 @@ from service.api.model_cache import ModelCache
 from service.bag_guard import BagLimits
 from service.core.config import Settings, get_settings
 from service.jobs import JobManager
+from service.logs import ParseSlots
 from service.sessions import SessionManager
 
 T = TypeVar("T")
@@ -50,8 +51,14 @@ def bag_limits(settings: Settings) -> BagLimits:
                      max_decompressed_bytes=settings.max_bag_decompressed_bytes)
 
 
+def get_parse_slots(request: Request) -> ParseSlots:
+    """The bound on uploads parsed at once."""
+    return _state(request, "parse_slots", ParseSlots)
+
+
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[Store, Depends(get_store)]
 JobsDep = Annotated[JobManager, Depends(get_jobs)]
 ModelCacheDep = Annotated[ModelCache, Depends(get_model_cache)]
 SessionsDep = Annotated[SessionManager, Depends(get_sessions)]
+ParseSlotsDep = Annotated[ParseSlots, Depends(get_parse_slots)]

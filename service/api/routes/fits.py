@@ -18,7 +18,6 @@ schemas are documented through ``openapi_extra``.
 from __future__ import annotations
 
 import io
-import json
 from typing import Any
 
 import numpy as np
@@ -29,16 +28,18 @@ from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
 from models_store import Store
-from service.api.deps import JobsDep, SettingsDep, StoreDep, bag_limits
+from service.api.deps import JobsDep, ParseSlotsDep, SettingsDep, StoreDep, bag_limits
+from service.api.routing import JSONRoute, parse_json
 from service.api.schemas import ErrorBody, FitAccepted, FitBody
 from service.bag_guard import BagLimits
 from service.bags import BagTopics, bag_storage, parse_bag
 from service.core.config import Settings
 from service.errors import InvalidInput, LogFormatError, UnsupportedContentType
-from service.jobs import JobManager, submit_job
+from service.jobs import FitLimits, JobManager, submit_job
 from service.koopman.trajectory import Trajectory
+from service.logs import ParseSlots
 
-router = APIRouter(prefix="/v1", tags=["fits"])
+router = APIRouter(prefix="/v1", tags=["fits"], route_class=JSONRoute)
 
 _DATASET_FIELDS = (
     "dt",
@@ -122,12 +123,8 @@ async def _read_request(request: Request, *, multipart: bool) -> tuple[FitBody, 
             spec_raw = form.get("spec")
             if isinstance(spec_raw, UploadFile):  # `-F spec=@spec.json` sends it as a file
                 spec_raw = (await spec_raw.read()).decode("utf-8", errors="replace")
-            try:
-                spec = json.loads(spec_raw) if spec_raw and spec_raw.strip() else {}
-            except ValueError as exc:
-                raise InvalidInput(
-                    f"the spec field is not valid JSON: {exc}", field="spec"
-                ) from None
+            spec = (await run_in_threadpool(parse_json, spec_raw, "spec")
+                    if spec_raw and spec_raw.strip() else {})
             body = _parse_body(spec)
             uploads = []
             for i, item in enumerate(form.getlist("file")):
@@ -137,10 +134,7 @@ async def _read_request(request: Request, *, multipart: bool) -> tuple[FitBody, 
         return body, uploads
     if ctype in ("application/json", ""):
         raw = await request.body()
-        try:
-            data = json.loads(raw) if raw else {}
-        except ValueError as exc:
-            raise InvalidInput(f"the body is not valid JSON: {exc}", field="body") from None
+        data = await run_in_threadpool(parse_json, raw) if raw else {}
         return _parse_body(data), []
     raise InvalidInput(
         f"unsupported content type {ctype!r}; send application/json here, or multipart/form-data "
@@ -203,9 +197,12 @@ def _submit(
     store: Store,
     jobs: JobManager,
     settings: Settings,
+    slots: ParseSlots,
 ) -> FitAccepted:
     body, notes = _validation_split(body, len(body.logs) + len(uploads))
-    uploads = _bags_as_npz(uploads, bag_limits(settings))
+    if any(bag_storage(data) is not None for data, _ in uploads):
+        with slots.slot():
+            uploads = _bags_as_npz(uploads, bag_limits(settings))
     record = submit_job(
         store,
         jobs,
@@ -216,7 +213,8 @@ def _submit(
         uploads=uploads,
         max_logs=settings.max_logs_per_fit,
         max_samples=settings.max_samples_per_log,
-        max_lift_dim=settings.max_lift_dim,
+        limits=FitLimits(settings.max_lift_dim, settings.max_mlp_work, settings.max_mlp_steps),
+        parse_slot=slots.slot,
     )
     return FitAccepted(job_id=record["id"], log_ids=record["request"]["logs"], status="queued",
                        notes=notes)
@@ -239,12 +237,15 @@ def _deprecated(response: Response, uploads: Uploads, path: str) -> None:
     openapi_extra=_openapi_json(),
 )
 async def start_fit(
-    request: Request, response: Response, store: StoreDep, jobs: JobsDep, settings: SettingsDep
+    request: Request, response: Response, store: StoreDep, jobs: JobsDep,
+    settings: SettingsDep, slots: ParseSlotsDep,
 ) -> FitAccepted:
-    """Queue a fit of one model from stored logs; poll ``GET /v1/jobs/{job_id}``."""
+    """Queue a fit of one model from stored logs; poll ``GET /v1/jobs/{job_id}``, cancel with
+    ``DELETE /v1/jobs/{job_id}``."""
     body, uploads = await _read_request(request, multipart=False)
     _deprecated(response, uploads, "/v1/fits")
-    return await run_in_threadpool(_submit, "fit", body, uploads, store, jobs, settings)
+    return await run_in_threadpool(_submit, "fit", body, uploads, store, jobs, settings,
+                                  slots)
 
 
 @router.post(
@@ -255,12 +256,13 @@ async def start_fit(
     openapi_extra=_openapi_upload("fit"),
 )
 async def start_fit_upload(
-    request: Request, store: StoreDep, jobs: JobsDep, settings: SettingsDep
+    request: Request, store: StoreDep, jobs: JobsDep, settings: SettingsDep, slots: ParseSlotsDep
 ) -> FitAccepted:
     """Upload logs and queue a fit of them in one request (``curl -F file=@a.csv -F
     file=@b.csv -F 'spec={...}'``); poll ``GET /v1/jobs/{job_id}``."""
     body, uploads = await _read_request(request, multipart=True)
-    return await run_in_threadpool(_submit, "fit", body, uploads, store, jobs, settings)
+    return await run_in_threadpool(_submit, "fit", body, uploads, store, jobs, settings,
+                                  slots)
 
 
 @router.post(
@@ -271,12 +273,14 @@ async def start_fit_upload(
     openapi_extra=_openapi_json(),
 )
 async def start_sweep(
-    request: Request, response: Response, store: StoreDep, jobs: JobsDep, settings: SettingsDep
+    request: Request, response: Response, store: StoreDep, jobs: JobsDep,
+    settings: SettingsDep, slots: ParseSlotsDep,
 ) -> FitAccepted:
     """Queue the Table I sweep (grid + baselines on one split); the job returns a leaderboard."""
     body, uploads = await _read_request(request, multipart=False)
     _deprecated(response, uploads, "/v1/sweeps")
-    return await run_in_threadpool(_submit, "sweep", body, uploads, store, jobs, settings)
+    return await run_in_threadpool(_submit, "sweep", body, uploads, store, jobs, settings,
+                                  slots)
 
 
 @router.post(
@@ -287,8 +291,9 @@ async def start_sweep(
     openapi_extra=_openapi_upload("sweep"),
 )
 async def start_sweep_upload(
-    request: Request, store: StoreDep, jobs: JobsDep, settings: SettingsDep
+    request: Request, store: StoreDep, jobs: JobsDep, settings: SettingsDep, slots: ParseSlotsDep
 ) -> FitAccepted:
     """Upload logs and queue the Table I sweep over them in one request."""
     body, uploads = await _read_request(request, multipart=True)
-    return await run_in_threadpool(_submit, "sweep", body, uploads, store, jobs, settings)
+    return await run_in_threadpool(_submit, "sweep", body, uploads, store, jobs, settings,
+                                  slots)

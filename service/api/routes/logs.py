@@ -12,13 +12,15 @@ from typing import Annotated, Any
 
 from fastapi import APIRouter, File, Form, Response, UploadFile, status
 
-from service.api.deps import JobsDep, SettingsDep, StoreDep, bag_limits
+from service.api import convert
+from service.api.deps import JobsDep, ParseSlotsDep, SettingsDep, StoreDep, bag_limits
+from service.api.routing import JSONRoute
 from service.api.schemas import ErrorBody, LogList, LogPublic
 from service.bags import BagTopics, bag_storage, parse_bag
-from service.errors import Conflict, InvalidInput
+from service.errors import InvalidInput
 from service.logs import ingest_logs, store_log
 
-router = APIRouter(prefix="/v1/logs", tags=["logs"])
+router = APIRouter(prefix="/v1/logs", tags=["logs"], route_class=JSONRoute)
 
 _ERRORS: dict[int | str, dict[str, Any]] = {
     404: {"model": ErrorBody},
@@ -34,6 +36,7 @@ def upload_log(
         ".db3: nav_msgs/Odometry + geometry_msgs/Twist(Stamped) topics)")],
     store: StoreDep,
     settings: SettingsDep,
+    slots: ParseSlotsDep,
     odom_topic: Annotated[str | None, Form(
         max_length=256, description="bags: the nav_msgs/msg/Odometry topic (pose + body "
         "velocity); default: the bag's only one")] = None,
@@ -50,38 +53,38 @@ def upload_log(
     """Upload one log (``curl -F file=@log.csv``, or ``-F file=@run.mcap -F odom_topic=/odom``
     for a bag); it is validated fully before it is stored."""
     # Sync route: FastAPI runs it in a thread, so parsing a large CSV never blocks the loop.
-    data = file.file.read()
-    if bag_storage(data) is not None:
-        topics = BagTopics(odom=odom_topic, cmd=cmd_topic, phase=phase_topic, rate_hz=rate_hz)
-        traj = parse_bag(data, topics, bag_limits(settings))
-        return LogPublic.model_validate(store_log(store, traj, file.filename))
     given = [n for n, v in (("odom_topic", odom_topic), ("cmd_topic", cmd_topic),
                             ("phase_topic", phase_topic), ("rate_hz", rate_hz)) if v is not None]
-    if given:
-        raise InvalidInput(f"{given[0]} applies to ROS 2 bag files only (.mcap / .db3); this "
-                           "file is not one", field=given[0])
-    [meta] = ingest_logs(store, [(data, file.filename)], max_samples=settings.max_samples_per_log)
-    return LogPublic.model_validate(meta)
+    with slots.slot():
+        data = file.file.read()
+        if bag_storage(data) is not None:
+            topics = BagTopics(odom=odom_topic, cmd=cmd_topic, phase=phase_topic,
+                               rate_hz=rate_hz)
+            traj = parse_bag(data, topics, bag_limits(settings))
+            return convert.public(LogPublic, store_log(store, traj, file.filename), "log")
+        if given:
+            raise InvalidInput(f"{given[0]} applies to ROS 2 bag files only (.mcap / .db3); "
+                               "this file is not one", field=given[0])
+        [meta] = ingest_logs(store, [(data, file.filename)],
+                             max_samples=settings.max_samples_per_log)
+    return convert.public(LogPublic, meta, "log")
 
 
 @router.get("", response_model=LogList)
 def list_logs(store: StoreDep) -> LogList:
     """All stored logs, oldest first; logs failing their checksum are listed under ``corrupt``."""
-    listing = store.list_logs()
-    return LogList.model_validate({"items": listing.items, "corrupt": listing.corrupt})
+    return LogList.model_validate(convert.public_listing(LogPublic, store.list_logs()))
 
 
 @router.get("/{log_id}", response_model=LogPublic, responses=_ERRORS)
 def get_log(log_id: str, store: StoreDep) -> LogPublic:
-    return LogPublic.model_validate(store.get_log_meta(log_id))
+    return convert.public(LogPublic, store.get_log_meta(log_id), "log")
 
 
-@router.delete("/{log_id}", status_code=status.HTTP_204_NO_CONTENT, responses=_ERRORS)
-def delete_log(log_id: str, store: StoreDep, jobs: JobsDep) -> Response:
+@router.delete("/{log_id}", status_code=status.HTTP_204_NO_CONTENT,
+               responses={**_ERRORS, 409: {"model": ErrorBody,
+                                           "description": "a queued or running job uses it"}})
+def delete_log(log_id: str, jobs: JobsDep) -> Response:
     """Delete a log; 409 while a queued or running job still needs it."""
-    store.get_log_meta(log_id)  # 404 first, before the job scan
-    busy = jobs.jobs_using_log(log_id)
-    if busy:
-        raise Conflict(f"log {log_id} is used by active job {busy[0]}", field="id")
-    store.delete_log(log_id)
+    jobs.delete_log(log_id)  # check and delete under the lock job creation takes
     return Response(status_code=status.HTTP_204_NO_CONTENT)
