@@ -206,7 +206,7 @@ def mcap_file(records: Sequence[Any], *, sync_index: bool = True) -> bytes:
         if isinstance(r, SummaryOffset | Footer):
             continue  # written anew below
         start = len(out)
-        if isinstance(r, ChunkIndex):
+        if isinstance(r, ChunkIndex) and indexed < len(chunks):  # extra indexes kept as given
             c_start, c_len, mi, mi_len, chunk = chunks[indexed]
             indexed += 1
             r = dataclasses.replace(r, chunk_start_offset=c_start, chunk_length=c_len,
@@ -232,6 +232,90 @@ def mcap_file(records: Sequence[Any], *, sync_index: bool = True) -> bytes:
     out += raw(Footer(summary_start=summary_start,
                       summary_offset_start=offsets_start if groups else 0, summary_crc=0))
     return bytes(out + MCAP_MAGIC)
+
+
+def zeros_compressed(compression: str, n: int) -> bytes:
+    """``n`` zero bytes as one zstd or lz4 frame, compressed in 1 MiB pieces (never held whole):
+    zeros are valid MCAP chunk content (records of opcode 0 and length 0), ~30,000:1 in zstd."""
+    import lz4.frame  # type: ignore[import-untyped]  # python-lz4 ships no type information
+    from backports import zstd
+
+    block = bytes(1 << 20)
+    parts: list[bytes] = []
+    if compression == "zstd":
+        z = zstd.ZstdCompressor()
+        parts += [z.compress(block) for _ in range(n >> 20)]
+        parts.append(z.flush())
+    else:
+        f = lz4.frame.LZ4FrameCompressor()
+        parts.append(f.begin())
+        parts += [f.compress(block) for _ in range(n >> 20)]
+        parts.append(f.flush())
+    return b"".join(parts)
+
+
+def with_first_chunk(data: bytes, make: Any, *, index: Any = None,
+                     sync_index: bool = True) -> bytes:
+    """The MCAP file ``data`` with its first chunk replaced by ``make(chunk)`` (and its chunk
+    index by ``index(chunk_index)`` when given), every offset recomputed."""
+    from mcap.records import Chunk, ChunkIndex
+
+    records = mcap_records(data)
+    c = next(i for i, r in enumerate(records) if isinstance(r, Chunk))
+    records[c] = make(records[c])
+    if index is not None:
+        i = next(i for i, r in enumerate(records) if isinstance(r, ChunkIndex))
+        records[i] = index(records[i])
+    return mcap_file(records, sync_index=sync_index)
+
+
+def mcap_channel_id(data: bytes, topic: str) -> int:
+    from mcap.records import Channel
+
+    return next(int(r.id) for r in mcap_records(data)
+                if isinstance(r, Channel) and r.topic == topic)
+
+
+def tiny_messages_chunk(chunk: Any, channel: int, n: int) -> Any:
+    """``chunk`` (uncompressed, as rosbags writes it) with its messages replaced by ``n``
+    message records of no data on ``channel``, zstd-compressed (31 bytes each inflated, a few
+    kilobytes compressed): the statistics and message indexes still declare the old counts."""
+    from backports import zstd
+
+    raw = chunk.data
+    head, p = bytearray(), 0
+    while raw[p] != 0x05:  # keep the schema and channel records before the first message
+        length = int.from_bytes(raw[p + 1:p + 9], "little")
+        head += raw[p:p + 9 + length]
+        p += 9 + length
+    rec = np.zeros(n, dtype=np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2"),
+                                      ("seq", "<u4"), ("log", "<u8"), ("pub", "<u8")]))
+    rec["op"], rec["len"], rec["ch"] = 0x05, 22, channel
+    rec["log"] = rec["pub"] = chunk.message_start_time
+    inflated = bytes(head) + rec.tobytes()
+    z = zstd.ZstdCompressor()
+    return dataclasses.replace(chunk, compression="zstd", uncompressed_crc=0,
+                               data=z.compress(inflated) + z.flush(),
+                               uncompressed_size=len(inflated))
+
+
+def sqlite_with_messages(data: bytes, tmp: Path, topic: str, n: int) -> bytes:
+    """A sqlite3 bag ``data`` with ``n`` more messages of no data on ``topic`` (inserted by
+    SQLite itself, a recursive CTE: ~1 s a million)."""
+    import sqlite3
+
+    path = tmp / f"bag-{next(_bag_count)}.db3"
+    path.write_bytes(data)
+    con = sqlite3.connect(path)
+    try:
+        con.execute(
+            "WITH RECURSIVE k(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM k WHERE i < ?) "
+            "INSERT INTO messages (topic_id, timestamp, data) "
+            "SELECT (SELECT id FROM topics WHERE name = ?), i, x'' FROM k", (n, topic))
+        con.commit()
+    finally:
+        con.close()
+    return path.read_bytes()
 
 
 # ---------------------------------------------------------------- a real server
