@@ -17,6 +17,12 @@ The log keeps only rows more than ``fall_margin_s`` before that tick, so the fal
 itself (which starts before the pelvis crosses the height threshold) is not in the data; the
 sidecar JSON says ``"fell": true`` with the time.
 
+Progress is counted in robot-seconds simulated (batch size x simulated time, settle included),
+reported every :data:`REPORT_TICKS` policy ticks from inside each batch (worker processes add to
+a shared counter the parent reads), so a bar moves while the first batches run instead of
+jumping by a batch at a time. A batch that ends early (every robot fell) credits the rest, so the
+count ends at exactly ``trajectories x (settle_s + duration_s)``.
+
 Output in ``--out``: ``traj_XXXXX.csv`` (columns of ``service.koopman.trajectory``: t, px, py,
 yaw, vx, vy, wz, cmd_vx, cmd_vy, cmd_wz, phase; yaw unwrapped, i.e. continuous), a sidecar
 ``traj_XXXXX.json`` per log, and ``summary.json``.
@@ -29,7 +35,7 @@ import json
 import multiprocessing as mp
 import os
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -64,6 +70,13 @@ LOG_COLUMNS: tuple[str, ...] = (
     "phase",
 )
 LOG_FORMAT_VERSION = 1
+#: a batch reports its progress every this many policy ticks (0.5 s of simulated time)
+REPORT_TICKS = 25
+#: how often (wall seconds) the parent reads the workers' progress counter
+POLL_S = 0.1
+
+#: called with robot-seconds simulated since the last call (inside a batch)
+Advance = Callable[[float], None]
 
 
 @dataclass(frozen=True)
@@ -145,13 +158,23 @@ def batches(cfg: CollectConfig) -> list[list[int]]:
     return [list(range(s, min(s + b, n))) for s in range(0, n, b)]
 
 
-def _simulate(sim: G1BatchSim, sched: np.ndarray, settle: int, rows_n: int
-              ) -> tuple[np.ndarray, np.ndarray]:
+def _simulate(sim: G1BatchSim, sched: np.ndarray, settle: int, rows_n: int,
+              advance: Advance | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Run the batch: ``settle`` ticks of zero command, then the schedules (n, rows_n, 3),
     logging every read-out after the settle. Returns the log (n, rows_n, columns; NaN after
-    a robot's end) and each robot's first fallen tick (-1: none)."""
+    a robot's end) and each robot's first fallen tick (-1: none). ``advance`` gets the
+    robot-seconds simulated every REPORT_TICKS steps, and the rest when the batch ends: n x
+    (settle + rows_n - 1) ticks in all, whether or not robots fell."""
     n = sim.n
     total = settle + rows_n
+    reported = 0  # steps credited to ``advance``
+
+    def credit(steps: int) -> None:
+        nonlocal reported
+        if advance is not None and steps > reported:
+            advance(n * (steps - reported) * C.POLICY_DT)
+            reported = steps
+
     zero = np.zeros((n, 3))
     log = np.full((n, rows_n, len(LOG_COLUMNS)), np.nan)
     fall_tick = np.full(n, -1, dtype=np.int64)  # tick index of the first fallen read-out
@@ -170,6 +193,9 @@ def _simulate(sim: G1BatchSim, sched: np.ndarray, settle: int, rows_n: int
         if k == total - 1:
             break  # the last row is a read-out only
         sim.step(cmd)
+        if (k + 1) % REPORT_TICKS == 0:
+            credit(k + 1)
+    credit(total - 1)
     return log, fall_tick
 
 
@@ -209,8 +235,10 @@ def simulate_batch(
     cfg: CollectConfig,
     assets_dir: str | os.PathLike[str] | None = None,
     policy_weights: dict[str, np.ndarray] | None = None,
+    advance: Advance | None = None,
 ) -> list[TrajectoryResult]:
-    """Simulate the trajectories ``indices`` together in one batched simulator."""
+    """Simulate the trajectories ``indices`` together in one batched simulator; ``advance``
+    gets the robot-seconds simulated as the batch runs (see :func:`_simulate`)."""
     n = len(indices)
     policy = BatchedPolicy.from_state_dict(policy_weights, n) if policy_weights else None
     sim = G1BatchSim(n, assets_dir, policy=policy, init_noise=cfg.init_noise)
@@ -219,7 +247,7 @@ def simulate_batch(
         sim.reset(j, reset_ss)
     settle, rows_n = _ticks(cfg.settle_s), _ticks(cfg.duration_s) + 1
     sched = np.stack([p[1].commands for p in plans])  # (n, rows_n, 3)
-    log, fall_tick = _simulate(sim, sched, settle, rows_n)
+    log, fall_tick = _simulate(sim, sched, settle, rows_n, advance)
 
     out = []
     margin = _ticks(cfg.fall_margin_s)
@@ -273,12 +301,20 @@ def _write_atomic(path: Path, text: str) -> None:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(cfg: CollectConfig, assets_dir: str, weights: dict[str, np.ndarray]) -> None:
-    _WORKER.update(cfg=cfg, assets_dir=assets_dir, weights=weights)
+def _worker_init(cfg: CollectConfig, assets_dir: str, weights: dict[str, np.ndarray],
+                 done: Any) -> None:
+    _WORKER.update(cfg=cfg, assets_dir=assets_dir, weights=weights, done=done)
+
+
+def _worker_advance(robot_s: float) -> None:
+    done = _WORKER["done"]  # a multiprocessing.Value("d") shared by the pool
+    with done.get_lock():
+        done.value += robot_s
 
 
 def _worker_run(indices: list[int]) -> list[TrajectoryResult]:
-    return simulate_batch(indices, _WORKER["cfg"], _WORKER["assets_dir"], _WORKER["weights"])
+    return simulate_batch(indices, _WORKER["cfg"], _WORKER["assets_dir"], _WORKER["weights"],
+                          advance=_worker_advance)
 
 
 def _policy_weights(assets_dir: Path) -> dict[str, np.ndarray]:
@@ -286,15 +322,33 @@ def _policy_weights(assets_dir: Path) -> dict[str, np.ndarray]:
     return load_weights(assets_dir / C.POLICY_FILE)
 
 
+def total_robot_seconds(cfg: CollectConfig) -> float:
+    """What a run simulates in all: every trajectory's settle and logged time."""
+    return cfg.trajectories * (_ticks(cfg.settle_s) + _ticks(cfg.duration_s)) * C.POLICY_DT
+
+
 def iter_results(
-    cfg: CollectConfig, assets_dir: Path, workers: int = 1
+    cfg: CollectConfig, assets_dir: Path, workers: int = 1,
+    progress: Callable[[float], None] | None = None,
 ) -> Iterator[TrajectoryResult]:
-    """Yield every trajectory's result (batch order with 1 worker, completion order otherwise)."""
+    """Yield every trajectory's result (batch order with 1 worker, completion order otherwise).
+
+    ``progress`` is called in this process with the robot-seconds simulated so far (never
+    decreasing, ending at :func:`total_robot_seconds`) while the batches run.
+    """
     weights = _policy_weights(assets_dir)
     work = batches(cfg)
     if workers <= 1:
+        done = 0.0
+
+        def advance(robot_s: float) -> None:
+            nonlocal done
+            done += robot_s
+            if progress is not None:
+                progress(done)
+
         for b in work:
-            yield from simulate_batch(b, cfg, assets_dir, weights)
+            yield from simulate_batch(b, cfg, assets_dir, weights, advance=advance)
         return
     # One BLAS/OpenMP thread per worker: the workers are the parallelism; oversubscribing two
     # cores with threaded BLAS only slows the tiny matmuls down. Children inherit os.environ.
@@ -304,15 +358,42 @@ def iter_results(
         os.environ[k] = "1"
     try:
         ctx = mp.get_context("spawn")
-        with ctx.Pool(workers, _worker_init, (cfg, str(assets_dir), weights)) as pool:
-            for res in pool.imap_unordered(_worker_run, work):
-                yield from res
+        counter = ctx.Value("d", 0.0)
+        with ctx.Pool(workers, _worker_init, (cfg, str(assets_dir), weights, counter)) as pool:
+            yield from _gather(pool.imap_unordered(_worker_run, work), counter, progress)
     finally:
         for k, v in saved.items():
             if v is None:
                 os.environ.pop(k, None)
             else:
                 os.environ[k] = v
+
+
+def _gather(results: Any, counter: Any, progress: Callable[[float], None] | None
+            ) -> Iterator[TrajectoryResult]:
+    """The batches' results as they complete, reading the workers' counter every POLL_S
+    seconds meanwhile (only increases are reported)."""
+    last = 0.0
+
+    def report() -> None:
+        nonlocal last
+        with counter.get_lock():
+            value = float(counter.value)
+        if progress is not None and value > last:
+            last = value
+            progress(value)
+
+    while True:
+        try:
+            batch = results.next(timeout=POLL_S)
+        except mp.TimeoutError:
+            report()
+            continue
+        except StopIteration:
+            report()
+            return
+        report()
+        yield from batch
 
 
 def collect(
@@ -322,9 +403,11 @@ def collect(
     workers: int = 1,
     progress: bool = True,
     log_format: str = "csv",
+    on_progress: Callable[[float, float], None] | None = None,
 ) -> dict[str, Any]:
     """Run the collection, write logs (``log_format``: csv, or mcap for ROS 2 bags) + sidecars
-    + ``summary.json``; return the summary.
+    + ``summary.json``; return the summary. The bar (``progress``) and ``on_progress(done,
+    total)`` count robot-seconds simulated (see the module doc).
 
     The real-time factor is simulated robot-seconds (settle included, up to a fall) per wall
     second of the whole run (process start-up included).
@@ -336,13 +419,22 @@ def collect(
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     metas: list[dict[str, Any]] = []
-    bar = tqdm(total=cfg.trajectories, unit="traj", disable=not progress, desc="collect")
+    total = total_robot_seconds(cfg)
+    bar = tqdm(total=round(total, 6), unit="robot-s", disable=not progress, desc="collect",
+               bar_format="{l_bar}{bar}| {n:.0f}/{total:.0f} robot-s [{elapsed}<{remaining}"
+               "{postfix}]")
+
+    def advanced(done: float) -> None:
+        bar.update(min(done, total) - bar.n)
+        if on_progress is not None:
+            on_progress(done, total)
+
     try:
-        for res in iter_results(cfg, assets, workers):
+        for res in iter_results(cfg, assets, workers, advanced):
             write_result(out, res, log_format)
             metas.append(res.meta)
-            bar.update(1)
-            bar.set_postfix(falls=sum(m["fell"] for m in metas))
+            bar.set_postfix(trajectories=f"{len(metas)}/{cfg.trajectories}",
+                            falls=sum(m["fell"] for m in metas))
     finally:
         bar.close()
     wall = time.perf_counter() - t0

@@ -1,19 +1,27 @@
-"""Collection end to end: logs in the service's format, same seed same bytes, falls truncated."""
+"""Collection end to end: logs in the service's format, same seed same bytes, falls truncated,
+progress in robot-seconds reported inside batches (the ``sim`` tests need the G1 assets)."""
 
 from __future__ import annotations
 
 import json
+import multiprocessing as mp
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from sim_client.cli import main
-from sim_client.data.collect import LOG_COLUMNS, CollectConfig, simulate_batch
+from sim_client.data import collect as collect_module
+from sim_client.data.collect import (
+    LOG_COLUMNS,
+    CollectConfig,
+    collect,
+    simulate_batch,
+    total_robot_seconds,
+)
 from sim_client.g1 import constants as C
 from sim_client.g1.sim import G1BatchSim
-
-pytestmark = pytest.mark.sim
 
 ARGS = [
     "--trajectories",
@@ -30,20 +38,58 @@ ARGS = [
 ]
 
 
+#: the run of ARGS as a config (the 2-worker run calls collect() to watch its progress)
+CONFIG = CollectConfig(trajectories=4, duration_s=3.0, strategy="all", seed=5, batch_size=2)
+PROGRESS: list[tuple[float, float]] = []  # (done, total) of the 2-worker run
+
+
 @pytest.fixture(scope="module")
 def collected(assets_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> dict[int, Path]:
-    """The same small run with 1 and with 2 worker processes."""
-    out = {}
-    for w in (1, 2):
-        d = tmp_path_factory.mktemp(f"w{w}")
-        rc = main(
-            ["collect", "--out", str(d), "--workers", str(w), "--assets", str(assets_dir), *ARGS]
-        )
-        assert rc == 0
-        out[w] = d
+    """The same small run with 1 worker (through the CLI) and with 2 worker processes."""
+    out = {1: tmp_path_factory.mktemp("w1"), 2: tmp_path_factory.mktemp("w2")}
+    rc = main(["collect", "--out", str(out[1]), "--workers", "1", "--assets", str(assets_dir),
+               *ARGS])
+    assert rc == 0
+    PROGRESS.clear()
+    collect(CONFIG, out[2], assets_dir, workers=2, progress=False,
+            on_progress=lambda done, total: PROGRESS.append((done, total)))
     return out
 
 
+@pytest.mark.sim
+def test_progress_of_a_run_counts_robot_seconds_to_the_end(collected: dict[int, Path]) -> None:
+    assert total_robot_seconds(CONFIG) == pytest.approx(4 * (1 + 3))  # settle 1 s + 3 s
+    done = [d for d, _ in PROGRESS]
+    assert done == sorted(done) and done[-1] == pytest.approx(16.0)
+    assert all(t == pytest.approx(16.0) for _, t in PROGRESS)
+
+
+@pytest.mark.sim
+def test_progress_is_reported_inside_a_batch(assets_dir: Path,
+                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every 25 policy ticks (0.5 s of simulated time), not when the batch is done; a batch
+    whose robots all fell early credits the rest at its end."""
+    cfg = CollectConfig(trajectories=2, duration_s=1.0, settle_s=0.5, seed=0)
+    steps: list[float] = []
+    simulate_batch([0, 1], cfg, assets_dir, advance=steps.append)
+    # 2 robots x 25 ticks x 0.02 s, three times: 0.5 s settle + 1.0 s logged = 75 ticks
+    assert steps == [pytest.approx(1.0)] * 3
+
+    real_readout = G1BatchSim.readout
+
+    def readout(self: G1BatchSim) -> Any:
+        r = real_readout(self)
+        r.fallen[:] |= r.t >= 0.6 - 1e-9  # both robots "fall" at 0.6 s: the loop ends early
+        return r
+
+    monkeypatch.setattr(G1BatchSim, "readout", readout)
+    steps.clear()
+    simulate_batch([0, 1], cfg, assets_dir, advance=steps.append)
+    assert steps[0] == pytest.approx(1.0) and len(steps) == 2
+    assert sum(steps) == pytest.approx(3.0)  # the remaining 2 robot-s, credited at the end
+
+
+@pytest.mark.sim
 def test_same_seed_same_bytes_for_any_worker_count(collected: dict[int, Path]) -> None:
     a, b = collected[1], collected[2]
     names = sorted(p.name for p in a.glob("traj_*"))
@@ -52,6 +98,7 @@ def test_same_seed_same_bytes_for_any_worker_count(collected: dict[int, Path]) -
         assert (a / n).read_bytes() == (b / n).read_bytes(), n
 
 
+@pytest.mark.sim
 def test_logs_pass_the_service_validation(collected: dict[int, Path]) -> None:
     from service.logs import parse_log
 
@@ -77,6 +124,7 @@ def test_logs_pass_the_service_validation(collected: dict[int, Path]) -> None:
         assert csv.read_text().splitlines()[0] == ",".join(LOG_COLUMNS)
 
 
+@pytest.mark.sim
 def test_summary(collected: dict[int, Path]) -> None:
     s = json.loads((collected[2] / "summary.json").read_text())
     assert s["trajectories"] == 4 and s["falls"] == 0 and s["fall_rate"] == 0.0
@@ -87,6 +135,7 @@ def test_summary(collected: dict[int, Path]) -> None:
     assert s["real_time_factor"] > 0 and s["workers"] == 2
 
 
+@pytest.mark.sim
 def test_fall_ends_the_episode_and_truncates_the_log(
     assets_dir: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:
@@ -99,7 +148,7 @@ def test_fall_ends_the_episode_and_truncates_the_log(
 
     real_readout = G1BatchSim.readout
 
-    def readout(self: G1BatchSim):
+    def readout(self: G1BatchSim) -> Any:
         r = real_readout(self)
         # Robot 0 "falls" once its clock passes 2.0 s; robot 1 never.
         r.fallen[0] |= r.t[0] >= 2.0 - 1e-9
@@ -115,3 +164,30 @@ def test_fall_ends_the_episode_and_truncates_the_log(
     # The other robot of the batch is unaffected by its neighbour's episode ending.
     assert not ok.meta["fell"]
     np.testing.assert_array_equal(ok.rows, normal[1].rows)
+
+
+class _Results:
+    """A pool's ``imap_unordered`` iterator stand-in: two timeouts while the workers' counter
+    grows, then one batch, then the end."""
+
+    def __init__(self, counter: Any) -> None:
+        self.counter = counter
+        self.calls = 0
+
+    def next(self, timeout: float) -> list[str]:
+        self.calls += 1
+        if self.calls <= 2:
+            self.counter.value += 1.5
+            raise mp.TimeoutError
+        if self.calls == 3:
+            self.counter.value += 1.0
+            return ["a", "b"]
+        raise StopIteration
+
+
+def test_the_parent_reports_the_workers_counter_between_results() -> None:
+    counter = mp.get_context("spawn").Value("d", 0.0)
+    seen: list[float] = []
+    got = list(collect_module._gather(_Results(counter), counter, seen.append))
+    assert got == ["a", "b"]
+    assert seen == [1.5, 3.0, 4.0]  # read on each timeout, before the first batch came back
