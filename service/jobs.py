@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
-import itertools
 import logging
 import math
 import multiprocessing
@@ -42,6 +41,7 @@ from models_store import ACTIVE_STATUSES, ObjectNotFound, Store, StoreError, Sto
 from service.errors import Conflict, InvalidInput, KoopnavError, LimitExceeded, NotFound
 from service.koopman.fitting import leaderboard, run_fit, run_sweep
 from service.koopman.models import label, lift_dim
+from service.koopman.models.mlp import parameter_count
 from service.koopman.spec import DatasetSpec, ModelSpec
 from service.logs import ingest_logs, load_trajectory
 
@@ -55,6 +55,9 @@ WORKER_DIED = ("internal error: the worker process running this job died (out of
 SUPERVISOR_TICK_S = 0.2
 #: exit code of a worker whose server went away
 _ORPHANED = 70
+#: expected seconds to store one model of a sweep (an fsynced npz and sidecar): 54 models took
+#: 1.6 s on this project's machine; it weights that stage of the sweep's progress
+MODEL_STORE_S = 0.03
 #: at most one progress write per this many seconds (each write is an fsynced file replace)
 PROGRESS_INTERVAL_S = 0.5
 
@@ -156,9 +159,11 @@ def _run_job(store: Store, job_id: str) -> None:
     dataset = DatasetSpec(**request.get("dataset", {}))
 
     last = 0.0
+    shown = [0.0]  # the last fraction reported, written or not
 
     def progress(fraction: float, message: str) -> None:
         nonlocal last
+        shown[0] = fraction
         now = time.monotonic()
         if now - last < PROGRESS_INTERVAL_S:
             return
@@ -185,13 +190,15 @@ def _run_job(store: Store, job_id: str) -> None:
         return
 
     base = ModelSpec.from_dict(request["model"]) if request.get("model") else None
-    results = run_sweep(trajs, dataset, base=base, progress=progress)
-    ids = [
-        store.put_model(
+    # storing the models is the sweep's last stage of the progress (MODEL_STORE_S each)
+    results = run_sweep(trajs, dataset, base=base, progress=progress, after_each=MODEL_STORE_S)
+    start, ids = shown[0], []
+    for i, r in enumerate(results):
+        ids.append(store.put_model(
             r.model.to_arrays(), model_meta(r, job_id=job_id, log_ids=log_ids, dt=dataset.dt)
-        )["id"]
-        for r in results
-    ]
+        )["id"])
+        progress(start + (1.0 - start) * (i + 1) / len(results),
+                 f"storing model {i + 1}/{len(results)}")
     rows = leaderboard(results)
     if len(rows) == len(ids):
         # leaderboard() keeps the order of its input (sorted by rmse_phys)
@@ -555,8 +562,7 @@ class FitLimits:
 
 def mlp_parameters(spec: ModelSpec, state_dim: int = 9, outputs: int = 6) -> int:
     """Weights and biases of the MLP baseline for ``spec`` (inputs: state + phase + commands)."""
-    sizes = [state_dim + 3, *spec.hidden, outputs]
-    return sum((a + 1) * b for a, b in itertools.pairwise(sizes))
+    return parameter_count(spec, state_dim + 3, outputs)
 
 
 def check_mlp_work(spec: ModelSpec, kind: str, limits: FitLimits) -> None:

@@ -6,10 +6,17 @@ the sums of the largest dictionary (Poly3 + Cross + Trig on the phase-augmented 
 smaller dictionaries' features are a subset of its features, and the NP state is a subset of
 the PA state. So a sweep makes one streaming pass over the data for each family and then solves
 every grid point from the same sums.
+
+A sweep's progress is weighted by expected work (:func:`stage_costs`): each stage (a family's
+streaming pass, each grid member's solve and evaluation, each MLP's training) gets the share of
+the fraction that its expected CPU time has of the whole, so the fraction shown when the
+closed-form part is done is about the share of time it took (the MLPs' 400 epochs are most of a
+default sweep), not 51 of 54 equal steps.
 """
 
 from __future__ import annotations
 
+import sys
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
@@ -28,11 +35,13 @@ from service.koopman.models import (
     DynamicsModel,
     SumsModel,
     label,
+    lift_dim,
     model_class,
     model_from_arrays,
     uses_phase,
 )
 from service.koopman.models.base import Progress, Score
+from service.koopman.models.mlp import parameter_count
 from service.koopman.observables import paper_lifting
 from service.koopman.spec import DatasetSpec, ModelSpec
 from service.koopman.trajectory import Trajectory
@@ -40,11 +49,13 @@ from service.koopman.trajectory import Trajectory
 __all__ = [
     "FitResult",
     "Prediction",
+    "SweepCosts",
     "leaderboard",
     "model_from_arrays",
     "predict_world",
     "run_fit",
     "run_sweep",
+    "stage_costs",
 ]
 
 #: the dictionary a sweep accumulates once per sums family: every grid point's dictionary is a
@@ -52,13 +63,113 @@ __all__ = [
 SWEEP_DICTIONARY = paper_lifting(3, True, True)
 
 
+# Expected CPU seconds (one core) of each stage of a sweep, per unit of work. Only their ratios
+# matter (they weight the progress). They were fitted to the CPU time of every stage of two
+# sweeps on this project's 2-core machine (benchmarks/bench_sweep_progress.py, 4 and 8 synthetic
+# logs of 150 s; the closing note of issue 15 has the commands and the fit):
+#: a family's streaming pass, per training transition and lifted dimension (the lifting
+#: dominates; the Gram update is one BLAS call per chunk)
+COST_SUMS = 1.24e-8
+#: a closed-form grid member (or the integrator): fixed part (the solve, clipping's
+#: eigen-decompositions) ...
+COST_MEMBER = 0.01
+#: ... plus, per evaluated point (one-step predictions and the steps of the 12-step rollouts of
+#: the evaluation and of clipping's score), this much and this much per lifted dimension
+COST_POINT, COST_EVAL = 9e-8, 1.5e-8
+#: MLP training (torch, one thread, Adam): per optimiser step, per sample and epoch, and per
+#: sample, epoch and network parameter (forward and backward); from timing train_mlp over batch
+#: sizes 64-4096 and hidden sizes 16-128, scaled to the sweep's measured epochs
+COST_MLP_STEP, COST_MLP_ROW, COST_MLP_MAC = 0.63e-3, 0.63e-6, 1.8e-10
+#: the MLP's evaluation, per point and network parameter (numpy forward passes)
+COST_MLP_EVAL = 1e-9
+#: importing torch, paid by the first MLP of a process that has not imported it yet
+COST_TORCH_IMPORT = 2.5
+#: the evaluation's 12-step rollouts use at most this many windows (metrics.evaluate), the
+#: clipping score at most this many (metrics.rollout_score)
+EVAL_ROLLOUT_WINDOWS, SCORE_ROLLOUT_WINDOWS = 20_000, 2000
+
+
+@dataclass(frozen=True)
+class SweepCosts:
+    """Expected CPU seconds of a sweep's stages (:func:`stage_costs`)."""
+
+    #: sums family -> its streaming pass over the training windows
+    sums: dict[str, float]
+    #: one per grid member, in the order of ``sweep_specs``
+    members: list[float]
+
+    @property
+    def total(self) -> float:
+        return sum(self.sums.values()) + sum(self.members)
+
+
+def stage_costs(specs: Sequence[ModelSpec], n_train: int, n_val: int,
+                dataset: DatasetSpec, *, torch_loaded: bool | None = None) -> SweepCosts:
+    """Expected CPU seconds of each stage of a sweep over ``specs`` with ``n_train`` training
+    and ``n_val`` evaluation transitions (windows of ``dataset.window``). With ``points`` = the
+    n_val one-step predictions plus the 12 steps of min(val windows, 20000) evaluation rollouts
+    and of min(train windows, 2000) clipping-score rollouts:
+
+    * a family's pass: COST_SUMS x n_train x D, D the family's largest lifted dimension;
+    * a closed-form member of lifted dimension p (state + 3 for the unlifted kinds):
+      COST_MEMBER + points x (COST_POINT + COST_EVAL x p);
+    * an MLP of ``params`` weights: epochs x (steps x COST_MLP_STEP + n x (COST_MLP_ROW +
+      COST_MLP_MAC x params)) with n = min(max_train_samples, n_train) and steps = ceil(n /
+      batch_size), plus COST_MLP_EVAL x points x params, plus COST_TORCH_IMPORT for the first
+      one when torch is not imported yet (``torch_loaded``; None: whether it is now).
+    """
+    per_window = max(dataset.window - 1, 1)
+    horizon = min(dataset.rollout_horizon, per_window)
+    points = (n_val + min(n_val // per_window, EVAL_ROLLOUT_WINDOWS) * horizon
+              + min(n_train // per_window, SCORE_ROLLOUT_WINDOWS) * horizon)
+    dims: dict[str, int] = {}
+    members: list[float] = []
+    if torch_loaded is None:
+        torch_loaded = "torch" in sys.modules
+    for spec in specs:
+        cls = model_class(spec.kind)
+        p = lift_dim(spec) or cls.state_dim_for(spec) + 3
+        if spec.kind == "mlp":
+            n = min(spec.max_train_samples, n_train)
+            steps = -(-n // spec.batch_size)
+            params = parameter_count(spec, p, p - 3)  # [state; u] -> hidden -> state
+            cost = (spec.epochs * (steps * COST_MLP_STEP
+                                   + n * (COST_MLP_ROW + COST_MLP_MAC * params))
+                    + COST_MLP_EVAL * points * params
+                    + (0.0 if torch_loaded else COST_TORCH_IMPORT))
+            torch_loaded = True
+        else:
+            cost = COST_MEMBER + points * (COST_POINT + COST_EVAL * p)
+            if issubclass(cls, SumsModel):
+                dims[cls.sums_family] = max(dims.get(cls.sums_family, 0), p)
+        members.append(cost)
+    return SweepCosts(sums={f: COST_SUMS * n_train * d for f, d in dims.items()},
+                      members=members)
+
+
+class _Ledger:
+    """Progress over consecutive stages of known expected cost: a stage of cost c that starts
+    after work w covers [w / total, (w + c) / total] of the fraction."""
+
+    def __init__(self, progress: Progress, total: float) -> None:
+        self.progress = progress
+        self.total = max(total, 1e-12)
+        self.done = 0.0
+
+    def stage(self, cost: float) -> Progress:
+        lo = min(self.done / self.total, 1.0)
+        self.done += cost
+        return _stage(self.progress, lo, min(self.done / self.total, 1.0))
+
+
 def _noop(fraction: float, message: str) -> None:
     return None
 
 
 def _stage(progress: Progress, lo: float, hi: float) -> Progress:
-    """``progress`` rescaled so that [0, 1] maps to [lo, hi]."""
-    return lambda f, msg: progress(lo + (hi - lo) * f, msg)
+    """``progress`` rescaled so that [0, 1] maps to [lo, hi] (1 to exactly ``hi``, where the
+    next stage starts: the fraction never steps back by a rounding)."""
+    return lambda f, msg: progress(min(hi, lo + (hi - lo) * f), msg)
 
 
 def _scorer(train: WindowSet) -> Score:
@@ -171,7 +282,8 @@ def sweep_specs(
 
 
 def _family_sums(
-    specs: Sequence[ModelSpec], phase: bool, train: WindowSet, progress: Progress
+    specs: Sequence[ModelSpec], phase: bool, train: WindowSet, ledger: _Ledger,
+    costs: SweepCosts,
 ) -> tuple[dict[str, NamedSums], dict[str, float]]:
     """One pass over ``train`` per sums family among ``specs`` (in order of appearance), with
     the sweep's dictionary; returns the sums and the seconds each family took."""
@@ -182,11 +294,10 @@ def _family_sums(
             families.setdefault(cls.sums_family, cls)
     sums: dict[str, NamedSums] = {}
     seconds: dict[str, float] = {}
-    for i, (family, cls) in enumerate(families.items()):
-        lo, hi = 0.02 + 0.28 * i / len(families), 0.02 + 0.28 * (i + 1) / len(families)
+    for family, cls in families.items():
         t0 = time.perf_counter()
         sums[family] = cls.statistics(SWEEP_DICTIONARY, phase, train,
-                                      _stage(progress, lo, hi))
+                                      ledger.stage(costs.sums[family]))
         seconds[family] = time.perf_counter() - t0
     return sums, seconds
 
@@ -197,11 +308,16 @@ def run_sweep(
     base: ModelSpec | None = None,
     progress: Progress | None = None,
     include_mlp: bool = True,
+    after_each: float = 0.0,
 ) -> list[FitResult]:
     """Fit the whole grid on one split; results sorted by validation RMSE_phys.
 
     The closed-form kinds solve from their family's shared sums (``shared_accumulation_seconds``
     in each result's ``dataset`` is the time of that pass); the others fit on the windows.
+    ``progress`` is weighted by each stage's expected work (:func:`stage_costs`). The
+    caller's work after the sweep, ``after_each`` expected seconds per result (a job stores
+    each model), is counted in the total: the sweep then ends at the fraction before it
+    ("fitted") and leaves the rest to the caller; with 0 it ends at 1.0 ("done").
     """
     progress = progress or _noop
     base = base or ModelSpec()
@@ -209,11 +325,13 @@ def run_sweep(
     progress(0.0, "building windows")
     train, val, held_out, info = _split(trajs, dataset, phase)
     specs = sweep_specs(base, phase, include_mlp)
-    sums, sum_seconds = _family_sums(specs, phase, train, progress)
+    costs = stage_costs(specs, train.transitions, val.transitions, dataset)
+    ledger = _Ledger(progress, costs.total + after_each * len(specs))
+    sums, sum_seconds = _family_sums(specs, phase, train, ledger, costs)
     results: list[FitResult] = []
     for i, spec in enumerate(specs):
-        lo = 0.3 + 0.7 * i / len(specs)
-        progress(lo, f"fitting {label(spec)} ({i + 1}/{len(specs)})")
+        stage = ledger.stage(costs.members[i])
+        stage(0.0, f"fitting {label(spec)} ({i + 1}/{len(specs)})")
         s0 = time.perf_counter()
         cls = model_class(spec.kind)
         shared = 0.0
@@ -222,13 +340,16 @@ def run_sweep(
             shared = sum_seconds[cls.sums_family]
         else:
             model = cls.fit(spec, train, seed=dataset.seed, score=_scorer(train),
-                            progress=_stage(progress, lo, lo + 0.7 / len(specs)))
+                            progress=stage)
         seconds = time.perf_counter() - s0 + shared
         res = _result(model, spec, val, held_out, train, dataset, info, seconds)
         res.dataset = {**info, "shared_accumulation_seconds": shared}
         results.append(res)
     results.sort(key=lambda r: r.metrics["rmse_phys"])
-    progress(1.0, "done")
+    if after_each > 0:
+        ledger.stage(0.0)(0.0, "fitted")
+    else:
+        progress(1.0, "done")
     return results
 
 

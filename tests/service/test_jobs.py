@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import pytest
 
@@ -119,3 +120,35 @@ def test_killed_worker_fails_job_and_next_job_runs(store: Store) -> None:
         assert "log_0123456789ab" in store.get_job(bad["id"])["error"]
     finally:
         manager.shutdown()
+
+
+def test_a_sweep_job_reports_weighted_progress_through_storing(
+        store: Store, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every progress write of a sweep job, in process: never decreasing, the models' storing
+    its last stage ("storing model i/n", weighted MODEL_STORE_S each), ending at 1.0."""
+    from service import jobs
+    from service.logs import store_log
+    from tests.helpers import synthetic_trajectory
+
+    logs = [store_log(store, synthetic_trajectory(s, duration=30.0), None)["id"]
+            for s in range(3)]
+    job = store.create_job("sweep", {"logs": logs, "model": {"epochs": 2,
+                                                            "max_train_samples": 2000},
+                                     "dataset": {"window": 13, "window_stride": 5}})
+    monkeypatch.setattr(jobs, "PROGRESS_INTERVAL_S", 0.0)  # every report is written
+    writes: list[tuple[float, str]] = []
+    update = store.update_job
+
+    def recording(job_id: str, **fields: Any) -> dict[str, Any]:
+        if "progress" in fields:
+            writes.append((float(fields["progress"]), str(fields.get("message"))))
+        return update(job_id, **fields)
+
+    monkeypatch.setattr(store, "update_job", recording)
+    monkeypatch.setattr(jobs, "Store", lambda root: store)
+    run_job(str(store.root), job["id"])
+    assert store.get_job(job["id"])["status"] == "succeeded"
+    fractions = [f for f, _ in writes]
+    assert fractions == sorted(fractions) and fractions[-1] == 1.0
+    storing = [f for f, m in writes if m.startswith("storing model")]
+    assert len(storing) == 54 and storing[-1] == 1.0 and storing[0] < 1.0

@@ -10,6 +10,7 @@ seed) so that 400 epochs stay in the minutes on a CPU.
 
 from __future__ import annotations
 
+import itertools
 from typing import Any
 
 import numpy as np
@@ -95,6 +96,12 @@ class MLPModel(DynamicsModel):
         cls, spec: ModelSpec, dt: float, params: dict[str, FloatArray], extra: dict[str, Any]
     ) -> DynamicsModel:
         return cls(spec, dt, params)
+
+
+def parameter_count(spec: ModelSpec, inputs: int, outputs: int) -> int:
+    """Weights and biases of the network ``inputs -> *spec.hidden -> outputs``."""
+    sizes = [inputs, *spec.hidden, outputs]
+    return sum((a + 1) * b for a, b in itertools.pairwise(sizes))
 
 
 def _network(sizes: list[int]) -> Any:

@@ -1,8 +1,10 @@
 import io
+import time
 from dataclasses import replace
 
 import numpy as np
 import pytest
+from threadpoolctl import threadpool_limits
 
 from service.errors import InvalidInput
 from service.koopman.dataset import build_windows
@@ -12,6 +14,8 @@ from service.koopman.fitting import (
     predict_world,
     run_fit,
     run_sweep,
+    stage_costs,
+    sweep_specs,
 )
 from service.koopman.models import LiftedLinearModel, label, uses_phase
 from service.koopman.observables import paper_lifting
@@ -164,6 +168,41 @@ def test_sweep_covers_the_grid_sorted_and_matches_single_fits(trajs) -> None:
         assert swept.metrics["rmse_phys"] == pytest.approx(single.metrics["rmse_phys"], rel=1e-6)
     rows = leaderboard(results)
     assert rows[0]["rmse_phys"] == phys[0] and "rmse_yaw" in rows[0]
+
+
+def test_sweep_progress_is_monotone_ends_at_one_and_follows_the_work(trajs) -> None:
+    """The sweep's progress is weighted by expected work (fitting.stage_costs): when the MLPs
+    start, the fraction shown is about the share of the CPU time spent so far (with every
+    member weighing the same it was 51/54 = 0.96, the MLPs then taking most of the time).
+    One BLAS thread, as in the fit workers, so CPU time is one core's work."""
+    seen: list[tuple[float, float, str]] = []
+    with threadpool_limits(1):
+        c0 = time.process_time()
+        run_sweep(trajs, DS, ModelSpec(epochs=25, max_train_samples=20_000),
+                  progress=lambda f, m: seen.append((time.process_time() - c0, f, m)))
+        cpu = time.process_time() - c0
+    fractions = [f for _, f, _ in seen]
+    assert fractions == sorted(fractions) and fractions[0] == 0.0 and fractions[-1] == 1.0
+    t_mlp, f_mlp = next((t, f) for t, f, m in seen if m.startswith("fitting MLP"))
+    share = t_mlp / cpu
+    assert 0.15 < share < 0.85, share  # the premise: the MLPs are a real part of the work
+    assert abs(f_mlp - share) < 0.15, f"shown {f_mlp:.2f} when {share:.2f} of the work was done"
+
+
+def test_stage_costs_grow_with_the_work() -> None:
+    """More data costs more everywhere; more epochs cost more for the MLPs only."""
+    specs = sweep_specs(ModelSpec(), True)
+    small = stage_costs(specs, 10_000, 3_000, DatasetSpec(), torch_loaded=True)
+    big = stage_costs(specs, 100_000, 30_000, DatasetSpec(), torch_loaded=True)
+    long = stage_costs(sweep_specs(ModelSpec(epochs=800), True), 10_000, 3_000, DatasetSpec(),
+                       torch_loaded=True)
+    assert all(b > a for a, b in zip(small.members, big.members, strict=True))
+    assert all(big.sums[f] > small.sums[f] for f in small.sums) and set(small.sums) == {
+        "lifted", "se2"}
+    for spec, a, b in zip(specs, small.members, long.members, strict=True):
+        assert (b > a) if spec.kind == "mlp" else (b == a), spec.kind
+    cold = stage_costs(specs, 10_000, 3_000, DatasetSpec(), torch_loaded=False)
+    assert cold.total > small.total  # the first MLP pays for importing torch
 
 
 def test_predict_world_is_equivariant_and_validates(trajs) -> None:
