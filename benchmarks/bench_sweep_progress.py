@@ -6,7 +6,7 @@ prints for every stage (each family's sums pass, each grid member) its CPU secon
 seconds from ``service.koopman.fitting.stage_costs`` and their ratio, and the median ratio per
 kind. CPU time, not wall time: on a shared machine the wall time of a niced process says more
 about the neighbours than about the work. The ``COST_*`` weights in ``fitting.py`` were set so
-that these ratios are about 1 (the closing note of issue 15 has the run). Also reported: the
+that these ratios are about 1 (the comment above them says from which runs). Also reported: the
 fraction shown when the closed-form part ended (the first MLP stage started) against the share
 of the CPU time (and of the wall time) spent until then.
 

@@ -26,20 +26,30 @@ def _loopback(host: str) -> bool:
         return host == "localhost"
 
 
-def main(argv: Sequence[str] | None = None) -> int:
+def build_parser() -> argparse.ArgumentParser:
+    """The ``koopnav-service`` options; each default shown is the setting's (an unset option
+    leaves the KOOPNAV_* environment variable, then that default, in force)."""
+    fields = Settings.model_fields
     parser = argparse.ArgumentParser(
         prog="koopnav-service",
         description="Run the koopnav planning service (HTTP API and fit workers) under uvicorn. "
         "Every other setting is a KOOPNAV_* environment variable (service/core/config.py, "
         "docs/security.md).")
-    parser.add_argument("--host", default=None, help="bind address (default 127.0.0.1)")
-    parser.add_argument("--port", type=int, default=None, help="port (default 8000)")
-    parser.add_argument(
-        "--store", default=None, help="store directory (default $KOOPNAV_STORE or ./koopnav-store)"
-    )
+    parser.add_argument("--host", default=None, help="bind address (default: $KOOPNAV_HOST, "
+                        f"else {fields['host'].default})")
+    parser.add_argument("--port", type=int, default=None,
+                        help=f"port (default: $KOOPNAV_PORT, else {fields['port'].default})")
+    parser.add_argument("--store", default=None, help="store directory (default: "
+                        f"$KOOPNAV_STORE, else {fields['store'].default} in the working "
+                        "directory)")
     parser.add_argument("--log-level", default="info",
                         choices=["critical", "error", "warning", "info", "debug"],
-                        help="server log level (default info)")
+                        help="server log level (default: info)")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
     args = parser.parse_args(argv)
 
     overrides = {k: v for k in ("host", "port", "store") if (v := getattr(args, k)) is not None}

@@ -64,9 +64,11 @@ SWEEP_DICTIONARY = paper_lifting(3, True, True)
 
 
 # Expected CPU seconds (one core) of each stage of a sweep, per unit of work. Only their ratios
-# matter (they weight the progress). They were fitted to the CPU time of every stage of two
-# sweeps on this project's 2-core machine (benchmarks/bench_sweep_progress.py, 4 and 8 synthetic
-# logs of 150 s; the closing note of issue 15 has the commands and the fit):
+# matter (they weight the progress). They were fitted (least squares over the 104 closed-form
+# stages) to the CPU time of every stage of two sweeps on this project's 2-core machine:
+# ``benchmarks/bench_sweep_progress.py --synthetic 4 --epochs 20`` and ``--synthetic 8
+# --epochs 5`` (150 s logs, 320k / 641k training transitions); its output lists each stage's
+# CPU seconds against these estimates.
 #: a family's streaming pass, per training transition and lifted dimension (the lifting
 #: dominates; the Gram update is one BLAS call per chunk)
 COST_SUMS = 1.24e-8

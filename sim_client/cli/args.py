@@ -19,10 +19,11 @@ LATENCY_HELP = ("latency-faithful: the robot walks on the old command while the 
 
 
 def _show(value: Any) -> str:
-    """A default as one would type it on the command line (lists and ranges comma-joined)."""
+    """A default as one would type it on the command line (lists and ranges comma-joined;
+    an empty one is "none")."""
     if isinstance(value, (list, tuple)):
-        return ",".join(_show(v) for v in value)
-    return str(value)
+        return ",".join(_show(v) for v in value) or "none"
+    return str(value) if value != "" else "none"
 
 
 class HelpFormatter(argparse.ArgumentDefaultsHelpFormatter):
@@ -119,7 +120,7 @@ def add_model_id(p: argparse.ArgumentParser) -> None:
 
 def add_dataset(p: argparse.ArgumentParser, trajectories: int, duration: float) -> None:
     """``--logs`` or the collection settings of a benchmark's dataset."""
-    p.add_argument("--logs", help="fit from these logs instead of collecting")
+    p.add_argument("--logs", help="fit from these logs instead of collecting (default: collect)")
     p.add_argument("--trajectories", type=int, default=trajectories, help="when collecting")
     p.add_argument("--duration", type=float, default=duration, help="when collecting, s")
     p.add_argument("--workers", type=int, default=2, help="collection processes")

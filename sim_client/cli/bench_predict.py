@@ -22,7 +22,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     b = add_command(sub, "bench-predict", "prediction benchmark (Table I, Fig. 4, Fig. 5)")
     add_server(b)
     b.add_argument("--out", required=True, help="report directory")
-    b.add_argument("--logs", help="reuse these logs instead of collecting")
+    b.add_argument("--logs", help="reuse these logs instead of collecting (default: collect)")
     b.add_argument("--trajectories", type=int, default=150, help="when collecting")
     b.add_argument("--duration", type=float, default=150.0, help="when collecting, s")
     b.add_argument("--seed", type=int, default=0, help="collection seed")
@@ -33,7 +33,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="MLP epochs (default: the service's, 400)")
     b.add_argument("--window-stride", type=int, default=1,
                    help="stride between the fit's window starts, in samples")
-    b.add_argument("--job", help="reuse this finished (or running) sweep job: no upload/sweep")
+    b.add_argument("--job", help="reuse this finished (or running) sweep job: no upload/sweep "
+                   "(default: upload the logs and run a new sweep)")
     b.add_argument("--timeout", type=float, default=7200.0, help="max seconds for the sweep")
     add_assets(b)
     add_no_progress(b)

@@ -5,8 +5,7 @@ bomb tests in test_hostile.py). The bags are written by rosbags and then tampere
 library's record writers, or SQLite for sqlite3 bags): each must get a 422 naming the problem,
 store nothing, leave the server answering, and leave its peak resident memory (``VmHWM``)
 within :data:`RSS_GROWTH` of what it was before the uploads (rosbags alone, without the guard,
-took 1 GiB for the zstd bomb and 0.5 GiB for the tiny messages: see the module doc of
-service/bag_guard.py and the closing note of issue 15).
+took 1 GiB for the zstd bomb and 0.5 GiB for the tiny messages; docs/security.md).
 """
 
 from __future__ import annotations

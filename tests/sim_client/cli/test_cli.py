@@ -23,16 +23,26 @@ def _subparsers(p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser
 
 
 def test_the_subcommands_keep_their_names_and_every_option_says_what_it_does() -> None:
+    """Every option has help; every option that takes a value and is not required shows its
+    default (the formatter appends it, or the help says what happens without the option)."""
     commands = _subparsers(build_parser())
     assert list(commands) == COMMANDS
     parsers = {**commands, **{f"assets {k}": v for k, v in
                               _subparsers(commands["assets"]).items()}}
+    missing: list[str] = []
     for name, p in parsers.items():
+        formatter = p._get_formatter()
         for a in p._actions:
-            if a.option_strings and a.option_strings != ["-h", "--help"]:
-                assert a.help, f"{name} {a.option_strings} has no help"
+            if not a.option_strings or a.option_strings == ["-h", "--help"]:
+                continue
+            assert a.help, f"{name} {a.option_strings} has no help"
+            shown = formatter._get_help_string(a) or ""
+            if a.nargs != 0 and not a.required and "default" not in shown:
+                missing.append(f"{name} {a.option_strings[0]}")
+            assert "(default: )" not in shown, f"{name} {a.option_strings[0]}: empty default"
         text = p.format_help()
         assert "issue" not in text, name
+    assert not missing, f"options that do not show their default: {missing}"
     help_of = {a.dest: a.help for a in commands["navigate"]._actions}
     assert commands["navigate"].format_help().count("(default: 0.25)") == 1
     assert help_of["assets"] and "KOOPNAV_G1_ASSETS" in str(help_of["assets"])
