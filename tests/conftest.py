@@ -4,8 +4,9 @@ process behind.
 Every process the test session starts (servers, their fit workers, multiprocessing helpers,
 simulator workers) inherits ``KOOPNAV_TEST_SESSION`` from ``os.environ``. When the session ends,
 any process still carrying this session's value is reported, killed, and fails the run (after a
-grace period for processes that are shutting down). Linux only (``/proc``); elsewhere the check
-is skipped.
+grace period for processes that are shutting down); the session's own multiprocessing resource
+tracker is stopped first, as the interpreter's exit would stop it. Linux only (``/proc``);
+elsewhere the check is skipped.
 """
 
 from __future__ import annotations
@@ -48,10 +49,28 @@ def _leftovers(value: str) -> dict[int, str]:
     return found
 
 
+def _stop_own_resource_tracker() -> None:
+    """Stop this process's multiprocessing resource tracker, as its exit would.
+
+    Spawn-context pools and locks made in this process (a collection run with 2 workers, a
+    job manager) start one tracker process per interpreter, which lives until the interpreter
+    exits. It is this session's helper, not something a test left behind; stopping it here
+    (closing its pipe, as exit does, then reaping it) leaves for the check below exactly what
+    the tests left. A tracker of any other process (say, of a killed server) still counts.
+    """
+    from multiprocessing import resource_tracker
+
+    stop = getattr(resource_tracker._resource_tracker, "_stop", None)
+    if stop is not None:
+        with contextlib.suppress(Exception):
+            stop()
+
+
 def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
     value = os.environ.get(MARK)
     if not value or not Path("/proc/self/environ").exists():
         return
+    _stop_own_resource_tracker()
     deadline = time.monotonic() + GRACE_S
     left = _leftovers(value)
     while left and time.monotonic() < deadline:
