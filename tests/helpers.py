@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import io
 import itertools
 import json
@@ -88,6 +89,233 @@ def npz_bytes(cols: dict[str, np.ndarray] | Trajectory) -> bytes:
     buf = io.BytesIO()
     np.savez(buf, allow_pickle=True, **cols)  # the default, spelled out for numpy's stubs
     return buf.getvalue()
+
+
+def bag_bytes(
+    traj: Trajectory,
+    tmp: Path,
+    *,
+    storage: str = "mcap",
+    odom: str = "/odom",
+    cmd: str = "/cmd_vel",
+    cmd_type: str = "geometry_msgs/msg/TwistStamped",
+    phase: str | None = "/gait_phase",
+    extra_topics: Sequence[tuple[str, str]] = (),
+    t0: float = 1000.0,
+    drop: slice | None = None,
+) -> bytes:
+    """``traj`` as a ROS 2 bag file written by rosbags (the reader the service uses is tested
+    against the real writer, never against hand-made bytes): Odometry on ``odom`` (pose in
+    ``odom``, body twist), the command on ``cmd`` (``Twist`` or ``TwistStamped``), the phase as
+    ``std_msgs/msg/Float32`` on ``phase``; every sample at ``t0 + t``. ``extra_topics`` adds
+    empty-typed connections (name, type) to make choices ambiguous; ``drop`` removes those
+    odometry samples (a dropout)."""
+    from rosbags.rosbag2 import StoragePlugin, Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS2_HUMBLE)
+    T = ts.types
+    path = tmp / f"bag-{next(_bag_count)}"
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    keep = np.ones(traj.samples, bool)
+    if drop is not None:
+        keep[drop] = False
+    with Writer(path, version=9, storage_plugin=plugin) as w:
+        co = w.add_connection(odom, "nav_msgs/msg/Odometry", typestore=ts)
+        cc = w.add_connection(cmd, cmd_type, typestore=ts)
+        cp = w.add_connection(phase, "std_msgs/msg/Float32", typestore=ts) if phase else None
+        for name, kind in extra_topics:
+            w.add_connection(name, kind, typestore=ts)
+        for i in range(traj.samples):
+            ns = round((t0 + float(traj.t[i])) * 1e9)
+            hdr = T["std_msgs/msg/Header"](
+                stamp=T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9),
+                frame_id="odom")
+            v3 = T["geometry_msgs/msg/Vector3"]
+            px, py, yaw, vx, vy, wz = (float(v) for v in traj.state[i])
+            if keep[i]:
+                msg = T["nav_msgs/msg/Odometry"](
+                    header=hdr, child_frame_id="base_link",
+                    pose=T["geometry_msgs/msg/PoseWithCovariance"](
+                        pose=T["geometry_msgs/msg/Pose"](
+                            position=T["geometry_msgs/msg/Point"](x=px, y=py, z=0.75),
+                            orientation=T["geometry_msgs/msg/Quaternion"](
+                                x=0.0, y=0.0, z=float(np.sin(yaw / 2)),
+                                w=float(np.cos(yaw / 2)))),
+                        covariance=np.zeros(36)),
+                    twist=T["geometry_msgs/msg/TwistWithCovariance"](
+                        twist=T["geometry_msgs/msg/Twist"](linear=v3(x=vx, y=vy, z=0.0),
+                                                           angular=v3(x=0.0, y=0.0, z=wz)),
+                        covariance=np.zeros(36)))
+                w.write(co, ns, ts.serialize_cdr(msg, "nav_msgs/msg/Odometry"))
+            c = traj.command[i]
+            tw = T["geometry_msgs/msg/Twist"](linear=v3(x=float(c[0]), y=float(c[1]), z=0.0),
+                                              angular=v3(x=0.0, y=0.0, z=float(c[2])))
+            cm = T[cmd_type](header=hdr, twist=tw) if cmd_type.endswith("Stamped") else tw
+            w.write(cc, ns, ts.serialize_cdr(cm, cmd_type))
+            if cp is not None and traj.phase is not None:
+                ph = T["std_msgs/msg/Float32"](data=float(traj.phase[i]))
+                w.write(cp, ns, ts.serialize_cdr(ph, "std_msgs/msg/Float32"))
+    [f] = path.glob("*.mcap" if storage == "mcap" else "*.db3")
+    return f.read_bytes()
+
+
+_bag_count = itertools.count()
+
+
+# ---------------------------------------------------------------- tampered MCAP files
+
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+
+
+def mcap_records(data: bytes) -> list[Any]:
+    """The records of an MCAP file in file order, chunks as they are (the ``mcap`` library's
+    stream reader, ``emit_chunks``): edit them, then :func:`mcap_file` writes them back."""
+    from mcap.stream_reader import StreamReader
+
+    return list(StreamReader(io.BytesIO(data), emit_chunks=True).records)
+
+
+def mcap_file(records: Sequence[Any], *, sync_index: bool = True) -> bytes:
+    """``records`` written as an MCAP file by the ``mcap`` library's record writers, with every
+    offset recomputed: the i-th chunk index points at the i-th chunk and the message indexes
+    after it, the summary offsets at their groups, the footer at the summary. With
+    ``sync_index`` each chunk index also takes its chunk's compression and sizes; without, it
+    keeps what the caller put in it (an index that lies)."""
+    from mcap.data_stream import RecordBuilder
+    from mcap.records import (
+        Chunk,
+        ChunkIndex,
+        DataEnd,
+        Footer,
+        MessageIndex,
+        SummaryOffset,
+    )
+
+    def raw(record: Any) -> bytes:
+        b = RecordBuilder()
+        record.write(b)
+        return bytes(b.end())
+
+    out = bytearray(MCAP_MAGIC)
+    chunks: list[tuple[int, int, dict[int, int], list[int], Any]] = []
+    groups: dict[int, list[int]] = {}  # opcode -> [start, end] in the summary
+    in_summary = False
+    indexed = 0
+    for r in records:
+        if isinstance(r, SummaryOffset | Footer):
+            continue  # written anew below
+        start = len(out)
+        if isinstance(r, ChunkIndex) and indexed < len(chunks):  # extra indexes kept as given
+            c_start, c_len, mi, mi_len, chunk = chunks[indexed]
+            indexed += 1
+            r = dataclasses.replace(r, chunk_start_offset=c_start, chunk_length=c_len,
+                                    message_index_offsets=mi, message_index_length=mi_len[0])
+            if sync_index:
+                r = dataclasses.replace(r, compression=chunk.compression,
+                                        compressed_size=len(chunk.data),
+                                        uncompressed_size=chunk.uncompressed_size)
+        rec = raw(r)
+        out += rec
+        if isinstance(r, Chunk):
+            chunks.append((start, len(rec), {}, [0], r))
+        elif isinstance(r, MessageIndex) and chunks and not in_summary:
+            chunks[-1][2][r.channel_id] = start
+            chunks[-1][3][0] += len(rec)
+        if in_summary:
+            groups.setdefault(rec[0], [start, 0])[1] = len(out)
+        in_summary = in_summary or isinstance(r, DataEnd)
+    summary_start = min((a for a, _ in groups.values()), default=0)
+    offsets_start = len(out)
+    for op, (a, b) in groups.items():
+        out += raw(SummaryOffset(group_opcode=op, group_start=a, group_length=b - a))
+    out += raw(Footer(summary_start=summary_start,
+                      summary_offset_start=offsets_start if groups else 0, summary_crc=0))
+    return bytes(out + MCAP_MAGIC)
+
+
+def zeros_compressed(compression: str, n: int) -> bytes:
+    """``n`` zero bytes as one zstd or lz4 frame, compressed in 1 MiB pieces (never held whole):
+    zeros are valid MCAP chunk content (records of opcode 0 and length 0), ~30,000:1 in zstd."""
+    import lz4.frame  # type: ignore[import-untyped]  # python-lz4 ships no type information
+    from backports import zstd
+
+    block = bytes(1 << 20)
+    parts: list[bytes] = []
+    if compression == "zstd":
+        z = zstd.ZstdCompressor()
+        parts += [z.compress(block) for _ in range(n >> 20)]
+        parts.append(z.flush())
+    else:
+        f = lz4.frame.LZ4FrameCompressor()
+        parts.append(f.begin())
+        parts += [f.compress(block) for _ in range(n >> 20)]
+        parts.append(f.flush())
+    return b"".join(parts)
+
+
+def with_first_chunk(data: bytes, make: Any, *, index: Any = None,
+                     sync_index: bool = True) -> bytes:
+    """The MCAP file ``data`` with its first chunk replaced by ``make(chunk)`` (and its chunk
+    index by ``index(chunk_index)`` when given), every offset recomputed."""
+    from mcap.records import Chunk, ChunkIndex
+
+    records = mcap_records(data)
+    c = next(i for i, r in enumerate(records) if isinstance(r, Chunk))
+    records[c] = make(records[c])
+    if index is not None:
+        i = next(i for i, r in enumerate(records) if isinstance(r, ChunkIndex))
+        records[i] = index(records[i])
+    return mcap_file(records, sync_index=sync_index)
+
+
+def mcap_channel_id(data: bytes, topic: str) -> int:
+    from mcap.records import Channel
+
+    return next(int(r.id) for r in mcap_records(data)
+                if isinstance(r, Channel) and r.topic == topic)
+
+
+def tiny_messages_chunk(chunk: Any, channel: int, n: int) -> Any:
+    """``chunk`` (uncompressed, as rosbags writes it) with its messages replaced by ``n``
+    message records of no data on ``channel``, zstd-compressed (31 bytes each inflated, a few
+    kilobytes compressed): the statistics and message indexes still declare the old counts."""
+    from backports import zstd
+
+    raw = chunk.data
+    head, p = bytearray(), 0
+    while raw[p] != 0x05:  # keep the schema and channel records before the first message
+        length = int.from_bytes(raw[p + 1:p + 9], "little")
+        head += raw[p:p + 9 + length]
+        p += 9 + length
+    rec = np.zeros(n, dtype=np.dtype([("op", "u1"), ("len", "<u8"), ("ch", "<u2"),
+                                      ("seq", "<u4"), ("log", "<u8"), ("pub", "<u8")]))
+    rec["op"], rec["len"], rec["ch"] = 0x05, 22, channel
+    rec["log"] = rec["pub"] = chunk.message_start_time
+    inflated = bytes(head) + rec.tobytes()
+    z = zstd.ZstdCompressor()
+    return dataclasses.replace(chunk, compression="zstd", uncompressed_crc=0,
+                               data=z.compress(inflated) + z.flush(),
+                               uncompressed_size=len(inflated))
+
+
+def sqlite_with_messages(data: bytes, tmp: Path, topic: str, n: int) -> bytes:
+    """A sqlite3 bag ``data`` with ``n`` more messages of no data on ``topic`` (inserted by
+    SQLite itself, a recursive CTE: ~1 s a million)."""
+    import sqlite3
+
+    path = tmp / f"bag-{next(_bag_count)}.db3"
+    path.write_bytes(data)
+    con = sqlite3.connect(path)
+    try:
+        con.execute(
+            "WITH RECURSIVE k(i) AS (SELECT 1 UNION ALL SELECT i + 1 FROM k WHERE i < ?) "
+            "INSERT INTO messages (topic_id, timestamp, data) "
+            "SELECT (SELECT id FROM topics WHERE name = ?), i, x'' FROM k", (n, topic))
+        con.commit()
+    finally:
+        con.close()
+    return path.read_bytes()
 
 
 # ---------------------------------------------------------------- a real server
@@ -182,7 +410,7 @@ def fit_over_http(client: httpx.Client, model: dict[str, Any], seeds: tuple[int,
     files = [("file", (f"m{s}.npz", npz_bytes(synthetic_trajectory(s, duration=duration))))
              for s in seeds]
     spec = {"model": model, "window": 8}
-    r = client.post("/v1/fits", files=files, data={"spec": json.dumps(spec)})
+    r = client.post("/v1/fits/upload", files=files, data={"spec": json.dumps(spec)})
     assert r.status_code == 202, r.text
     job = wait_job(client, r.json()["job_id"])
     assert job["status"] == "succeeded", job["error"]

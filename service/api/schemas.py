@@ -115,6 +115,8 @@ class FitAccepted(BaseModel):
     job_id: str
     log_ids: list[str]
     status: str = "queued"
+    #: what the service decided for the caller (e.g. a one-log fit without a validation split)
+    notes: list[str] = []
 
 
 # ---------------------------------------------------------------- jobs
@@ -225,33 +227,44 @@ Point = Annotated[list[Coordinate], Field(min_length=2, max_length=2, descriptio
 OBSTACLE_TYPES: tuple[str, ...] = ("circle", "box", "polygon", "segment")
 
 
-class CircleObstacle(Body):
+def _tag_required(schema: dict[str, Any]) -> None:
+    """Keep the discriminator ``type`` in ``required`` (OpenAPI wants the discriminator
+    property required, and the server needs it to pick the shape) while its default (the one
+    value it can take) lets generated clients fill it in (``CircleObstacle(center=..,
+    radius=..)`` sends ``"type": "circle"``)."""
+    schema["required"] = ["type", *[r for r in schema.get("required", []) if r != "type"]]
 
-    type: Literal["circle"]
+
+class _Obstacle(Body):
+    model_config = ConfigDict(extra="forbid", strict=True, json_schema_extra=_tag_required)
+
+
+class CircleObstacle(_Obstacle):
+    type: Literal["circle"] = "circle"
     center: Point
     radius: Length
 
 
-class BoxObstacle(Body):
+class BoxObstacle(_Obstacle):
     """A rectangle of full ``size`` [width, height] centred at ``center``, rotated by ``yaw``."""
 
-    type: Literal["box"]
+    type: Literal["box"] = "box"
     center: Point
     size: Annotated[list[Length], Field(min_length=2, max_length=2)]
     yaw: Coordinate = 0.0
 
 
-class PolygonObstacle(Body):
+class PolygonObstacle(_Obstacle):
     """A convex polygon (either orientation)."""
 
-    type: Literal["polygon"]
+    type: Literal["polygon"] = "polygon"
     vertices: list[Point] = Field(min_length=3, max_length=1000)
 
 
-class SegmentObstacle(Body):
+class SegmentObstacle(_Obstacle):
     """A line segment (a wall without thickness)."""
 
-    type: Literal["segment"]
+    type: Literal["segment"] = "segment"
     a: Point
     b: Point
 
