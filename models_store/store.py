@@ -27,6 +27,7 @@ import re
 import secrets
 import tempfile
 import threading
+import time
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
@@ -50,16 +51,21 @@ MATRIX_KEYS: tuple[str, ...] = ("A", "B")
 # all go through :meth:`Store.update_job`, which refuses any other transition):
 #
 #   queued --> running --> succeeded
-#     |           |------> failed      (the fit raised, the worker died, the time limit passed)
-#     |           '------> cancelled   (DELETE /v1/jobs/{id}: the worker is killed)
+#     |   ^       |------> failed      (the fit raised, the worker died, the time limit passed)
+#     |   |       |------> cancelled   (DELETE /v1/jobs/{id}: the worker is killed)
+#     |   '-------'                    (a distributed queue retries a job whose worker died)
 #     |------> failed                  (interrupted by a restart, no worker could start)
 #     '------> cancelled
+#
+# A retried job starts a new ``attempt`` (the counter is the record's; every write of a worker
+# names the attempt it belongs to through ``expect``, so the writes of an attempt that was
+# given up on are refused, see :meth:`Store.update_job`).
 JOB_STATUSES: tuple[str, ...] = ("queued", "running", "succeeded", "failed", "cancelled")
 ACTIVE_STATUSES = frozenset({"queued", "running"})
 TERMINAL_STATUSES = frozenset({"succeeded", "failed", "cancelled"})
 JOB_TRANSITIONS: dict[str, frozenset[str]] = {
     "queued": frozenset({"running", "failed", "cancelled"}),
-    "running": frozenset({"succeeded", "failed", "cancelled"}),
+    "running": frozenset({"succeeded", "failed", "cancelled", "queued"}),
 }
 #: free space held back as a file (``<root>/.reserve``) and released when a job record cannot
 #: be written for lack of space, so a job can still be marked failed on a full disk
@@ -209,26 +215,37 @@ class Store:
 
     # ------------------------------------------------------------------ ownership
 
-    def acquire_owner(self) -> None:
-        """Take the store's exclusive owner lock (``<root>/.owner``), or raise StoreLocked.
+    def acquire_owner(self, *, shared: bool = False) -> None:
+        """Take the store's owner lock (``<root>/.owner``), or raise StoreLocked.
 
-        One server process owns a store: it recovers interrupted jobs at start-up, which would
-        fail a live job of another server. The lock is an ``flock`` on an open file, so the
-        kernel drops it when the owner dies, however it dies; spawned workers do not inherit it.
+        Exclusive by default: one single-machine server owns a store, because it recovers
+        interrupted jobs at start-up, which would fail a live job of another server. With
+        ``shared`` (the replicas and queue workers of a cluster, docs/scaling.md) the lock is a
+        shared one: any number of cluster processes hold it together, and an exclusive owner
+        cannot start while one of them does (nor they while it runs). The lock is an ``flock``
+        on an open file, so the kernel drops it when the holder dies, however it dies; spawned
+        workers do not inherit it. (On NFS, Linux emulates ``flock`` with byte-range locks,
+        which the server arbitrates between machines.)
         """
         path = self.root / ".owner"
         fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
         try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            fcntl.flock(fd, (fcntl.LOCK_SH if shared else fcntl.LOCK_EX) | fcntl.LOCK_NB)
         except BlockingIOError:
             holder = os.read(fd, 64).decode(errors="replace").strip() or "unknown"
             os.close(fd)
+            if shared:
+                raise StoreLocked(
+                    f"the store {self.root} is owned by a single-machine koopnav server (pid "
+                    f"{holder}); stop it before starting cluster replicas or workers on it"
+                ) from None
             raise StoreLocked(
                 f"the store {self.root} is in use by another koopnav server (pid {holder}); "
                 "stop that server or give this one another --store"
             ) from None
-        os.ftruncate(fd, 0)
-        os.pwrite(fd, str(os.getpid()).encode(), 0)
+        if not shared:  # the pid of a shared holder would be one of many: none is written
+            os.ftruncate(fd, 0)
+            os.pwrite(fd, str(os.getpid()).encode(), 0)
         self._owner_fd = fd
 
     def release_owner(self) -> None:
@@ -317,9 +334,23 @@ class Store:
     def _get_meta(self, kind: str, item_id: str, *, verify: bool = True) -> dict[str, Any]:
         meta = self._read_sidecar(kind, item_id)
         if verify:
-            for name, digest in self._payloads(kind, item_id, meta).items():
-                self._verify_payload(kind, item_id, name, digest)
+            try:
+                for name, digest in self._payloads(kind, item_id, meta).items():
+                    self._verify_payload(kind, item_id, name, digest)
+            except CorruptObject:
+                self._deleted_meanwhile(kind, item_id)
+                raise
         return meta
+
+    def _deleted_meanwhile(self, kind: str, item_id: str) -> None:
+        """Raise ObjectNotFound if the object's sidecar is gone now.
+
+        A delete (in another thread, process or replica) removes the sidecar first and the
+        payloads after it; a reader that got the sidecar just before sees missing payloads.
+        That object was deleted, not corrupted: 404, not 500 (and not listed as corrupt).
+        """
+        if not self._paths(kind, item_id)[0].exists():
+            raise ObjectNotFound(f"no {_NOUN[kind]} with id {item_id!r}") from None
 
     def _put(
         self, kind: str, item_id: str, payloads: dict[str, bytes], meta: dict[str, Any]
@@ -355,7 +386,10 @@ class Store:
         except ValueError:
             names = []
         # Sidecar first: the object disappears atomically, payloads are then just orphans.
-        meta_path.unlink()
+        try:
+            meta_path.unlink()
+        except FileNotFoundError:  # a concurrent delete (another replica) got there first
+            raise ObjectNotFound(f"no {_NOUN[kind]} with id {item_id!r}") from None
         _fsync_dir(meta_path.parent)
         for name in {*names, f"{item_id}.npz", f"{item_id}.matrices.json"}:
             if "/" in name or not name.startswith(item_id):
@@ -368,7 +402,11 @@ class Store:
         meta = self._read_sidecar(kind, item_id)
         name = f"{item_id}.npz"
         checks = self._payloads(kind, item_id, meta)
-        return self._read_payload(kind, item_id, name, checks.get(name))
+        try:
+            return self._read_payload(kind, item_id, name, checks.get(name))
+        except CorruptObject:
+            self._deleted_meanwhile(kind, item_id)
+            raise
 
     def _load_arrays(self, kind: str, item_id: str) -> Arrays:
         data = self._npz_payload(kind, item_id)
@@ -396,12 +434,15 @@ class Store:
         out.corrupt.sort(key=lambda c: c["id"])
         return out
 
-    def cleanup(self) -> int:
+    def cleanup(self, min_age_s: float = 0.0) -> int:
         """Remove temp files and payloads left without a sidecar by an interrupted write.
 
-        Call only when no other process is writing (at server start-up). Returns the count.
+        With ``min_age_s == 0``, call only when no other process is writing (a single-machine
+        server at start-up). A shared store (cluster replicas) passes an age no write can take
+        (an hour): younger files may be another replica's write in progress. Returns the count.
         """
         removed = 0
+        cutoff = time.time() - min_age_s
         for kind in _PREFIX:
             d = self.root / kind
             for p in d.iterdir():
@@ -411,8 +452,11 @@ class Store:
                 if rest == "json" and ID_RE.match(item_id):
                     continue  # a sidecar (or job record): committed by definition
                 if p.name.endswith(".tmp") or not (d / f"{item_id}.json").exists():
-                    p.unlink()
-                    removed += 1
+                    with contextlib.suppress(FileNotFoundError):
+                        if min_age_s and p.stat().st_mtime > cutoff:
+                            continue
+                        p.unlink()
+                        removed += 1
         return removed
 
     # ------------------------------------------------------------------ logs
@@ -471,7 +515,11 @@ class Store:
         checks = self._payloads("models", model_id, meta)
         if name not in checks:
             return dict.fromkeys(MATRIX_KEYS)
-        data = self._read_payload("models", model_id, name, checks.get(name))
+        try:
+            data = self._read_payload("models", model_id, name, checks.get(name))
+        except CorruptObject:
+            self._deleted_meanwhile("models", model_id)
+            raise
         matrices = json.loads(data)
         if not isinstance(matrices, dict):
             raise CorruptObject(f"model {model_id} is corrupt: {name} is not an object")
@@ -529,13 +577,16 @@ class Store:
             raise CorruptObject(f"job {job_id} is corrupt: unreadable record")
         return record
 
-    def update_job(self, job_id: str, *, force: bool = False, **fields: Any) -> dict[str, Any]:
+    def update_job(self, job_id: str, *, force: bool = False,
+                   expect: dict[str, Any] | None = None, **fields: Any) -> dict[str, Any]:
         """Merge ``fields`` into a job record atomically; returns the new record.
 
         A finished job (succeeded/failed/cancelled) is left unchanged unless ``force``: a late
         progress write from a worker must not resurrect a job already marked failed. A
         ``status`` that :data:`JOB_TRANSITIONS` does not allow from the current one leaves the
-        record unchanged too (compare the returned status to see whether it applied).
+        record unchanged too (compare the returned status to see whether it applied), and so
+        does a record whose fields differ from ``expect`` (compare-and-set, e.g.
+        ``expect={"attempt": 2}``: only the attempt a worker runs may write).
 
         On a full disk the write is retried once after releasing the reserve (see
         :meth:`ensure_reserve`), so a job can always be marked failed.
@@ -544,6 +595,8 @@ class Store:
             record = self.get_job(job_id)
             current = record.get("status")
             if current in TERMINAL_STATUSES and not force:
+                return record
+            if expect and any(record.get(k) != v for k, v in expect.items()):
                 return record
             new = fields.get("status", current)
             allowed = JOB_TRANSITIONS.get(str(current), frozenset())

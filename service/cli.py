@@ -38,7 +38,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # the lock for real; this only spares the operator uvicorn's start-up traceback).
     probe = Store(settings.store)
     try:
-        probe.acquire_owner()
+        probe.acquire_owner(shared=bool(settings.redis_url))  # replicas share a store
     except StoreLocked as exc:
         print(f"koopnav-service: error: {exc.message}", file=sys.stderr)
         return 2

@@ -98,3 +98,11 @@ class SolverError(KoopnavError):
 
     status_code = 503
     code = "solver_error"
+
+
+class Unavailable(KoopnavError):
+    """A shared backend (Redis in cluster mode) cannot be reached or answered too late; the
+    request did nothing and can be retried (HTTP 503)."""
+
+    status_code = 503
+    code = "unavailable"

@@ -34,7 +34,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, replace
 from multiprocessing.connection import Connection
 from multiprocessing.process import BaseProcess
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 from threadpoolctl import threadpool_limits
 
@@ -106,14 +106,20 @@ def model_meta(result: Any, *, job_id: str, log_ids: list[str], dt: float) -> di
     return meta
 
 
-def _watch_parent(conn: Connection, parent_pid: int) -> None:
-    """Tie this worker's life to its server's (the one place that does; see the module doc)."""
+def die_with_parent(parent_pid: int) -> None:
+    """Ask the kernel for SIGKILL when the parent dies (``PR_SET_PDEATHSIG``, Linux), and exit
+    now if it already has. Also used by the queue worker's work horses (service.cluster)."""
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):
             libc = ctypes.CDLL(None, use_errno=True)
             libc.prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG = 1
-    if os.getppid() != parent_pid:  # the server died before the line above ran
+    if os.getppid() != parent_pid:  # the parent died before the line above ran
         os._exit(_ORPHANED)
+
+
+def _watch_parent(conn: Connection, parent_pid: int) -> None:
+    """Tie this worker's life to its server's (the one place that does; see the module doc)."""
+    die_with_parent(parent_pid)
 
     def wait_for_eof() -> None:
         with contextlib.suppress(EOFError, OSError):
@@ -131,26 +137,51 @@ def worker_main(store_root: str, job_id: str, conn: Connection, parent_pid: int,
     run_job(store_root, job_id)
 
 
-def run_job(store_root: str, job_id: str) -> None:
+def run_job(store_root: str, job_id: str, *, retry: bool = False,
+            describe: Callable[[BaseException], str] = error_message) -> None:
     """Worker entry point (module level, so it pickles): run one job to completion.
 
     Never raises for a job-level failure; the outcome is written to the job record.
+    ``retry``: the job may be found ``running`` (a queue re-running it after the worker of an
+    earlier attempt died); otherwise only a ``queued`` job is run. ``describe`` words the error
+    of a failure (a queue's own time-limit exception, say).
     """
     store = Store(store_root)
+    attempt: dict[str, Any] = {}
     try:
-        _run_job(store, job_id)
+        _run_job(store, job_id, attempt, retry=retry)
     except Exception as exc:  # any failure belongs to this job, not to the worker
         if not isinstance(exc, KoopnavError | StoreError):
             log.exception("job %s failed", job_id)
-        store.update_job(job_id, status="failed", error=error_message(exc), message="failed")
+        store.update_job(job_id, expect=attempt, status="failed", error=describe(exc),
+                         message="failed")
 
 
-def _run_job(store: Store, job_id: str) -> None:
+def start_attempt(store: Store, job_id: str, *, retry: bool = False) -> dict[str, Any] | None:
+    """Move a job to ``running`` as a new attempt; ``{"attempt": n}`` (what every later write
+    of this attempt expects, so that an attempt given up on cannot write), or None when the
+    job is not there to be run (finished, cancelled, or taken by another attempt)."""
     record = store.get_job(job_id)
-    if record["status"] != "queued":
-        return  # already failed (e.g. marked interrupted) or picked up twice
-    request = record["request"]
-    store.update_job(job_id, status="running", message="loading logs", progress=0.0)
+    runnable = ("queued", "running") if retry else ("queued",)
+    if record["status"] not in runnable:
+        return None  # already failed (e.g. marked interrupted) or picked up twice
+    attempt = int(record.get("attempt") or 0) + 1
+    new = store.update_job(job_id, expect={"status": record["status"],
+                                           "attempt": record.get("attempt")},
+                           status="running", attempt=attempt, message="loading logs",
+                           progress=0.0)
+    if new.get("attempt") != attempt or new.get("status") != "running":
+        return None
+    return {"attempt": attempt}
+
+
+def _run_job(store: Store, job_id: str, attempt: dict[str, Any], *, retry: bool = False) -> None:
+    started = start_attempt(store, job_id, retry=retry)
+    if started is None:
+        return
+    attempt.update(started)
+    record = store.get_job(job_id)
+    request, kind = record["request"], record["kind"]
     log_ids: list[str] = list(request["logs"])
     trajs = [load_trajectory(store, i) for i in log_ids]
     dataset = DatasetSpec(**request.get("dataset", {}))
@@ -164,10 +195,10 @@ def _run_job(store: Store, job_id: str) -> None:
             return
         last = now
         with contextlib.suppress(StoreFull):  # progress is optional; the result is not
-            store.update_job(job_id, progress=max(0.0, min(1.0, float(fraction))),
-                             message=message)
+            store.update_job(job_id, expect=attempt,
+                             progress=max(0.0, min(1.0, float(fraction))), message=message)
 
-    if record["kind"] == "fit":
+    if kind == "fit":
         spec = ModelSpec.from_dict(request.get("model") or {})
         result = run_fit(trajs, spec, dataset, progress=progress)
         meta = store.put_model(
@@ -176,6 +207,7 @@ def _run_job(store: Store, job_id: str) -> None:
         )
         store.update_job(
             job_id,
+            expect=attempt,
             status="succeeded",
             progress=1.0,
             message="done",
@@ -199,6 +231,7 @@ def _run_job(store: Store, job_id: str) -> None:
             row.setdefault("model_id", mid)
     store.update_job(
         job_id,
+        expect=attempt,
         status="succeeded",
         progress=1.0,
         message="done",
@@ -206,6 +239,27 @@ def _run_job(store: Store, job_id: str) -> None:
         model_ids=ids,
         leaderboard=rows,
     )
+
+
+@runtime_checkable
+class JobQueue(Protocol):
+    """What the routes ask of the jobs: :class:`JobManager` (this machine's worker processes)
+    or :class:`service.cluster.jobs.RQJobs` (a distributed queue)."""
+
+    def start(self) -> None: ...
+
+    def shutdown(self) -> None: ...
+
+    def reservation(self) -> contextlib.AbstractContextManager[None]: ...
+
+    def submit(self, kind: str, request: dict[str, Any] | Callable[[], dict[str, Any]],
+               *, reserved: bool = False) -> dict[str, Any]: ...
+
+    def delete_log(self, log_id: str) -> None: ...
+
+    def cancel(self, job_id: str) -> dict[str, Any]: ...
+
+    def delete(self, job_id: str) -> None: ...
 
 
 @dataclass
@@ -506,17 +560,21 @@ class JobManager:
         return _Worker(proc, ours, time.monotonic())
 
     def _drop_orphan_models(self, job_id: str) -> None:
-        """Delete models a job stored without finishing (killed mid-sweep, cancelled)."""
-        try:
-            keep = set(self.store.get_job(job_id).get("model_ids") or [])
-            if self.store.get_job(job_id).get("status") == "succeeded":
-                return
-            for meta in self.store.list_models().items:
-                if meta.get("job_id") == job_id and meta["id"] not in keep:
-                    with contextlib.suppress(StoreError):
-                        self.store.delete_model(meta["id"])
-        except StoreError:
-            log.exception("could not remove the models of job %s", job_id)
+        drop_orphan_models(self.store, job_id)
+
+
+def drop_orphan_models(store: Store, job_id: str) -> None:
+    """Delete models a job stored without finishing (killed mid-sweep, cancelled)."""
+    try:
+        keep = set(store.get_job(job_id).get("model_ids") or [])
+        if store.get_job(job_id).get("status") == "succeeded":
+            return
+        for meta in store.list_models().items:
+            if meta.get("job_id") == job_id and meta["id"] not in keep:
+                with contextlib.suppress(StoreError):
+                    store.delete_model(meta["id"])
+    except StoreError:
+        log.exception("could not remove the models of job %s", job_id)
 
 
 def _kill(worker: _Worker) -> None:
@@ -630,7 +688,7 @@ def build_request(
 
 def submit_job(
     store: Store,
-    jobs: JobManager,
+    jobs: JobQueue,
     *,
     kind: str,
     logs: list[str],

@@ -11,17 +11,24 @@ from fastapi import FastAPI
 from models_store import Store
 from service import __version__
 from service.api.auth import BearerAuth
+from service.api.convert import load_model
 from service.api.errors import install_error_handlers
 from service.api.main import api_router
 from service.api.middleware import BodySizeLimit, CatchAll
 from service.api.model_cache import ModelCache
 from service.api.openapi import install_openapi
+from service.cluster.jobs import RQJobs
+from service.cluster.redis_conn import connect
+from service.cluster.sessions import RedisSessions
 from service.core.config import Settings, get_settings
-from service.jobs import JobManager
+from service.jobs import JobManager, JobQueue
 from service.logs import ParseSlots
 from service.sessions import SessionManager
 
 log = logging.getLogger("koopnav")
+
+#: a shared store's leftovers younger than this may be another replica's write in progress
+SHARED_CLEANUP_AGE_S = 3600.0
 
 
 def create_app(settings: Settings | None = None) -> FastAPI:
@@ -31,20 +38,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
         store = Store(settings.store)
-        store.acquire_owner()  # StoreLocked when another server runs on this store
-        try:
-            store.cleanup()  # we own the store: safe to drop half-written leftovers
-            jobs = JobManager(
-                store,
-                max_workers=settings.max_fit_workers,
-                max_queued_jobs=settings.max_queued_jobs,
-                worker_nice=settings.fit_worker_nice,
-                max_job_seconds=settings.max_job_seconds,
-            )
-            jobs.start()  # fails jobs a previous server process left queued or running
-        except BaseException:
-            store.release_owner()
-            raise
+        model_cache = ModelCache(settings.model_cache_size)
+        jobs, sessions = (_cluster(settings, store, model_cache) if settings.redis_url
+                          else _single_machine(settings, store))
         if not settings.tokens:
             log.warning("auth is off (KOOPNAV_TOKEN unset): every client on %s can use the "
                         "API; see docs/security.md", settings.host)
@@ -52,13 +48,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         app.state.jobs = jobs
         app.state.parse_slots = ParseSlots(settings.max_concurrent_uploads,
                                            settings.upload_wait_s)
-        app.state.model_cache = ModelCache(settings.model_cache_size)
-        app.state.sessions = SessionManager(
-            settings.max_sessions,
-            settings.session_idle_s,
-            max_grid_cells=settings.max_grid_cells,
-            max_plan_work=settings.max_plan_work,
-        )
+        app.state.model_cache = model_cache
+        app.state.sessions = sessions
         try:
             yield
         finally:
@@ -85,3 +76,53 @@ def create_app(settings: Settings | None = None) -> FastAPI:
     app.include_router(api_router)
     install_openapi(app)
     return app
+
+
+def _sessions(settings: Settings) -> SessionManager:
+    return SessionManager(settings.max_sessions, settings.session_idle_s,
+                          max_grid_cells=settings.max_grid_cells,
+                          max_plan_work=settings.max_plan_work)
+
+
+def _single_machine(settings: Settings, store: Store) -> tuple[JobQueue, SessionManager]:
+    """The default: this server owns the store, runs fits in its own worker processes and
+    keeps sessions in its memory."""
+    store.acquire_owner()  # StoreLocked when another server runs on this store
+    try:
+        store.cleanup()  # we own the store: safe to drop half-written leftovers
+        jobs = JobManager(
+            store,
+            max_workers=settings.max_fit_workers,
+            max_queued_jobs=settings.max_queued_jobs,
+            worker_nice=settings.fit_worker_nice,
+            max_job_seconds=settings.max_job_seconds,
+        )
+        jobs.start()  # fails jobs a previous server process left queued or running
+    except BaseException:
+        store.release_owner()
+        raise
+    return jobs, _sessions(settings)
+
+
+def _cluster(settings: Settings, store: Store, cache: ModelCache
+             ) -> tuple[JobQueue, SessionManager]:
+    """One replica of many (``KOOPNAV_REDIS_URL``, docs/scaling.md): the store is shared,
+    sessions are in Redis, fits go to the RQ queue and its ``koopnav-worker`` processes."""
+    assert settings.redis_url is not None
+    store.acquire_owner(shared=True)  # StoreLocked while a single-machine server owns it
+    try:
+        store.cleanup(min_age_s=SHARED_CLEANUP_AGE_S)  # younger: another replica's write
+        redis = connect(settings.redis_url, settings.redis_timeout_s)
+        jobs = RQJobs(store, redis, prefix=settings.redis_prefix,
+                      max_queued_jobs=settings.max_queued_jobs,
+                      max_job_seconds=settings.max_job_seconds, retries=settings.job_retries)
+        jobs.start()
+        sessions = RedisSessions(
+            redis, lambda model_id: load_model(store, cache, model_id),
+            settings.max_sessions, settings.session_idle_s, prefix=settings.redis_prefix,
+            config_cache=settings.session_config_cache,
+            max_grid_cells=settings.max_grid_cells, max_plan_work=settings.max_plan_work)
+    except BaseException:
+        store.release_owner()
+        raise
+    return jobs, sessions

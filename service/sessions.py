@@ -20,6 +20,11 @@ Pure Python + numpy, no fastapi/pydantic, no I/O. Thread-safe: one lock guards t
 each session has its own lock so that two steps of one session never interleave (the warm start
 and last command must follow the order commands are applied in) while different sessions step
 in parallel. Idle sessions are swept lazily on every access, so there is no background thread.
+
+This is the single-machine table. :class:`service.cluster.sessions.RedisSessions` keeps the same
+:class:`Session` objects in Redis for a cluster of replicas; both run one control tick with
+:meth:`SessionManager.advance`, and fields marked :data:`TRANSIENT` (a lock, the model object)
+are the ones a serialised session does not carry.
 """
 
 from __future__ import annotations
@@ -43,10 +48,15 @@ from service.mpc.problem import DEFAULT_FOOTPRINT, FootprintCircle, MPCRequest, 
 from service.mpc.solvers import get_solver
 from service.planning import plan_path
 
-__all__ = ["Session", "SessionConfig", "SessionManager", "StepResult", "run_mpc"]
+__all__ = ["TRANSIENT", "Session", "SessionConfig", "SessionManager", "StepResult",
+           "check_solver", "new_session_id", "run_mpc"]
 
 #: arc length (m) of path kept beyond what the horizon can cover at the nominal speed
 LOOKAHEAD_M = 1.0
+#: dataclass field metadata: not serialised with the object that holds it, supplied again
+#: when it is read back (service.cluster.codec): state of one process (a lock, a loaded model)
+#: and a session's config, which Redis keeps once under its own key (it never changes)
+TRANSIENT = {"transient": True}
 
 
 def run_mpc(req: MPCRequest) -> MPCResult:
@@ -69,7 +79,8 @@ class SessionConfig:
     """What a session is created with (already validated by the caller)."""
 
     model_id: str
-    model: DynamicsModel
+    #: loaded from ``model_id`` (a replica's model cache), so not serialised
+    model: DynamicsModel = field(metadata=TRANSIENT)
     #: None only with ``path`` (nothing to plan)
     bounds: tuple[float, float, float, float] | None
     goal: tuple[float, float]
@@ -98,7 +109,7 @@ class SessionConfig:
 @dataclass
 class Session:
     id: str
-    config: SessionConfig
+    config: SessionConfig = field(metadata=TRANSIENT)
     created: float
     last_access: float
     waypoints: FloatArray | None = None  # (K, 2) world
@@ -111,7 +122,7 @@ class Session:
     last_command: FloatArray = field(default_factory=lambda: np.zeros(3))
     steps: int = 0
     goal_reached: bool = False
-    lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
+    lock: threading.Lock = field(default_factory=threading.Lock, repr=False, metadata=TRANSIENT)
 
 
 @dataclass(frozen=True)
@@ -169,15 +180,28 @@ class SessionManager:
     def create(self, config: SessionConfig, start: tuple[float, float] | None = None) -> Session:
         """A new session; plans now when ``start`` is given (``PlanningError`` -> no session).
 
-        The solver name is checked here too, so a typo fails the create, not the first step.
+        The solver name is checked here too (:func:`check_solver`).
         """
-        if config.solver != "ipopt":  # IPOPT is the NLP path, not a registered QP backend
-            get_solver(config.solver)  # InvalidInput(field="solver") listing the valid names
+        check_solver(config)
         with self._lock:
             now = self._clock()
             self._sweep(now)
             if len(self._sessions) >= self.max_sessions:
                 raise self._full_error(now)
+        route = self.initial_route(config, start)
+        with self._lock:  # planning ran unlocked: check the cap again before inserting
+            now = self._clock()
+            self._sweep(now)
+            if len(self._sessions) >= self.max_sessions:
+                raise self._full_error(now)
+            session = Session(new_session_id(), config, created=now, last_access=now, **route)
+            self._sessions[session.id] = session
+        return session
+
+    def initial_route(self, config: SessionConfig, start: tuple[float, float] | None
+                      ) -> dict[str, Any]:
+        """``waypoints``, ``length`` and ``arc`` of a new session: the client's path, an A*
+        path from ``start``, or all None (planned at the first step)."""
         waypoints: FloatArray | None = None
         length: float | None = None
         if config.path is not None:
@@ -187,16 +211,7 @@ class SessionManager:
         arc = None if waypoints is None else _arc(waypoints)
         if arc is not None and length is None:
             length = float(arc[-1])
-        with self._lock:  # planning ran unlocked: check the cap again before inserting
-            now = self._clock()
-            self._sweep(now)
-            if len(self._sessions) >= self.max_sessions:
-                raise self._full_error(now)
-            sid = f"ses_{secrets.token_hex(6)}"
-            session = Session(sid, config, created=now, last_access=now,
-                              waypoints=waypoints, length=length, arc=arc)
-            self._sessions[sid] = session
-        return session
+        return {"waypoints": waypoints, "length": length, "arc": arc}
 
     def get(self, session_id: str) -> Session:
         with self._lock:
@@ -226,44 +241,49 @@ class SessionManager:
     def step(self, session_id: str, state: FloatArray) -> StepResult:
         """One control tick from ``state`` (7,: px, py, yaw, vx, vy, wz, phase or nan)."""
         session = self.get(session_id)
-        state = np.asarray(state, dtype=np.float64)
         with session.lock:
-            cfg = session.config
-            pos = state[:2]
-            if session.waypoints is None:
-                try:
-                    session.waypoints, session.length = self._plan(cfg, (pos[0], pos[1]))
-                except PlanningError as exc:
-                    # the start is the robot's reported position: blame the state
-                    if exc.field == "start":
-                        raise PlanningError(exc.message.replace("start", "the state", 1),
-                                            field="state") from None
-                    raise
-                session.arc = _arc(session.waypoints)
-            wps, arc = session.waypoints, session.arc
-            assert arc is not None
-            reach = cfg.speed * float(cfg.model.dt) * (cfg.horizon + 1) + LOOKAHEAD_M
-            end = _window_end(arc, session.progress, reach)
-            session.progress = _advance(wps[:end], session.progress, pos)
-            end = _window_end(arc, session.progress, reach)
-            reference = wps[session.progress:end]
-            req = self._request(session, state, reference)
-            result = run_mpc(req)
-            cmds = np.asarray(result.commands, dtype=np.float64)
-            if result.status == "infeasible" or len(cmds) == 0:
-                session.warm_start = None  # a stop command is no guess for the next solve
-            else:
-                session.warm_start = np.vstack([cmds[1:], cmds[-1:]])
-            session.last_command = cmds[0].copy() if len(cmds) else np.zeros(3)
-            session.steps += 1
-            dist = float(np.linalg.norm(pos - np.asarray(cfg.goal)))
-            on_last = session.progress >= len(wps) - 2
-            remaining = float(arc[-1] - arc[session.progress]
-                              - _along(wps[session.progress:session.progress + 2], pos))
-            reached = dist <= cfg.goal_tolerance and (cfg.path is None or on_last)
-            session.goal_reached = session.goal_reached or reached
-            session.last_access = self._clock()
-            return StepResult(result, reached, dist, wps, max(0.0, remaining))
+            return self.advance(session, state)
+
+    def advance(self, session: Session, state: FloatArray) -> StepResult:
+        """One control tick of ``session`` (mutated in place; the caller serialises ticks of
+        one session: its lock here, a compare-and-set in Redis for a cluster)."""
+        state = np.asarray(state, dtype=np.float64)
+        cfg = session.config
+        pos = state[:2]
+        if session.waypoints is None:
+            try:
+                session.waypoints, session.length = self._plan(cfg, (pos[0], pos[1]))
+            except PlanningError as exc:
+                # the start is the robot's reported position: blame the state
+                if exc.field == "start":
+                    raise PlanningError(exc.message.replace("start", "the state", 1),
+                                        field="state") from None
+                raise
+            session.arc = _arc(session.waypoints)
+        wps, arc = session.waypoints, session.arc
+        assert arc is not None
+        reach = cfg.speed * float(cfg.model.dt) * (cfg.horizon + 1) + LOOKAHEAD_M
+        end = _window_end(arc, session.progress, reach)
+        session.progress = _advance(wps[:end], session.progress, pos)
+        end = _window_end(arc, session.progress, reach)
+        reference = wps[session.progress:end]
+        req = self._request(session, state, reference)
+        result = run_mpc(req)
+        cmds = np.asarray(result.commands, dtype=np.float64)
+        if result.status == "infeasible" or len(cmds) == 0:
+            session.warm_start = None  # a stop command is no guess for the next solve
+        else:
+            session.warm_start = np.vstack([cmds[1:], cmds[-1:]])
+        session.last_command = cmds[0].copy() if len(cmds) else np.zeros(3)
+        session.steps += 1
+        dist = float(np.linalg.norm(pos - np.asarray(cfg.goal)))
+        on_last = session.progress >= len(wps) - 2
+        remaining = float(arc[-1] - arc[session.progress]
+                          - _along(wps[session.progress:session.progress + 2], pos))
+        reached = dist <= cfg.goal_tolerance and (cfg.path is None or on_last)
+        session.goal_reached = session.goal_reached or reached
+        session.last_access = self._clock()
+        return StepResult(result, reached, dist, wps, max(0.0, remaining))
 
     def _request(self, session: Session, state: FloatArray, reference: FloatArray
                  ) -> MPCRequest:
@@ -287,6 +307,18 @@ class SessionManager:
         if ws is not None and ws.shape == (cfg.horizon, 3):
             kwargs["warm_start"] = ws
         return MPCRequest(**kwargs)
+
+
+def new_session_id() -> str:
+    """``ses_`` and 48 random bits."""
+    return f"ses_{secrets.token_hex(6)}"
+
+
+def check_solver(config: SessionConfig) -> None:
+    """InvalidInput (field ``solver``, listing the valid names) for an unknown QP backend, so
+    that a typo fails the create, not the first step."""
+    if config.solver != "ipopt":  # IPOPT is the NLP path, not a registered QP backend
+        get_solver(config.solver)
 
 
 def _arc(wps: FloatArray) -> FloatArray:

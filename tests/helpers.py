@@ -12,6 +12,7 @@ import subprocess
 import sys
 import time
 from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -240,3 +241,177 @@ def integrator_logs(d: Path) -> Path:
     for name in ("syn0.csv", "syn1.csv"):
         (d / name).write_text("\n".join(rows) + "\n")
     return d
+
+
+# ---------------------------------------------------------------- a cluster (docs/scaling.md)
+
+HAPROXY_TEMPLATE = ROOT / "deploy" / "haproxy.cfg.tmpl"
+
+
+def need_binary(name: str) -> str:
+    """The path of a Debian-packaged server (redis-server, haproxy); skipped when absent,
+    except under CI (``.ci/run`` installs them), where its absence is a failure."""
+    import shutil
+
+    path = shutil.which(name) or next(
+        (p for p in (f"/usr/sbin/{name}", f"/usr/bin/{name}") if os.path.exists(p)), None)
+    if path is None:
+        message = f"{name} is not installed (apt-get install redis-server haproxy)"
+        if os.environ.get("CI"):
+            pytest.fail(message)
+        pytest.skip(message)
+    return path
+
+
+def _wait_port(port: int, proc: subprocess.Popen[bytes], what: str, timeout: float = 20) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if proc.poll() is not None:
+            pytest.fail(f"{what} exited at start-up (code {proc.returncode})")
+        with socket.socket() as s:
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return
+        time.sleep(0.05)
+    proc.kill()
+    pytest.fail(f"{what} did not listen on 127.0.0.1:{port} within {timeout} s")
+
+
+def stop_process(proc: subprocess.Popen[bytes]) -> None:
+    """SIGTERM its process group, SIGKILL after 10 s (a worker and its work horse)."""
+    import signal
+
+    if proc.poll() is None:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, signal.SIGTERM)
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)
+            proc.wait()
+    with contextlib.suppress(ProcessLookupError, PermissionError):
+        os.killpg(proc.pid, signal.SIGKILL)  # a horse left behind in the group
+
+
+@contextlib.contextmanager
+def redis_server(tmp: Path) -> Iterator[str]:
+    """A real ``redis-server`` on a free loopback port, no persistence; yields its URL."""
+    binary = need_binary("redis-server")
+    tmp.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    proc = subprocess.Popen(
+        [binary, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly",
+         "no", "--dir", str(tmp), "--logfile", str(tmp / "redis.log")],
+        start_new_session=True)
+    try:
+        _wait_port(port, proc, "redis-server")
+        yield f"redis://127.0.0.1:{port}/0"
+    finally:
+        stop_process(proc)
+
+
+def spawn_worker(store: Path, redis_url: str, name: str,
+                 env: dict[str, str] | None = None) -> subprocess.Popen[bytes]:
+    """``koopnav-worker`` (``python -m service.cluster.worker``) in its own process group."""
+    return subprocess.Popen(
+        [sys.executable, "-m", "service.cluster.worker", "--store", str(store), "--redis-url",
+         redis_url, "--name", name, "--log-level", "warning"],
+        cwd=ROOT, env={**os.environ, "PYTHONPATH": str(ROOT), "OMP_NUM_THREADS": "1",
+                       **(env or {})},
+        start_new_session=True)
+
+
+def haproxy_config(bind: str, servers: Sequence[str]) -> str:
+    """``deploy/haproxy.cfg.tmpl`` filled in (the tests run the deployment's own file)."""
+    import string
+
+    lines = "\n".join(f"    server r{i + 1} {addr} check" for i, addr in enumerate(servers))
+    return string.Template(HAPROXY_TEMPLATE.read_text()).substitute(
+        bind=bind, servers=lines, stats="")
+
+
+@contextlib.contextmanager
+def haproxy(tmp: Path, servers: Sequence[str]) -> Iterator[str]:
+    """A real HAProxy on a free loopback port in front of ``servers``; yields its URL."""
+    binary = need_binary("haproxy")
+    tmp.mkdir(parents=True, exist_ok=True)
+    port = free_port()
+    cfg = tmp / "haproxy.cfg"
+    cfg.write_text(haproxy_config(f"127.0.0.1:{port}", servers))
+    proc = subprocess.Popen([binary, "-f", str(cfg), "-db"], stdout=subprocess.DEVNULL,
+                            start_new_session=True)
+    try:
+        _wait_port(port, proc, "haproxy")
+        yield f"http://127.0.0.1:{port}"
+    finally:
+        stop_process(proc)
+
+
+@dataclass
+class Cluster:
+    """A Redis, replicas and queue workers sharing one store, behind HAProxy (``url``)."""
+
+    url: str
+    redis_url: str
+    store: Path
+    replicas: list[tuple[subprocess.Popen[bytes], str]]
+    workers: list[subprocess.Popen[bytes]]
+    env: dict[str, str]
+
+    def replica_env(self) -> dict[str, str]:
+        return {"KOOPNAV_REDIS_URL": self.redis_url, "OMP_NUM_THREADS": "1", **self.env}
+
+    def add_worker(self, name: str) -> subprocess.Popen[bytes]:
+        w = spawn_worker(self.store, self.redis_url, name, self.env)
+        self.workers.append(w)
+        return w
+
+
+@contextlib.contextmanager
+def cluster(tmp: Path, *, replicas: int = 2, workers: int = 2,
+            env: dict[str, str] | None = None) -> Iterator[Cluster]:
+    """Everything of docs/scaling.md on 127.0.0.1: a real redis-server, ``replicas``
+    ``koopnav-service`` processes in cluster mode on one shared store, ``workers``
+    ``koopnav-worker`` processes, and a real HAProxy in front; all stopped afterwards."""
+    store = tmp / "store"
+    store.mkdir(parents=True, exist_ok=True)
+    env = {"KOOPNAV_WORKER_HEARTBEAT_S": "1", **(env or {})}
+    with redis_server(tmp / "redis") as redis_url:
+        c = Cluster("", redis_url, store, [], [], env)
+        try:
+            for _ in range(replicas):
+                c.replicas.append(spawn_server(store, c.replica_env()))
+            for i in range(workers):
+                c.add_worker(f"w{i + 1}-{os.getpid()}")
+            addrs = [base.removeprefix("http://") for _, base in c.replicas]
+            with haproxy(tmp / "haproxy", addrs) as url:
+                c.url = url
+                deadline = time.monotonic() + 20
+                while True:  # every replica up behind the balancer
+                    try:
+                        if httpx.get(f"{url}/healthz", timeout=2).status_code == 200:
+                            break
+                    except httpx.TransportError:
+                        pass
+                    if time.monotonic() > deadline:
+                        pytest.fail("the balancer never answered /healthz")
+                    time.sleep(0.1)
+                yield c
+        finally:
+            for w in c.workers:
+                stop_process(w)
+            for proc, _ in c.replicas:
+                stop_server(proc)
+
+
+def worker_horse(worker: subprocess.Popen[bytes], timeout: float = 30) -> int:
+    """The pid of the work horse an RQ worker forked for its current job."""
+    deadline = time.monotonic() + timeout
+    path = Path(f"/proc/{worker.pid}/task/{worker.pid}/children")
+    while time.monotonic() < deadline:
+        with contextlib.suppress(OSError):
+            kids = path.read_text().split()
+            if kids:
+                return int(kids[0])
+        time.sleep(0.05)
+    pytest.fail(f"worker {worker.pid} forked no work horse within {timeout} s")

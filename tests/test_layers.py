@@ -26,10 +26,11 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 PACKAGES = ("service", "models_store", "sim_client")
 OPTIONAL = {"mujoco", "torch", "matplotlib", "tqdm", "lcm", "motioncapture", "cyclonedds",
-            "casadi", "uvicorn", "osqp", "daqp", "piqp", "clarabel"}
+            "casadi", "uvicorn", "osqp", "daqp", "piqp", "clarabel", "redis", "rq"}
 MATH = ("service.koopman", "service.mpc", "service.planning", "service.geometry")
 #: where the HTTP boundary's libraries may be imported
-HTTP_BOUNDARY = ("service.api", "service.core", "service.main", "service.cli")
+HTTP_BOUNDARY = ("service.api", "service.core", "service.main", "service.cli",
+                 "service.cluster.worker")
 #: our modules that import cyclonedds (optional) at module level
 NEEDS_CYCLONEDDS = {"sim_client.relay.unitree", "sim_client.relay.odom"}
 SHARED_EXPERIMENT_MODULES = {"common", "paper", "plots", "rollouts"}

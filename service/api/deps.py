@@ -9,7 +9,7 @@ from fastapi import Depends, Request
 from models_store import Store
 from service.api.model_cache import ModelCache
 from service.core.config import Settings, get_settings
-from service.jobs import JobManager
+from service.jobs import JobQueue
 from service.logs import ParseSlots
 from service.sessions import SessionManager
 
@@ -29,9 +29,9 @@ def get_store(request: Request) -> Store:
     return _state(request, "store", Store)
 
 
-def get_jobs(request: Request) -> JobManager:
-    """The job manager started by the app's lifespan."""
-    return _state(request, "jobs", JobManager)
+def get_jobs(request: Request) -> JobQueue:
+    """The job queue started by the app's lifespan (this machine's workers, or RQ)."""
+    return _state(request, "jobs", JobQueue)  # type: ignore[type-abstract]  # a runtime-checkable Protocol
 
 
 def get_model_cache(request: Request) -> ModelCache:
@@ -50,7 +50,7 @@ def get_parse_slots(request: Request) -> ParseSlots:
 
 SettingsDep = Annotated[Settings, Depends(get_settings)]
 StoreDep = Annotated[Store, Depends(get_store)]
-JobsDep = Annotated[JobManager, Depends(get_jobs)]
+JobsDep = Annotated[JobQueue, Depends(get_jobs)]
 ModelCacheDep = Annotated[ModelCache, Depends(get_model_cache)]
 SessionsDep = Annotated[SessionManager, Depends(get_sessions)]
 ParseSlotsDep = Annotated[ParseSlots, Depends(get_parse_slots)]

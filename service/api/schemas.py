@@ -130,6 +130,9 @@ class JobPublic(BaseModel):
     model_ids: list[str] | None = None
     leaderboard: list[dict[str, Any]] | None = None
     error: str | None = None
+    #: attempts started: more than 1 when a distributed queue retried the job after the
+    #: worker running it died (docs/scaling.md)
+    attempt: int = 0
     created_at: str
     updated_at: str
     request: dict[str, Any]

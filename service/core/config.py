@@ -115,6 +115,35 @@ class Settings(BaseSettings):
     #: a session not touched for this many seconds is dropped
     session_idle_s: float = Field(default=300.0, gt=0, le=7 * 86_400)
 
+    # ---- beyond one machine (docs/scaling.md); all off by default
+    #: Redis holding the sessions and the fit-job queue (RQ) of a cluster of replicas, e.g.
+    #: ``redis://10.0.0.5:6379/0``. Unset (the default): sessions in this process's memory,
+    #: fits in its own worker processes, the store owned by this one server.
+    redis_url: str | None = None
+    #: prefix of every Redis key koopnav writes (several deployments can share one Redis)
+    redis_prefix: str = Field(default="koopnav", pattern=r"^[A-Za-z0-9_.-]{1,64}$")
+    #: seconds a Redis command may take before the request fails with 503
+    redis_timeout_s: float = Field(default=2.0, gt=0, le=60)
+    #: retries of a fit job whose worker died (killed, out of memory, its machine gone); a
+    #: fit that fails by itself (bad data) is not retried: it would fail again
+    job_retries: int = Field(default=1, ge=0, le=10)
+    #: a queue worker's heartbeat period (s); a job whose worker sent none for 3 periods is
+    #: given up (retried or failed) by another worker
+    worker_heartbeat_s: int = Field(default=5, ge=1, le=600)
+    #: session configurations (obstacles, footprint, path) a replica keeps decoded; they are
+    #: immutable, so a replica reads one from Redis once
+    session_config_cache: int = Field(default=4096, ge=1, le=1_000_000)
+
+    @field_validator("redis_url")
+    @classmethod
+    def _redis_scheme(cls, v: str | None) -> str | None:
+        v = (v or "").strip()
+        if not v:  # KOOPNAV_REDIS_URL="" is "off", as if unset
+            return None
+        if not v.startswith(("redis://", "rediss://", "unix://")):
+            raise ValueError("redis_url must start with redis://, rediss:// or unix://")
+        return v
+
     @field_validator("store", mode="before")
     @classmethod
     def _store_not_empty(cls, v: object) -> object:

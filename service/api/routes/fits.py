@@ -26,7 +26,7 @@ from service.api.routing import JSONRoute, parse_json
 from service.api.schemas import ErrorBody, FitAccepted, FitBody
 from service.core.config import Settings
 from service.errors import InvalidInput
-from service.jobs import FitLimits, JobManager, submit_job
+from service.jobs import FitLimits, JobQueue, submit_job
 from service.logs import ParseSlots
 
 router = APIRouter(prefix="/v1", tags=["fits"], route_class=JSONRoute)
@@ -119,7 +119,7 @@ def _submit(
     body: FitBody,
     uploads: list[tuple[bytes, str | None]],
     store: Store,
-    jobs: JobManager,
+    jobs: JobQueue,
     settings: Settings,
     slots: ParseSlots,
 ) -> FitAccepted:
