@@ -321,13 +321,14 @@ def spawn_worker(store: Path, redis_url: str, name: str,
         start_new_session=True)
 
 
-def haproxy_config(bind: str, servers: Sequence[str]) -> str:
+def haproxy_config(bind: str, servers: Sequence[str], stats_socket: Path | None = None) -> str:
     """``deploy/haproxy.cfg.tmpl`` filled in (the tests run the deployment's own file)."""
     import string
 
     lines = "\n".join(f"    server r{i + 1} {addr} check" for i, addr in enumerate(servers))
+    stats = f"stats socket {stats_socket} mode 600 level operator" if stats_socket else ""
     return string.Template(HAPROXY_TEMPLATE.read_text()).substitute(
-        bind=bind, servers=lines, stats="")
+        bind=bind, servers=lines, stats=stats)
 
 
 @contextlib.contextmanager
@@ -337,7 +338,7 @@ def haproxy(tmp: Path, servers: Sequence[str]) -> Iterator[str]:
     tmp.mkdir(parents=True, exist_ok=True)
     port = free_port()
     cfg = tmp / "haproxy.cfg"
-    cfg.write_text(haproxy_config(f"127.0.0.1:{port}", servers))
+    cfg.write_text(haproxy_config(f"127.0.0.1:{port}", servers, tmp / "haproxy.sock"))
     proc = subprocess.Popen([binary, "-f", str(cfg), "-db"], stdout=subprocess.DEVNULL,
                             start_new_session=True)
     try:
@@ -357,6 +358,7 @@ class Cluster:
     replicas: list[tuple[subprocess.Popen[bytes], str]]
     workers: list[subprocess.Popen[bytes]]
     env: dict[str, str]
+    stats_socket: Path
 
     def replica_env(self) -> dict[str, str]:
         return {"KOOPNAV_REDIS_URL": self.redis_url, "OMP_NUM_THREADS": "1", **self.env}
@@ -365,6 +367,24 @@ class Cluster:
         w = spawn_worker(self.store, self.redis_url, name, self.env)
         self.workers.append(w)
         return w
+
+    def replace_worker(self, index: int) -> None:
+        """A fresh worker in the place of a dead one (named ``w<index + 1>-...`` again)."""
+        self.workers[index] = spawn_worker(self.store, self.redis_url,
+                                           f"w{index + 1}-{time.monotonic_ns()}", self.env)
+
+    def served(self) -> dict[str, int]:
+        """Requests HAProxy sent to each replica so far (``r1``, ``r2``: its stats socket)."""
+        with socket.socket(socket.AF_UNIX) as s:
+            s.connect(str(self.stats_socket))
+            s.sendall(b"show stat\n")
+            raw = b""
+            while chunk := s.recv(65536):
+                raw += chunk
+        rows = [line.split(",") for line in raw.decode().splitlines() if line]
+        col = rows[0].index("stot")  # the header row: "# pxname", "svname", ...
+        return {r[1]: int(r[col]) for r in rows[1:]
+                if r[0] == "replicas" and r[1].startswith("r")}
 
 
 @contextlib.contextmanager
@@ -377,7 +397,7 @@ def cluster(tmp: Path, *, replicas: int = 2, workers: int = 2,
     store.mkdir(parents=True, exist_ok=True)
     env = {"KOOPNAV_WORKER_HEARTBEAT_S": "1", **(env or {})}
     with redis_server(tmp / "redis") as redis_url:
-        c = Cluster("", redis_url, store, [], [], env)
+        c = Cluster("", redis_url, store, [], [], env, tmp / "haproxy" / "haproxy.sock")
         try:
             for _ in range(replicas):
                 c.replicas.append(spawn_server(store, c.replica_env()))
