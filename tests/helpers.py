@@ -294,8 +294,9 @@ def stop_process(proc: subprocess.Popen[bytes]) -> None:
 
 
 @contextlib.contextmanager
-def redis_server(tmp: Path) -> Iterator[str]:
-    """A real ``redis-server`` on a free loopback port, no persistence; yields its URL."""
+def redis_server(tmp: Path, pids: dict[str, int] | None = None) -> Iterator[str]:
+    """A real ``redis-server`` on a free loopback port, no persistence; yields its URL
+    (``pids["redis"]``: its pid, for a benchmark's CPU accounting)."""
     binary = need_binary("redis-server")
     tmp.mkdir(parents=True, exist_ok=True)
     port = free_port()
@@ -303,6 +304,8 @@ def redis_server(tmp: Path) -> Iterator[str]:
         [binary, "--port", str(port), "--bind", "127.0.0.1", "--save", "", "--appendonly",
          "no", "--dir", str(tmp), "--logfile", str(tmp / "redis.log")],
         start_new_session=True)
+    if pids is not None:
+        pids["redis"] = proc.pid
     try:
         _wait_port(port, proc, "redis-server")
         yield f"redis://127.0.0.1:{port}/0"
@@ -332,8 +335,10 @@ def haproxy_config(bind: str, servers: Sequence[str], stats_socket: Path | None 
 
 
 @contextlib.contextmanager
-def haproxy(tmp: Path, servers: Sequence[str]) -> Iterator[str]:
-    """A real HAProxy on a free loopback port in front of ``servers``; yields its URL."""
+def haproxy(tmp: Path, servers: Sequence[str], pids: dict[str, int] | None = None
+            ) -> Iterator[str]:
+    """A real HAProxy on a free loopback port in front of ``servers``; yields its URL
+    (``pids[str(tmp)]``: its pid)."""
     binary = need_binary("haproxy")
     tmp.mkdir(parents=True, exist_ok=True)
     port = free_port()
@@ -341,6 +346,8 @@ def haproxy(tmp: Path, servers: Sequence[str]) -> Iterator[str]:
     cfg.write_text(haproxy_config(f"127.0.0.1:{port}", servers, tmp / "haproxy.sock"))
     proc = subprocess.Popen([binary, "-f", str(cfg), "-db"], stdout=subprocess.DEVNULL,
                             start_new_session=True)
+    if pids is not None:
+        pids[str(tmp)] = proc.pid
     try:
         _wait_port(port, proc, "haproxy")
         yield f"http://127.0.0.1:{port}"

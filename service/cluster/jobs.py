@@ -68,13 +68,15 @@ class RQJobs:
                  retries: int = 1) -> None:
         from rq import Queue
         from rq.registry import ScheduledJobRegistry, StartedJobRegistry
+        from rq.serializers import JSONSerializer
 
         self.store = store
         self.redis = redis
         self.max_queued_jobs = max_queued_jobs
         self.max_job_seconds = max_job_seconds
         self.retries = retries
-        self.queue = Queue(QUEUE, connection=redis)
+        # JSON, not RQ's default pickle: what a replica reads back from Redis is data only
+        self.queue = Queue(QUEUE, connection=redis, serializer=JSONSerializer)
         self._counted = [self.queue.key, StartedJobRegistry(queue=self.queue).key,
                          ScheduledJobRegistry(queue=self.queue).key,  # type: ignore[no-untyped-call]  # rq leaves it unannotated
                          f"{prefix}:reservations"]
@@ -176,6 +178,7 @@ class RQJobs:
         from rq.command import send_stop_job_command
         from rq.exceptions import InvalidJobOperation, NoSuchJobError
         from rq.job import Job, JobStatus
+        from rq.serializers import JSONSerializer
 
         record = self.store.get_job(job_id)
         if record.get("status") not in ACTIVE_STATUSES:
@@ -188,9 +191,9 @@ class RQJobs:
                            "running jobs can be cancelled", field="id")
         with unavailable("cancelling the job"):
             try:
-                job = Job.fetch(job_id, connection=self.redis)
+                job = Job.fetch(job_id, connection=self.redis, serializer=JSONSerializer)
                 if job.get_status() == JobStatus.STARTED:
-                    send_stop_job_command(self.redis, job_id)
+                    send_stop_job_command(self.redis, job_id, serializer=JSONSerializer)
                 else:
                     job.cancel()
             except (NoSuchJobError, InvalidJobOperation):

@@ -93,10 +93,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     tasks.configure(str(store.root), nice=settings.fit_worker_nice, heartbeat_s=hb)
     redis = connect(settings.redis_url, max(settings.redis_timeout_s, hb + 15.0))
     from rq import Queue
+    from rq.serializers import JSONSerializer
 
     worker = worker_class(hb)(
-        [Queue(QUEUE, connection=redis)], connection=redis, name=args.name,
-        job_monitoring_interval=hb, maintenance_interval=hb, worker_ttl=hb + 15)
+        [Queue(QUEUE, connection=redis, serializer=JSONSerializer)], connection=redis,
+        name=args.name, job_monitoring_interval=hb, maintenance_interval=hb,
+        worker_ttl=hb + 15, serializer=JSONSerializer)
     worker.work(burst=args.burst, logging_level=args.log_level.upper())
     return 0
 

@@ -206,3 +206,88 @@ def test_cleanup_removes_orphans_of_every_payload_kind(store: Store) -> None:
     assert store.cleanup() == 3
     assert store.get_model_meta(kept["id"])["id"] == kept["id"]
     assert store.load_model_matrices(kept["id"])["A"] is not None
+
+
+# ---------------------------------------------------------------- a store shared by replicas
+
+
+def test_owner_lock_exclusive_or_shared(tmp_path: Path) -> None:
+    from models_store import StoreLocked
+
+    a, b, solo = Store(tmp_path), Store(tmp_path), Store(tmp_path)
+    a.acquire_owner(shared=True)
+    b.acquire_owner(shared=True)  # replicas and workers coexist
+    with pytest.raises(StoreLocked, match="in use by another koopnav server"):
+        solo.acquire_owner()
+    a.release_owner()
+    b.release_owner()
+    solo.acquire_owner()
+    with pytest.raises(StoreLocked, match="owned by a single-machine koopnav server"):
+        a.acquire_owner(shared=True)
+    solo.release_owner()
+
+
+def test_an_object_deleted_while_read_is_not_found_not_corrupt(store: Store) -> None:
+    meta = store.put_model({"A": np.eye(2)}, {"kind": "linear"})
+    other = Store(store.root)  # another replica
+    store.delete_model(meta["id"])
+    with pytest.raises(ObjectNotFound):
+        other.delete_model(meta["id"])  # the second of two racing deletes: 404, not 500
+    # the race itself: the sidecar read, then the payloads deleted under the reader
+    meta = store.put_model({"A": np.eye(2)}, {"kind": "linear"})
+    real = Store._read_sidecar
+
+    def read_then_lose(self: Store, kind: str, item_id: str) -> dict[str, object]:
+        out = real(self, kind, item_id)
+        store.delete_model(item_id)  # another replica deletes between the two reads
+        return out
+
+    Store._read_sidecar = read_then_lose  # type: ignore[method-assign]
+    try:
+        with pytest.raises(ObjectNotFound):
+            other.get_model_meta(meta["id"])
+    finally:
+        Store._read_sidecar = real  # type: ignore[method-assign]
+    assert other.list_models().corrupt == []
+
+
+def test_two_racing_deletes_one_wins_one_is_not_found(store: Store,
+                                                      monkeypatch: pytest.MonkeyPatch) -> None:
+    meta = store.put_model({"A": np.eye(2)}, {"kind": "linear"})
+    sidecar = store.root / "models" / f"{meta['id']}.json"
+    real = json.loads
+    fired: list[bool] = []
+
+    def read_then_lose(data: bytes) -> object:
+        out = real(data)
+        if not fired and sidecar.exists():
+            fired.append(True)
+            Store(store.root).delete_model(meta["id"])  # the other replica's delete wins
+        return out
+
+    monkeypatch.setattr(json, "loads", read_then_lose)
+    with pytest.raises(ObjectNotFound):  # it was a FileNotFoundError: a 500
+        store.delete_model(meta["id"])
+
+
+def test_shared_cleanup_spares_young_leftovers(store: Store) -> None:
+    young = store.root / "logs" / "log_0123456789ab.npz"  # another replica's write in progress
+    young.write_bytes(b"x")
+    old = store.root / "logs" / "log_0123456789ac.npz"
+    old.write_bytes(b"x")
+    os.utime(old, (0, 0))
+    assert store.cleanup(min_age_s=3600) == 1
+    assert young.exists() and not old.exists()
+
+
+def test_job_retry_and_attempt_fencing(store: Store) -> None:
+    job = store.create_job("fit", {"logs": []})
+    first = store.update_job(job["id"], status="running", attempt=1)
+    back = store.update_job(job["id"], expect={"attempt": 1}, status="queued")
+    assert first["status"] == "running" and back["status"] == "queued"  # a queue's retry
+    store.update_job(job["id"], expect={"attempt": 1}, status="running", attempt=2)
+    late = store.update_job(job["id"], expect={"attempt": 1}, progress=0.9)  # attempt 1's
+    assert late["progress"] == 0.0 and late["attempt"] == 2  # refused
+    done = store.update_job(job["id"], expect={"attempt": 2}, status="succeeded")
+    assert done["status"] == "succeeded"
+    assert store.update_job(job["id"], status="queued")["status"] == "succeeded"  # terminal

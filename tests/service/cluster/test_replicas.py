@@ -88,10 +88,12 @@ def _running_worker(c: Cluster, job_id: str) -> subprocess.Popen[bytes]:
     """The worker process running ``job_id`` (RQ records the worker's name: w<i>-...)."""
     from redis import Redis
     from rq.job import Job
+    from rq.serializers import JSONSerializer
 
     deadline = time.monotonic() + 30
     while time.monotonic() < deadline:
-        name = Job.fetch(job_id, connection=Redis.from_url(c.redis_url)).worker_name
+        name = Job.fetch(job_id, connection=Redis.from_url(c.redis_url),
+                         serializer=JSONSerializer).worker_name
         if name:
             return c.workers[int(name.split("-")[0][1:]) - 1]
         time.sleep(0.05)
