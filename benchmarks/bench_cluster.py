@@ -159,6 +159,7 @@ def main(argv: list[str] | None = None) -> int:
             procs += [p for p, _ in replicas]
             pids.update(r1=replicas[0][0].pid, r2=replicas[1][0].pid)
             worker = spawn_worker(store, redis_url, "bench-w1", env)
+            procs.append(worker)
             addrs = [b.removeprefix("http://") for _, b in replicas]
             with haproxy(Path(tmp) / "lb1", addrs[:1], pids) as one, \
                     haproxy(Path(tmp) / "lb2", addrs, pids) as two:
@@ -176,10 +177,9 @@ def main(argv: list[str] | None = None) -> int:
                             points[label].append(point)
                             if _far_past(point):
                                 past.add(label)
-            stop_process(worker)
         finally:
             for p in procs:
-                stop_server(p)
+                stop_process(p)  # its process group: a worker's work horse too
         if not args.no_single_machine:
             proc, base = spawn_server(Path(tmp) / "single", env)
             try:

@@ -99,7 +99,9 @@ def create_session(
     return SessionCreated(id=s.id, waypoints=None if s.waypoints is None else s.waypoints.tolist())
 
 
-@router.post("/{session_id}/step", response_model=StepOut, responses=_ERRORS)
+@router.post("/{session_id}/step", response_model=StepOut, responses={
+    **_ERRORS, 409: {"model": ErrorBody, "description": "cluster mode: other requests kept "
+                     "stepping this session at the same time (docs/scaling.md)"}})
 def step_session(session_id: str, body: StepBody, sessions: SessionsDep) -> StepOut:
     """One control tick: the robot's current state in, the MPC answer (+ ``goal_reached``) out."""
     r = sessions.step(session_id, convert.state_vector(body.state))

@@ -22,7 +22,6 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 from typing import Any
 
 import httpx
@@ -33,7 +32,6 @@ from tests.helpers import (
     Cluster,
     cluster,
     npz_bytes,
-    stop_process,
     synthetic_trajectory,
     worker_horse,
 )

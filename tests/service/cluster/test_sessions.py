@@ -46,17 +46,17 @@ def _config(model: DynamicsModel) -> SessionConfig:
                          footprint=(FootprintCircle((0.0, 0.0), 0.2),), horizon=6)
 
 
-def _replica(url: str, model: DynamicsModel, prefix: str, **kw: Any) -> RedisSessions:
-    loads: list[str] = []
-
+def _replica(url: str, model: DynamicsModel, prefix: str, loads: list[str] | None = None,
+             **kw: Any) -> RedisSessions:
+    """One "replica": its own Redis client, config cache and model loader (logged in
+    ``loads``)."""
     def load(model_id: str) -> DynamicsModel:
-        loads.append(model_id)
+        if loads is not None:
+            loads.append(model_id)
         return model
 
-    mgr = RedisSessions(connect(url), load, kw.pop("max_sessions", 8), kw.pop("idle_s", 60.0),
-                        prefix=prefix, **kw)
-    mgr.loads = loads  # type: ignore[attr-defined]
-    return mgr
+    return RedisSessions(connect(url), load, kw.pop("max_sessions", 8), kw.pop("idle_s", 60.0),
+                         prefix=prefix, **kw)
 
 
 def _drive(step: Any, n: int = 25) -> list[np.ndarray]:
@@ -72,8 +72,9 @@ def _drive(step: Any, n: int = 25) -> list[np.ndarray]:
 
 def test_two_replicas_alternating_match_one_machine_exactly(redis_url: str,
                                                             model: DynamicsModel) -> None:
+    b_loads: list[str] = []
     a = _replica(redis_url, model, "t1")
-    b = _replica(redis_url, model, "t1")
+    b = _replica(redis_url, model, "t1", b_loads)
     local = SessionManager(8, 60.0)
     s_local = local.create(_config(model), START)
     s = a.create(_config(model), START)
@@ -89,7 +90,7 @@ def test_two_replicas_alternating_match_one_machine_exactly(redis_url: str,
         assert u.tobytes() == v.tobytes()  # warm start and last command carried bit for bit
     got = b.get(s.id)
     assert got.steps == 25 and got.last_command.tobytes() == mine[-1].tobytes()
-    assert b.loads == ["mdl_000000000001"]  # the config was decoded once on this replica
+    assert b_loads == ["mdl_000000000001"]  # the config was decoded once on this replica
 
 
 def test_concurrent_steps_of_one_session_are_serialised(redis_url: str,
