@@ -28,7 +28,6 @@ import os
 import subprocess
 import sys
 import tempfile
-import time
 from pathlib import Path
 from typing import Any
 
@@ -37,7 +36,7 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import httpx  # noqa: E402
-from bench_load import P99_TARGET_MS, PERIOD_S, STATE, _run_point  # noqa: E402
+from bench_load import P99_TARGET_MS, PERIOD_S, STATE, _run_point, wait_for_model  # noqa: E402
 
 
 def _machine() -> dict[str, Any]:
@@ -107,14 +106,7 @@ def _fit(base: str) -> str:
         r = c.post("/v1/fits", files=files,
                    data={"spec": json.dumps({"model": {"kind": "se2_koopman"}})})
         r.raise_for_status()
-        job_id = r.json()["job_id"]
-        for _ in range(1200):  # <= 5 min
-            job = c.get(f"/v1/jobs/{job_id}").json()
-            if job["status"] in ("succeeded", "failed"):
-                break
-            time.sleep(0.25)
-    assert job["status"] == "succeeded", job
-    return str(job["model_id"])
+        return wait_for_model(c, r.json()["job_id"])
 
 
 def _log(label: str, n: int, p: dict[str, Any]) -> None:

@@ -160,6 +160,17 @@ def _sweep(host: str, port: int, make: Any, counts: list[int], duration: float,
     return {"points": points, "max_clients_p99_under_50ms": max(ok) if ok else 0}
 
 
+def wait_for_model(c: httpx.Client, job_id: str) -> str:
+    """Poll a fit job (at most 5 min); its model id (AssertionError if it failed)."""
+    for _ in range(1200):
+        job = c.get(f"/v1/jobs/{job_id}").json()
+        if job["status"] in ("succeeded", "failed", "cancelled"):
+            break
+        time.sleep(0.25)
+    assert job["status"] == "succeeded", job
+    return str(job["model_id"])
+
+
 def main(argv: list[str] | None = None) -> int:
     from tests.helpers import npz_bytes, spawn_server, stop_server, synthetic_trajectory
 
@@ -197,14 +208,7 @@ def main(argv: list[str] | None = None) -> int:
                     ids.append(r.json()["id"])
                 r = c.post("/v1/fits", json={"logs": ids, "model": {"kind": args.kind}})
                 r.raise_for_status()
-                job_id = r.json()["job_id"]
-                for _ in range(1200):  # <= 5 min
-                    job = c.get(f"/v1/jobs/{job_id}").json()
-                    if job["status"] in ("succeeded", "failed"):
-                        break
-                    time.sleep(0.25)
-                assert job["status"] == "succeeded", job
-                model_id = job["model_id"]
+                model_id = wait_for_model(c, r.json()["job_id"])
                 result["model"] = {"id": model_id, "kind": args.kind}
 
                 predict_path = f"/v1/models/{model_id}/predict"

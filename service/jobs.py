@@ -429,11 +429,7 @@ class JobManager:
     def delete_log(self, log_id: str) -> None:
         """Delete a stored log unless a queued or running job needs it (Conflict, 409)."""
         with self._refs:
-            self.store.get_log_meta(log_id)  # 404 first
-            busy = self.jobs_using_log(log_id)
-            if busy:
-                raise Conflict(f"log {log_id} is used by active job {busy[0]}", field="id")
-            self.store.delete_log(log_id)
+            delete_unused_log(self.store, log_id, self.jobs_using_log)
 
     def cancel(self, job_id: str) -> dict[str, Any]:
         """Cancel a queued or running job (a running one's process is killed); returns the
@@ -561,6 +557,17 @@ class JobManager:
 
     def _drop_orphan_models(self, job_id: str) -> None:
         drop_orphan_models(self.store, job_id)
+
+
+def delete_unused_log(store: Store, log_id: str, jobs_using: Callable[[str], list[str]]
+                      ) -> None:
+    """Delete a log (404 if there is none) unless ``jobs_using(log_id)`` names an active job
+    (Conflict, 409). The caller holds the lock job creation takes."""
+    store.get_log_meta(log_id)  # 404 first
+    busy = jobs_using(log_id)
+    if busy:
+        raise Conflict(f"log {log_id} is used by active job {busy[0]}", field="id")
+    store.delete_log(log_id)
 
 
 def drop_orphan_models(store: Store, job_id: str) -> None:

@@ -33,7 +33,7 @@ from typing import TYPE_CHECKING, Any
 from models_store import ACTIVE_STATUSES, Store, StoreError, StoreFull
 from service.cluster.redis_conn import unavailable
 from service.errors import Conflict, LimitExceeded
-from service.jobs import drop_orphan_models
+from service.jobs import delete_unused_log, drop_orphan_models
 
 if TYPE_CHECKING:
     from redis import Redis
@@ -166,11 +166,7 @@ class RQJobs:
 
     def delete_log(self, log_id: str) -> None:
         with self._refs():
-            self.store.get_log_meta(log_id)  # 404 first
-            busy = self.jobs_using_log(log_id)
-            if busy:
-                raise Conflict(f"log {log_id} is used by active job {busy[0]}", field="id")
-            self.store.delete_log(log_id)
+            delete_unused_log(self.store, log_id, self.jobs_using_log)
 
     def cancel(self, job_id: str) -> dict[str, Any]:
         """The record first (``cancelled``: the store then refuses the worker's writes), then
