@@ -59,7 +59,7 @@ _ORPHANED = 70
 PROGRESS_INTERVAL_S = 0.5
 
 
-def _lower_priority(increment: int) -> None:
+def lower_priority(increment: int) -> None:
     """Worker initializer: fits yield the CPU to the HTTP process.
 
     On a small machine a fit saturates a core for seconds to minutes; the planner's requests
@@ -133,7 +133,7 @@ def worker_main(store_root: str, job_id: str, conn: Connection, parent_pid: int,
                 nice: int) -> None:
     """Entry point of a job's process (module level, so ``spawn`` can import it)."""
     _watch_parent(conn, parent_pid)
-    _lower_priority(nice)
+    lower_priority(nice)
     run_job(store_root, job_id)
 
 

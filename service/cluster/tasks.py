@@ -20,7 +20,7 @@ import os
 from typing import TYPE_CHECKING, Any
 
 from models_store import ACTIVE_STATUSES, Store, StoreError
-from service.jobs import WORKER_DIED, _lower_priority, die_with_parent, drop_orphan_models
+from service.jobs import WORKER_DIED, die_with_parent, drop_orphan_models, lower_priority
 from service.jobs import error_message as _error_message
 from service.jobs import run_job as _run_job
 
@@ -32,12 +32,14 @@ __all__ = ["configure", "on_failure", "record_failure", "run"]
 
 log = logging.getLogger("koopnav.worker")
 
-_CONFIG: dict[str, Any] = {"store": None, "nice": 10, "heartbeat_s": 5.0}
+_CONFIG: dict[str, Any] = {"store": None, "nice": 10, "heartbeat_s": 5.0, "worker_pid": None}
 
 
 def configure(store_root: str, *, nice: int = 10, heartbeat_s: float = 5.0) -> None:
-    """Where this worker's store is, how nice its horses are, its heartbeat period."""
-    _CONFIG.update(store=store_root, nice=nice, heartbeat_s=heartbeat_s)
+    """Where this worker's store is, how nice its horses are, its heartbeat period (called in
+    the worker process, whose pid its horses then watch)."""
+    _CONFIG.update(store=store_root, nice=nice, heartbeat_s=heartbeat_s,
+                   worker_pid=os.getpid())
 
 
 def _store() -> Store:
@@ -58,8 +60,8 @@ def _describe(exc: BaseException) -> str:
 
 def run(job_id: str) -> None:
     """The RQ task: run the job whose record is ``job_id`` (in a work horse)."""
-    die_with_parent(os.getppid())
-    _lower_priority(int(_CONFIG["nice"]))
+    die_with_parent(int(_CONFIG["worker_pid"] or os.getppid()))  # the worker that forked us
+    lower_priority(int(_CONFIG["nice"]))
     store = _store()
     _run_job(str(store.root), job_id, retry=True, describe=_describe)
     with contextlib.suppress(StoreError):
