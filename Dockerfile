@@ -1,5 +1,7 @@
 # koopnav service image: the HTTP API and the fit workers (no simulator, no torch: MLP fits
-# fail with a clear error unless the image is built with EXTRAS=mlp).
+# fail with a clear error unless the image is built with EXTRAS=mlp). Built with
+# EXTRAS=cluster (or mlp,cluster) the same image runs cluster replicas (KOOPNAV_REDIS_URL) and,
+# with the command `koopnav-worker --store /data`, queue workers (docs/scaling.md).
 FROM python:3.11-slim
 
 ARG EXTRAS=""
