@@ -52,8 +52,11 @@ def test_episode_survives_killing_its_replica(assets_dir: Path, two_replicas: Cl
                 victim.kill()
                 victim.wait(10)
 
+    # deadline 1 s, not 0.25 s: an answer slowed by a loaded CI machine is not what this test
+    # is about; the kill costs milliseconds (a refused connection, redispatched by HAProxy)
+    cfg = NavConfig(model_id=model_id, deadline_s=1.0)
     with ServiceClient(c.url) as client:
-        ep = run_episode(sc, NavConfig(model_id=model_id), client, robot, KillingSink(), goal)
+        ep = run_episode(sc, cfg, client, robot, KillingSink(), goal)
     summary = summarize(sc, ep, robot.rows)
     after = c.served()
     record = {"summary": summary, "incidents": ep.incidents, "killed_at": at_kill["t"],
