@@ -12,6 +12,9 @@
 # BASE_IMAGE: any Debian-like image with Python 3.11 (python:3.11-slim by default; a local
 # debootstrap'd Debian bookworm, whose python3 is 3.11, where no registry can be reached; the
 # python3-venv packages are installed when the base has no pip).
+# EXTRAS=mpc,cluster (or mpc,mlp,cluster): the same image runs cluster replicas
+# (KOOPNAV_REDIS_URL) and, with the command `koopnav-worker --store /data`, queue workers
+# (docs/scaling.md).
 ARG BASE_IMAGE=python:3.11-slim
 FROM ${BASE_IMAGE}
 

@@ -35,7 +35,7 @@ from service.bag_guard import BagLimits
 from service.bags import BagTopics, bag_storage, parse_bag
 from service.core.config import Settings
 from service.errors import InvalidInput, LogFormatError, UnsupportedContentType
-from service.jobs import FitLimits, JobManager, submit_job
+from service.jobs import FitLimits, JobQueue, submit_job
 from service.koopman.trajectory import Trajectory
 from service.logs import ParseSlots
 
@@ -195,7 +195,7 @@ def _submit(
     body: FitBody,
     uploads: list[tuple[bytes, str | None]],
     store: Store,
-    jobs: JobManager,
+    jobs: JobQueue,
     settings: Settings,
     slots: ParseSlots,
 ) -> FitAccepted:
