@@ -41,8 +41,10 @@ from models_store import ACTIVE_STATUSES, ObjectNotFound, Store, StoreError, Sto
 from service.errors import Conflict, InvalidInput, KoopnavError, LimitExceeded, NotFound
 from service.koopman.fitting import leaderboard, run_fit, run_sweep
 from service.koopman.models import label, lift_dim
+from service.koopman.models.base import Progress
 from service.koopman.models.mlp import parameter_count
 from service.koopman.spec import DatasetSpec, ModelSpec
+from service.koopman.trajectory import Trajectory
 from service.logs import ingest_logs, load_trajectory
 
 log = logging.getLogger("koopnav.jobs")
@@ -204,23 +206,38 @@ def _run_job(store: Store, job_id: str, attempt: dict[str, Any], *, retry: bool 
                              progress=max(0.0, min(1.0, float(fraction))), message=message)
 
     if kind == "fit":
-        spec = ModelSpec.from_dict(request.get("model") or {})
-        result = run_fit(trajs, spec, dataset, progress=progress)
-        meta = store.put_model(
-            result.model.to_arrays(),
-            model_meta(result, job_id=job_id, log_ids=log_ids, dt=dataset.dt),
-        )
-        store.update_job(
-            job_id,
-            expect=attempt,
-            status="succeeded",
-            progress=1.0,
-            message="done",
-            model_id=meta["id"],
-            model_ids=[meta["id"]],
-        )
-        return
+        _finish_fit(store, job_id, attempt, trajs, request, dataset, progress)
+    else:
+        _finish_sweep(store, job_id, attempt, trajs, request, dataset, progress, shown)
 
+
+def _finish_fit(store: Store, job_id: str, attempt: dict[str, Any], trajs: list[Trajectory],
+                request: dict[str, Any], dataset: DatasetSpec, progress: Progress) -> None:
+    """One fit: fit, store the model, mark the job succeeded (fenced by ``attempt``)."""
+    log_ids: list[str] = list(request["logs"])
+    spec = ModelSpec.from_dict(request.get("model") or {})
+    result = run_fit(trajs, spec, dataset, progress=progress)
+    meta = store.put_model(
+        result.model.to_arrays(),
+        model_meta(result, job_id=job_id, log_ids=log_ids, dt=dataset.dt),
+    )
+    store.update_job(
+        job_id,
+        expect=attempt,
+        status="succeeded",
+        progress=1.0,
+        message="done",
+        model_id=meta["id"],
+        model_ids=[meta["id"]],
+    )
+
+
+def _finish_sweep(store: Store, job_id: str, attempt: dict[str, Any], trajs: list[Trajectory],
+                  request: dict[str, Any], dataset: DatasetSpec, progress: Progress,
+                  shown: list[float]) -> None:
+    """A sweep: fit every family member, store each model (the progress's last stage), then
+    mark the job succeeded with the leaderboard (fenced by ``attempt``)."""
+    log_ids: list[str] = list(request["logs"])
     base = ModelSpec.from_dict(request["model"]) if request.get("model") else None
     # storing the models is the sweep's last stage of the progress (MODEL_STORE_S each)
     results = run_sweep(trajs, dataset, base=base, progress=progress, after_each=MODEL_STORE_S)
