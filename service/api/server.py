@@ -57,7 +57,10 @@ def connection_cap(wanted: int) -> int:
 
 
 def guarded_protocol(header_timeout_s: float, max_connections: int) -> type[asyncio.Protocol]:
-    """uvicorn's httptools protocol with a head timeout and idle eviction (module doc)."""
+    """uvicorn's httptools protocol with a head timeout and idle eviction (module doc).
+
+    Long because it is a class factory: the body is the subclass, whose methods are short.
+    """
     from uvicorn.protocols.http.httptools_impl import HttpToolsProtocol
 
     class GuardedProtocol(HttpToolsProtocol):

@@ -52,6 +52,28 @@ _PAIR_BLOCK = 1 << 20
 DEFAULT_MAX_WORK = 5e7
 
 
+def _grid_shape(box: tuple[float, float, float, float], res: float,
+                max_cells: int) -> tuple[int, int]:
+    """Cells (nx, ny) of a ``res`` grid over ``box``; ``InvalidInput`` (field ``resolution``)
+    above ``max_cells``, checked before anything is allocated."""
+    xmin, ymin, xmax, ymax = box
+    # In floats first: (xmax - xmin) / 5e-324 is inf, and ceil(inf) raises.
+    fx, fy = (xmax - xmin) / res, (ymax - ymin) / res
+    if not (math.isfinite(fx) and math.isfinite(fy)) or fx * fy > 4.0 * max_cells:
+        fx = fy = math.inf
+    nx = max(1, math.ceil(fx - 1e-9)) if math.isfinite(fx) else max_cells + 1
+    ny = max(1, math.ceil(fy - 1e-9)) if math.isfinite(fy) else max_cells + 1
+    if nx * ny > max_cells:
+        finest = math.sqrt((xmax - xmin) * (ymax - ymin) / max_cells)
+        size = f"a {nx} x {ny} grid ({nx * ny} cells)" if math.isfinite(fx) else "the grid"
+        raise InvalidInput(
+            f"{size} exceeds the cap of {max_cells} cells; "
+            f"use a resolution of at least {finest:.4g} m for these bounds",
+            field="resolution",
+        )
+    return nx, ny
+
+
 def plan_path(
     bounds: Sequence[float],
     obstacles: Sequence[Obstacle],
@@ -86,20 +108,7 @@ def plan_path(
     p_start = _check_point(start, "start", obstacles, (xmin, ymin, xmax, ymax), c)
     p_goal = _check_point(goal, "goal", obstacles, (xmin, ymin, xmax, ymax), c)
 
-    # In floats first: (xmax - xmin) / 5e-324 is inf, and ceil(inf) raises.
-    fx, fy = (xmax - xmin) / res, (ymax - ymin) / res
-    if not (math.isfinite(fx) and math.isfinite(fy)) or fx * fy > 4.0 * max_cells:
-        fx = fy = math.inf
-    nx = max(1, math.ceil(fx - 1e-9)) if math.isfinite(fx) else max_cells + 1
-    ny = max(1, math.ceil(fy - 1e-9)) if math.isfinite(fy) else max_cells + 1
-    if nx * ny > max_cells:
-        finest = math.sqrt((xmax - xmin) * (ymax - ymin) / max_cells)
-        size = f"a {nx} x {ny} grid ({nx * ny} cells)" if math.isfinite(fx) else "the grid"
-        raise InvalidInput(
-            f"{size} exceeds the cap of {max_cells} cells; "
-            f"use a resolution of at least {finest:.4g} m for these bounds",
-            field="resolution",
-        )
+    nx, ny = _grid_shape((xmin, ymin, xmax, ymax), res, max_cells)
     box = (xmin, ymin, xmax, ymax)
     work, worst = occupancy_work(obstacles, box, c, res, nx, ny)
     if work > max_work:
