@@ -11,7 +11,7 @@ from the operations whose inputs have rules JSON Schema cannot state (a file tha
 start inside an obstacle, a cost cap of horizon x circles x obstacles). Those answers are still
 checked for their documented shape by the other checks.
 
-Bounded: ``MAX_EXAMPLES`` cases per operation and phase (default 20; 25 operations x 4 phases,
+Bounded: ``MAX_EXAMPLES`` cases per operation and phase (default 20; 24 operations x 4 phases,
 about 2,000 requests in all), a fixed seed, no shrinking, a per-request timeout and a hard
 wall-clock limit. ``KOOPNAV_SCHEMATHESIS_EXAMPLES=200`` for a longer run.
 
