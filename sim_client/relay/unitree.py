@@ -1,12 +1,14 @@
 """Unitree built-in locomotion ("loco"/sport service) over DDS, with cyclonedds 11.
 
 The IDL types are declared here with ``cyclonedds.idl`` dataclasses because the official
-``unitree_sdk2_python`` pins cyclonedds 0.10.2 (no wheel for Python 3.11). Their field lists
-follow the public SDKs as far as we know them; they could NOT be checked against the upstream
-``.idl`` files or a robot here (see docs/relay.md). The structs are ``final`` with sequential
-ids like the SDK's generated Python, and every field is declared in order even where the relay
-does not use it: with XTypes type matching, a struct with fewer members is not assignable to the
-robot's type, so a "prefix" declaration would simply never match.
+``unitree_sdk2py`` pins cyclonedds 0.10.2 (no wheel for Python 3.11). They are tested to have
+the same XTypes type identifiers as the vendor's own generated classes (``unitree-sdk2`` 1.0.1
+on cyclonedds 0.10.2, tests/sim_client/relay/test_unitree_conformance.py), which is what
+endpoint matching compares. Two traps on the way there: the IDL's ``octet`` is ``types.byte``
+in cyclonedds 11 (``types.uint8`` meant the octet in 0.10 but is TK_UINT8 in 11: the vendor's
+generated files say ``uint8`` and mean ``byte``), and every member must be declared in order,
+down to ``SportModeState_.path_point`` that the relay never reads: a struct with fewer members
+is a different type and simply never matches.
 
 RPC: requests on ``rt/api/sport/request``, answers on ``rt/api/sport/response``; the header's
 ``identity.id`` is a per-request id, ``identity.api_id`` the API: 7105 SetVelocity
@@ -87,7 +89,7 @@ class RequestHeader_(IdlStruct, typename="unitree_api.msg.dds_.RequestHeader_"):
 class Request_(IdlStruct, typename="unitree_api.msg.dds_.Request_"):
     header: RequestHeader_ = field(default_factory=RequestHeader_)
     parameter: str = ""
-    binary: types.sequence[types.uint8] = field(default_factory=list)
+    binary: types.sequence[types.byte] = field(default_factory=list)
 
 
 @dataclass
@@ -111,7 +113,7 @@ class ResponseHeader_(IdlStruct, typename="unitree_api.msg.dds_.ResponseHeader_"
 class Response_(IdlStruct, typename="unitree_api.msg.dds_.Response_"):
     header: ResponseHeader_ = field(default_factory=ResponseHeader_)
     data: str = ""
-    binary: types.sequence[types.uint8] = field(default_factory=list)
+    binary: types.sequence[types.byte] = field(default_factory=list)
 
 
 # --- unitree_go::msg::dds_ --------------------------------------------------------------------
@@ -132,7 +134,20 @@ class IMUState_(IdlStruct, typename="unitree_go.msg.dds_.IMUState_"):
     gyroscope: types.array[types.float32, 3] = field(default_factory=lambda: [0.0] * 3)
     accelerometer: types.array[types.float32, 3] = field(default_factory=lambda: [0.0] * 3)
     rpy: types.array[types.float32, 3] = field(default_factory=lambda: [0.0] * 3)
-    temperature: types.uint8 = 0
+    temperature: types.byte = 0
+
+
+@dataclass
+@annotate.final
+@annotate.autoid("sequential")
+class PathPoint_(IdlStruct, typename="unitree_go.msg.dds_.PathPoint_"):
+    t_from_start: types.float32 = 0.0
+    x: types.float32 = 0.0
+    y: types.float32 = 0.0
+    yaw: types.float32 = 0.0
+    vx: types.float32 = 0.0
+    vy: types.float32 = 0.0
+    vyaw: types.float32 = 0.0
 
 
 @dataclass
@@ -145,9 +160,9 @@ class SportModeState_(IdlStruct, typename="unitree_go.msg.dds_.SportModeState_")
     stamp: TimeSpec_ = field(default_factory=TimeSpec_)
     error_code: types.uint32 = 0
     imu_state: IMUState_ = field(default_factory=IMUState_)
-    mode: types.uint8 = 0
+    mode: types.byte = 0
     progress: types.float32 = 0.0
-    gait_type: types.uint8 = 0
+    gait_type: types.byte = 0
     foot_raise_height: types.float32 = 0.0
     position: types.array[types.float32, 3] = field(default_factory=lambda: [0.0] * 3)
     body_height: types.float32 = 0.0
@@ -157,6 +172,8 @@ class SportModeState_(IdlStruct, typename="unitree_go.msg.dds_.SportModeState_")
     foot_force: types.array[types.int16, 4] = field(default_factory=lambda: [0] * 4)
     foot_position_body: types.array[types.float32, 12] = field(default_factory=lambda: [0.0] * 12)
     foot_speed_body: types.array[types.float32, 12] = field(default_factory=lambda: [0.0] * 12)
+    path_point: types.array[PathPoint_, 10] = field(
+        default_factory=lambda: [PathPoint_() for _ in range(10)])
 
 
 # --- domain -----------------------------------------------------------------------------------
