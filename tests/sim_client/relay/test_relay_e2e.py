@@ -175,8 +175,10 @@ def test_relay_drives_the_fake_g1_and_stops_it(tmp_path: Path) -> None:
         assert "pose is" in text and "interrupted" in text, text[-2000:]
 
 
-def test_relay_episode_ends_at_the_goal(tmp_path: Path) -> None:
-    """A normal end (goal reached): exit 0, the summary on stdout, the robot told to stop."""
+def test_relay_episode_ends_at_the_goal_and_at_the_time_limit(tmp_path: Path) -> None:
+    """Normal ends: goal reached (exit 0) and the scenario's time limit (exit 1), each with the
+    summary on stdout, the shutdown logged and the robot told to stop. Every normal end used to
+    crash reading ``wd.wall0`` (issue 12, bug 3); SIGINT was the only end a test covered."""
     with _rig(tmp_path) as rig:
         relay = rig.relay("--goal", "1.3,1.5")
         out, _ = relay.communicate(timeout=60)
@@ -188,4 +190,18 @@ def test_relay_episode_ends_at_the_goal(tmp_path: Path) -> None:
         assert summary["commands_sent"] > 0 and summary["replans"] > 0
         assert "episode ended: goal_reached" in text
         last = [e for e in _events(rig.log) if e.get("api") == 7105][-1]
+        assert last["v"] == [0.0, 0.0, 0.0]
+
+        # the same robot, a far goal and a 2 s limit: the episode ends by the time limit
+        rig.scenario.write_text(json.dumps({**SCENARIO, "time_limit_s": 2.0}))
+        t = time.monotonic()
+        relay = rig.relay("--goal", "8.5,1.5")
+        out, _ = relay.communicate(timeout=60)
+        text = rig.err_path.read_text()
+        assert relay.returncode == 1, text[-2000:]
+        summary = json.loads(out.strip().splitlines()[-1])
+        assert summary["outcome"] == "time_limit", summary
+        assert 2.0 <= summary["t_end"] < 3.0 and summary["commands_sent"] > 0
+        assert "episode ended: time_limit" in text
+        last = [e for e in _events(rig.log) if e.get("api") == 7105 and e["t"] > t][-1]
         assert last["v"] == [0.0, 0.0, 0.0]
