@@ -8,7 +8,7 @@ import logging
 import sys
 
 from sim_client.cli.args import add_command, add_server, parse_range
-from sim_client.relay.homie import DEFAULT_HEIGHT, DEFAULT_URL
+from sim_client.relay.homie import DEFAULT_HEIGHT, DEFAULT_MEMBER, DEFAULT_URL
 from sim_client.relay.run import RelayRun, relay
 from sim_client.relay.watchdog import Limits
 
@@ -54,6 +54,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     r.add_argument("--lcm-url", default=DEFAULT_URL, help="LCM URL of the HOMIE backend")
     r.add_argument("--height", type=float, default=DEFAULT_HEIGHT,
                    help="HOMIE height command, m")
+    r.add_argument("--homie-member", default=DEFAULT_MEMBER,
+                   help="member name of HOMIE's command_lcmt (it enters the LCM fingerprint; "
+                   "a wrong one kills HOMIE's receive thread)")
     r.add_argument("--mocap-system", default="vicon",
                    help="motioncapture type: vicon, optitrack, qualisys, vrpn, ...")
     r.add_argument("--mocap-host", default="", help="mocap server hostname/IP")
@@ -77,6 +80,7 @@ def run(args: argparse.Namespace) -> int:
         limits=Limits(args.vx, args.vy, args.wz), goal=args.goal, seed=args.seed,
         solver=args.solver, margin=args.margin, domain=args.domain, interface=args.interface,
         peers=args.peers, set_fsm=args.set_fsm, lcm_url=args.lcm_url, height=args.height,
+        homie_member=args.homie_member,
         mocap_system=args.mocap_system, mocap_host=args.mocap_host, mocap_body=args.mocap_body,
         record=args.record,
     )

@@ -1,12 +1,16 @@
-"""HOMIE policy backend over LCM: channel ``pedal_command``, type ``command_lcmt`` (double[4]:
-vx, vy, yaw rate, height).
+"""HOMIE policy backend over LCM: channel ``pedal_command``, type ``command_lcmt``
+(``struct command_lcmt { double command[4]; }``: vx, vy, yaw rate, height).
 
 HOMIE keeps the last command forever, so this backend republishes from its own thread at
 ``rate_hz`` (50 Hz): the current command until its ttl ends, zeros (at the standing height)
 afterwards and after :meth:`stop`. The LCM encoding is written here (no generated code): an
 8-byte big-endian fingerprint, then the 4 doubles big-endian, per the LCM type specification.
-The member name (``cmd`` by default) enters the fingerprint; it could not be checked against
-HOMIE's own ``.lcm`` file here (docs/relay.md), hence the parameter.
+The member name enters the fingerprint: HOMIE's is ``command`` (fingerprint
+0xa0f4525d5254afa0); any other name gives another fingerprint, on which HOMIE's generated
+``decode`` raises inside its single LCM receive thread and kills it (issue 12), so its policy
+then runs on frozen state. The name stays a parameter (``--homie-member``) for a fork that
+renamed it; tests/sim_client/relay/test_homie.py checks the encoding against ``lcm-gen``'s
+output and a HOMIE-style receiver against our traffic.
 """
 
 from __future__ import annotations
@@ -18,6 +22,8 @@ import time
 DEFAULT_URL = "udpm://239.255.76.67:7667?ttl=255"
 CHANNEL = "pedal_command"
 DEFAULT_HEIGHT = 0.74
+#: the member name of HOMIE's ``command_lcmt``
+DEFAULT_MEMBER = "command"
 
 
 def _hash_update(v: int, c: int) -> int:
@@ -53,13 +59,15 @@ def lcm_fingerprint(members: list[tuple[str, str, list[str]]]) -> int:
     return ((v << 1) & 0xFFFFFFFFFFFFFFFF) + (v >> 63)
 
 
-def encode_command(values: tuple[float, float, float, float], member: str = "cmd") -> bytes:
+def encode_command(values: tuple[float, float, float, float],
+                   member: str = DEFAULT_MEMBER) -> bytes:
     """``command_lcmt`` bytes for (vx, vy, yaw rate, height)."""
     fp = lcm_fingerprint([(member, "double", ["4"])])
     return struct.pack(">Q4d", fp, *values)
 
 
-def decode_command(data: bytes, member: str = "cmd") -> tuple[float, float, float, float]:
+def decode_command(data: bytes,
+                   member: str = DEFAULT_MEMBER) -> tuple[float, float, float, float]:
     """Inverse of :func:`encode_command` (raises ValueError on a wrong fingerprint)."""
     fp, *vals = struct.unpack(">Q4d", data)
     if fp != lcm_fingerprint([(member, "double", ["4"])]):
@@ -72,7 +80,7 @@ class HomieBackend:
 
     def __init__(self, url: str = DEFAULT_URL, channel: str = CHANNEL,
                  height: float = DEFAULT_HEIGHT, rate_hz: float = 50.0,
-                 member: str = "cmd") -> None:
+                 member: str = DEFAULT_MEMBER) -> None:
         import lcm
 
         self.lcm = lcm.LCM(url)

@@ -18,7 +18,7 @@ from sim_client.client import ServiceClient
 from sim_client.nav.loop import Episode, NavConfig, run_episode
 from sim_client.nav.scenarios import load
 from sim_client.relay.base import Backend, PoseSource, RelayError
-from sim_client.relay.homie import HomieBackend
+from sim_client.relay.homie import DEFAULT_MEMBER, HomieBackend
 from sim_client.relay.mocap import MocapSource
 from sim_client.relay.watchdog import DryRunBackend, Limits, Watchdog, sigterm_as_interrupt
 
@@ -52,6 +52,7 @@ class RelayRun:
     set_fsm: int | None = None
     lcm_url: str = "udpm://239.255.76.67:7667?ttl=255"
     height: float = 0.74
+    homie_member: str = DEFAULT_MEMBER  # the member name of HOMIE's command_lcmt
     mocap_system: str = "vicon"
     mocap_host: str = ""
     mocap_body: str = "g1"
@@ -94,7 +95,7 @@ def _backend(run: RelayRun, domain: DdsDomain | None, stack: ExitStack) -> Backe
         log.info("loco FSM id %d", loco.get_fsm())
         return loco
     if run.backend == "homie":
-        homie = HomieBackend(run.lcm_url, height=run.height)
+        homie = HomieBackend(run.lcm_url, height=run.height, member=run.homie_member)
         stack.callback(homie.close)
         return homie
     raise RelayError(f"unknown backend {run.backend!r} (unitree | homie)")

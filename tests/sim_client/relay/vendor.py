@@ -54,3 +54,12 @@ def vendor_python() -> str:
 def vendor_bin(name: str) -> str:
     """A console script of the vendor venv (``lcm-gen``)."""
     return str(Path(vendor_python()).parent / name)
+
+
+def lcm_gen() -> str:
+    """``lcm-gen`` of the ``lcm`` package: this venv's (the dev extra ships it), else the
+    vendor venv's."""
+    import sys
+
+    own = Path(sys.executable).parent / "lcm-gen"
+    return str(own) if own.exists() else vendor_bin("lcm-gen")
