@@ -18,6 +18,10 @@ def _point(text: str) -> tuple[float, float]:
     return (x, y)
 
 
+def _ints(text: str) -> tuple[int, ...]:
+    return tuple(int(v) for v in text.split(","))
+
+
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     d = Limits()
     r = add_command(sub, "relay", "drive the physical robot through the service")
@@ -50,7 +54,16 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="unicast DDS peer address, repeatable (disables multicast; "
                    "default: multicast)")
     r.add_argument("--set-fsm", type=int,
-                   help="SetFsmId before starting, unitree backend (default: leave it)")
+                   help="SetFsmId before starting, unitree backend, e.g. 500 (the SDK's "
+                   "Start()); default: leave it (start locomotion with the remote)")
+    r.add_argument("--service-name", default="sport", choices=["sport", "loco"],
+                   help="the G1's locomotion RPC service: 'sport' from ai_sport 8.2 on, "
+                   "'loco' on older firmware")
+    r.add_argument("--walking-fsm", type=_ints,
+                   help="FSM ids in which velocities may be sent, comma-separated "
+                   "(default: 500,501,801)")
+    r.add_argument("--max-robot-errors", type=int, default=3,
+                   help="SetVelocity error answers in a row before giving up")
     r.add_argument("--lcm-url", default=DEFAULT_URL, help="LCM URL of the HOMIE backend")
     r.add_argument("--height", type=float, default=DEFAULT_HEIGHT,
                    help="HOMIE height command, m")
@@ -68,8 +81,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run one relay episode; summary JSON on stdout; 0 on goal reached, 1 otherwise, 130 on
-    Ctrl-C/SIGTERM (after the robot was stopped)."""
+    """Run one relay episode; summary JSON on stdout; 0 on goal reached, 1 otherwise (including
+    ``robot_error``), 130 on Ctrl-C/SIGTERM (after the robot was stopped), 2 when it cannot
+    start (no answer, not a walking mode)."""
     logging.basicConfig(level=logging.INFO, stream=sys.stderr,
                         format="koopnav-sim relay: %(message)s")
     logging.getLogger("httpx").setLevel(logging.WARNING)  # one line per request otherwise
@@ -79,7 +93,9 @@ def run(args: argparse.Namespace) -> int:
         request_deadline_s=args.request_deadline, replan_hz=args.replan_hz,
         limits=Limits(args.vx, args.vy, args.wz), goal=args.goal, seed=args.seed,
         solver=args.solver, margin=args.margin, domain=args.domain, interface=args.interface,
-        peers=args.peers, set_fsm=args.set_fsm, lcm_url=args.lcm_url, height=args.height,
+        peers=args.peers, set_fsm=args.set_fsm,
+        service_name=args.service_name, walking_fsm=args.walking_fsm,
+        max_robot_errors=args.max_robot_errors, lcm_url=args.lcm_url, height=args.height,
         homie_member=args.homie_member,
         mocap_system=args.mocap_system, mocap_host=args.mocap_host, mocap_body=args.mocap_body,
         record=args.record,

@@ -25,6 +25,11 @@ class RelayError(SimClientError):
     """The relay cannot start or continue (no pose, no robot, bad configuration)."""
 
 
+class BackendFailed(RelayError):
+    """The robot side refuses our commands (error answers in a row, a non-walking mode): the
+    episode ends (``robot_error``) after the robot was told to stop."""
+
+
 @dataclass(frozen=True)
 class PoseSample:
     """One planar state of the robot.

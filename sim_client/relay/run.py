@@ -17,7 +17,7 @@ from sim_client.bags import loop_trace, write_episode
 from sim_client.client import ServiceClient
 from sim_client.nav.loop import Episode, NavConfig, run_episode
 from sim_client.nav.scenarios import load
-from sim_client.relay.base import Backend, PoseSource, RelayError
+from sim_client.relay.base import Backend, BackendFailed, PoseSource, RelayError
 from sim_client.relay.homie import DEFAULT_MEMBER, HomieBackend
 from sim_client.relay.mocap import MocapSource
 from sim_client.relay.watchdog import DryRunBackend, Limits, Watchdog, sigterm_as_interrupt
@@ -50,6 +50,12 @@ class RelayRun:
     interface: str | None = None
     peers: list[str] | None = None
     set_fsm: int | None = None
+    #: the loco RPC service: "sport" from ai_sport 8.2 on, "loco" before (docs/relay.md)
+    service_name: str = "sport"
+    #: FSM ids in which velocities may be sent (None: unitree.WALKING_FSM_IDS)
+    walking_fsm: tuple[int, ...] | None = None
+    #: SetVelocity error answers in a row before the relay gives up
+    max_robot_errors: int = 3
     lcm_url: str = "udpm://239.255.76.67:7667?ttl=255"
     height: float = 0.74
     homie_member: str = DEFAULT_MEMBER  # the member name of HOMIE's command_lcmt
@@ -88,11 +94,13 @@ def _backend(run: RelayRun, domain: DdsDomain | None, stack: ExitStack) -> Backe
         from sim_client.relay.unitree import UnitreeLoco  # needs the optional cyclonedds
 
         assert domain is not None  # relay() opens it whenever the backend is unitree
-        loco = UnitreeLoco(domain)
+        loco = UnitreeLoco(domain, service=run.service_name, max_errors=run.max_robot_errors,
+                           walking=run.walking_fsm)
         stack.callback(loco.close)
         if run.set_fsm is not None:
             loco.set_fsm(run.set_fsm)
-        log.info("loco FSM id %d", loco.get_fsm())
+        log.info("%s service: FSM id %d (a walking mode)", run.service_name,
+                 loco.require_walking())
         return loco
     if run.backend == "homie":
         homie = HomieBackend(run.lcm_url, height=run.height, member=run.homie_member)
@@ -113,6 +121,8 @@ def relay(run: RelayRun) -> dict[str, Any]:
         stack.callback(source.close)
         backend = _backend(run, domain, stack)
         wd = Watchdog(source, backend, run.limits, run.deadline_s)
+        if hasattr(backend, "report"):
+            backend.report = wd.incident  # the backend's incidents in the same log
         client = stack.enter_context(ServiceClient(run.server))
         outcome = "interrupted"
         ep: Episode | None = None
@@ -120,6 +130,8 @@ def relay(run: RelayRun) -> dict[str, Any]:
             with sigterm_as_interrupt():
                 ep = run_episode(sc, cfg, client, wd, wd, goal)
                 outcome = ep.summary["outcome"]
+        except BackendFailed:
+            outcome = "robot_error"  # the watchdog logged it and stopped the robot
         except KeyboardInterrupt as exc:
             wd.close(f"interrupted ({exc or 'SIGINT'})")
             raise
@@ -135,6 +147,7 @@ def relay(run: RelayRun) -> dict[str, Any]:
     return {"outcome": outcome, "goal": [round(v, 3) for v in goal],
             "t_end": ep.summary["t_end"] if ep else None, "commands_sent": len(wd.sent),
             "replans": len(ep.replans) if ep else 0,
+            **({"robot": backend.stats()} if hasattr(backend, "stats") else {}),
             "incident_log": sorted([*_stamped(ep.incidents if ep else [], wd.wall0),
                                     *wd.incidents], key=lambda i: i["t"])}
 

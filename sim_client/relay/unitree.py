@@ -10,7 +10,8 @@ generated files say ``uint8`` and mean ``byte``), and every member must be decla
 down to ``SportModeState_.path_point`` that the relay never reads: a struct with fewer members
 is a different type and simply never matches.
 
-RPC: requests on ``rt/api/sport/request``, answers on ``rt/api/sport/response``; the header's
+RPC: requests on ``rt/api/<service>/request``, answers on ``rt/api/<service>/response`` (the
+service is ``sport`` from ai_sport 8.2 on, ``loco`` before: ``--service-name``); the header's
 ``identity.id`` is a per-request id, ``identity.api_id`` the API: 7105 SetVelocity
 (``{"velocity": [vx, vy, omega], "duration": d}``), 7101 SetFsmId (``{"data": id}``), 7001
 GetFsmId (answer ``{"data": id}``). Odometry: ``rt/odommodestate`` (``SportModeState_``).
@@ -19,8 +20,11 @@ GetFsmId (answer ``{"data": id}``). Odometry: ``rt/odommodestate`` (``SportModeS
 # No ``from __future__ import annotations``: cyclonedds resolves the IDL field types from the
 # real annotation objects and cannot resolve builtins (``str``) given as strings.
 import json
+import logging
+import math
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
@@ -31,7 +35,7 @@ from cyclonedds.pub import DataWriter
 from cyclonedds.sub import DataReader
 from cyclonedds.topic import Topic
 
-from sim_client.relay.base import RelayError
+from sim_client.relay.base import BackendFailed, RelayError
 
 if TYPE_CHECKING:
     # mypy reads cyclonedds as untyped (its IDL field annotations are a runtime DSL, see
@@ -41,12 +45,42 @@ if TYPE_CHECKING:
 else:
     from cyclonedds.idl import IdlStruct
 
-REQUEST_TOPIC = "rt/api/sport/request"
-RESPONSE_TOPIC = "rt/api/sport/response"
+#: the RPC service of the G1's built-in locomotion: ``sport`` from ai_sport 8.2 on (what
+#: unitree_sdk2_python's ``g1/loco`` client names it), ``loco`` on older firmware
+DEFAULT_SERVICE = "sport"
 ODOM_TOPIC = "rt/odommodestate"
 API_GET_FSM_ID = 7001
 API_SET_FSM_ID = 7101
 API_SET_VELOCITY = 7105
+#: the SDK's ``LocoClient.Start()`` (SetFsmId 500)
+FSM_START = 500
+#: FSM ids in which the G1 walks on SetVelocity (500 walk, 501 walk/run, 801 run: the ids
+#: unitree_sdk2's G1 headers list as the locomotion states); velocities are refused elsewhere
+WALKING_FSM_IDS = (500, 501, 801)
+#: what the error codes of an answer mean (unitree_sdk2py ``rpc/internal.py``; 7302 from the
+#: G1 loco service), for the incident messages
+ERROR_CODES = {3001: "unknown error", 3102: "client send failed", 3104: "client api timeout",
+               3201: "server send failed", 3202: "server internal error",
+               3203: "api not implemented by this service (firmware/service name?)",
+               3204: "bad api parameter", 3205: "lease denied (another client holds it)",
+               7302: "invalid fsm id"}
+
+
+def request_topic(service: str) -> str:
+    """``rt/api/<service>/request`` (the SDK's ``GetClientChannelName``)."""
+    return f"rt/api/{service}/request"
+
+
+def response_topic(service: str) -> str:
+    return f"rt/api/{service}/response"
+
+
+def describe(code: int) -> str:
+    """``7302 (invalid fsm id)``."""
+    return f"{code} ({ERROR_CODES.get(code, 'unknown code')})"
+
+
+log = logging.getLogger("koopnav.relay")
 
 
 # --- unitree_api::msg::dds_ -------------------------------------------------------------------
@@ -219,20 +253,47 @@ class UnitreeLoco:
     """:class:`~sim_client.relay.base.Backend` over the loco RPC.
 
     ``send`` publishes SetVelocity without waiting for the answer (a blocking call per tick
-    would cost the loop a round trip); a reader thread counts answers and remembers the last
-    error code, and :meth:`call` waits for one answer (FSM queries at start-up).
+    would cost the loop a round trip); a reader thread takes the answers. Acting on them:
+
+    * an answer to SetVelocity with a non-zero code is an incident (``report``), and the robot
+      is told to stop at once; after ``max_errors`` such answers in a row the backend has
+      *failed*: the next ``send`` raises :class:`~sim_client.relay.base.BackendFailed` (the
+      relay stops the robot and ends the episode as ``robot_error``);
+    * velocities are sent only while the FSM is a walking mode (``walking``): the relay checks
+      it before the first command (:meth:`require_walking`), and ``send`` asks again every
+      ``fsm_period_s`` without waiting; an answer outside ``walking`` fails the backend too.
+
+    :meth:`call` waits for one answer (FSM queries at start-up).
     """
 
-    def __init__(self, domain: DdsDomain) -> None:
+    def __init__(self, domain: DdsDomain, service: str = DEFAULT_SERVICE, max_errors: int = 3,
+                 walking: tuple[int, ...] | None = None, fsm_period_s: float = 1.0,
+                 report: Callable[[str, str, str], None] | None = None) -> None:
         self.domain = domain
-        self.writer = DataWriter(domain.participant, domain.topic(REQUEST_TOPIC, Request_))
-        self.reader = DataReader(domain.participant, domain.topic(RESPONSE_TOPIC, Response_))
+        self.service = service
+        self.max_errors = max_errors
+        self.walking = walking or WALKING_FSM_IDS
+        self.fsm_period_s = fsm_period_s
+        #: ``report(kind, message, action)``: the relay sets it to the watchdog's incident log
+        self.report = report or (lambda kind, msg, action: log.warning("%s: %s -> %s", kind,
+                                                                       msg, action))
+        self.writer = DataWriter(domain.participant,
+                                 domain.topic(request_topic(service), Request_))
+        self.reader = DataReader(domain.participant,
+                                 domain.topic(response_topic(service), Response_))
         self._next_id = int(time.time() * 1e6)  # unique across restarts, like the SDK's ids
         self._lock = threading.Lock()
         self._answers: dict[int, Response_] = {}
         self._pending: set[int] = set()
+        self._fsm_queries: set[int] = set()
+        self._stops: set[int] = set()  # ids of our stop requests (an error there: no re-stop)
+        self._fsm_asked = -math.inf
+        self.requests: dict[int, int] = {}  # api id -> requests sent
         self.responses = 0
-        self.last_error: int | None = None
+        self.errors: list[tuple[int, int]] = []  # (api id, code) of every error answer
+        self._in_a_row = 0
+        self.fsm: int | None = None
+        self.failure: str | None = None
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._read, name="loco-responses", daemon=True)
         self._thread.start()
@@ -240,23 +301,65 @@ class UnitreeLoco:
     def _read(self) -> None:
         while not self._stop.is_set():
             for r in self.reader.take(32):
-                if not isinstance(r, Response_):
-                    continue
-                with self._lock:
-                    self.responses += 1
-                    if r.header.status.code != 0:
-                        self.last_error = r.header.status.code
-                    if r.header.identity.id in self._pending:
-                        self._answers[r.header.identity.id] = r
+                if isinstance(r, Response_):
+                    self._answer(r)
             self._stop.wait(0.005)
 
+    def _answer(self, r: Response_) -> None:
+        rid, api, code = r.header.identity.id, r.header.identity.api_id, r.header.status.code
+        stop = False
+        with self._lock:
+            self.responses += 1
+            if rid in self._pending:
+                self._answers[rid] = r
+            if rid in self._fsm_queries:
+                self._fsm_queries.discard(rid)
+                self._fsm_answer(r)
+            if api != API_SET_VELOCITY:
+                return
+            if code == 0:
+                self._in_a_row = 0
+                self._stops.discard(rid)
+                return
+            self.errors.append((api, code))
+            self._in_a_row += 1
+            # a failed stop is not answered by another stop (that would loop at the round-trip
+            # rate); the robot's own duration and the watchdog's repeats still apply
+            stop = rid not in self._stops
+            self._stops.discard(rid)
+            if self._in_a_row >= self.max_errors and self.failure is None:
+                self.failure = (f"{self._in_a_row} SetVelocity answers in a row with an error "
+                                f"code, the last {describe(code)}")
+        if stop:
+            self.report("robot_error", f"SetVelocity answered {describe(code)}", "stop")
+            self.stop()
+
+    def _fsm_answer(self, r: Response_) -> None:
+        """A periodic FSM query answered (under the lock)."""
+        if r.header.status.code != 0:
+            return  # the query failed: the next one decides
+        try:
+            self.fsm = int(json.loads(r.data).get("data"))
+        except (ValueError, TypeError, AttributeError):
+            return
+        if self.fsm not in self.walking and self.failure is None:
+            self.failure = (f"the FSM id is now {self.fsm}, not a walking mode "
+                            f"{list(self.walking)}")
+
     def request(self, api_id: int, parameter: dict[str, Any] | None = None,
-                wait: bool = False) -> int:
+                wait: bool = False, track: set[int] | None = None) -> int:
+        """Write one request; its id. ``wait``: keep the answer for :meth:`call`; ``track``:
+        a set the id joins before the write (so no answer can come first)."""
         with self._lock:
             self._next_id += 1
             rid = self._next_id
             if wait:
                 self._pending.add(rid)
+            if track is not None:
+                if len(track) > 1000:  # unanswered ones (robot gone): keep it bounded
+                    track.clear()
+                track.add(rid)
+            self.requests[api_id] = self.requests.get(api_id, 0) + 1
         req = Request_(header=RequestHeader_(identity=RequestIdentity_(id=rid, api_id=api_id)),
                        parameter=json.dumps(parameter) if parameter is not None else "")
         self.writer.write(req)
@@ -273,25 +376,57 @@ class UnitreeLoco:
             if r is not None:
                 self._pending.discard(rid)
                 if r.header.status.code != 0:
-                    raise RelayError(f"loco api {api_id} answered code {r.header.status.code}")
+                    raise RelayError(f"{self.service} api {api_id} answered code "
+                                     f"{describe(r.header.status.code)}")
                 return json.loads(r.data) if r.data else {}
             time.sleep(0.005)
         self._pending.discard(rid)
-        raise RelayError(f"no answer from the loco service to api {api_id} in {timeout:.1f} s "
-                         "(is the robot on this DDS domain/interface and in built-in mode?)")
+        other = "loco" if self.service == "sport" else "sport"
+        raise RelayError(
+            f"no answer from the {self.service!r} service to api {api_id} in {timeout:.1f} s "
+            "(is the robot on this DDS domain/interface and in its built-in locomotion? The "
+            f"G1's service is 'sport' from ai_sport 8.2 on, 'loco' before: try "
+            f"--service-name {other})")
 
     def get_fsm(self) -> int:
-        return int(self.call(API_GET_FSM_ID).get("data", -1))
+        self.fsm = int(self.call(API_GET_FSM_ID).get("data", -1))
+        return self.fsm
 
     def set_fsm(self, fsm_id: int) -> None:
         self.call(API_SET_FSM_ID, {"data": int(fsm_id)})
 
+    def require_walking(self) -> int:
+        """The FSM id, or :class:`RelayError` when it is not a walking mode (nothing sent)."""
+        fsm = self.get_fsm()
+        if fsm not in self.walking:
+            raise RelayError(
+                f"the robot's FSM id is {fsm}, not a walking mode {list(self.walking)}: "
+                f"start the built-in locomotion with the remote (or --set-fsm {FSM_START}, "
+                "the SDK's Start()) and run the relay again; no velocity was sent")
+        self._fsm_asked = time.monotonic()
+        return fsm
+
     def send(self, vx: float, vy: float, wz: float, ttl: float) -> None:
+        if self.failure is not None:
+            raise BackendFailed(self.failure)
+        now = time.monotonic()
+        if now - self._fsm_asked >= self.fsm_period_s:
+            self._fsm_asked = now
+            self.request(API_GET_FSM_ID, track=self._fsm_queries)
         self.request(API_SET_VELOCITY, {"velocity": [vx, vy, wz], "duration": ttl})
 
     def stop(self) -> None:
         # The SDK's StopMove is SetVelocity(0, 0, 0); a short duration is enough: it is zero.
-        self.request(API_SET_VELOCITY, {"velocity": [0.0, 0.0, 0.0], "duration": 1.0})
+        self.request(API_SET_VELOCITY, {"velocity": [0.0, 0.0, 0.0], "duration": 1.0},
+                     track=self._stops)
+
+    def stats(self) -> dict[str, Any]:
+        """What the summary reports: requests per api, answers, error answers, the FSM id."""
+        with self._lock:
+            return {"service": self.service, "requests": dict(self.requests),
+                    "responses": self.responses,
+                    "error_codes": [code for _, code in self.errors], "fsm": self.fsm,
+                    "failure": self.failure}
 
     def close(self) -> None:
         try:

@@ -33,7 +33,7 @@ from types import FrameType
 from typing import Any, TextIO
 
 from sim_client.nav.loop import RobotState
-from sim_client.relay.base import Backend, PoseSource, RelayError
+from sim_client.relay.base import Backend, BackendFailed, PoseSource, RelayError
 
 log = logging.getLogger("koopnav.relay")
 
@@ -142,7 +142,12 @@ class Watchdog:
                     self.incident("recovered", f"fresh plan and pose again after: {self._stale}",
                                   action="resume")
                     self._stale = None
-                self.backend.send(*cmd, ttl=self.deadline_s)
+                try:
+                    self.backend.send(*cmd, ttl=self.deadline_s)
+                except BackendFailed as exc:
+                    self.incident("robot_error", f"giving up: {exc}")
+                    self._safe_stop()
+                    raise
                 self.sent.append((now - self.t0, cmd))
             else:
                 self._enter_stale(now, pose_reason)

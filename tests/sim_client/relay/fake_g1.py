@@ -36,8 +36,9 @@ def main() -> int:
     a = ap.parse_args()
 
     dom = U.DdsDomain(a.domain, U.dds_config("lo", ["127.0.0.1"]))
-    reqs = U.DataReader(dom.participant, dom.topic(U.REQUEST_TOPIC, U.Request_))
-    resp = U.DataWriter(dom.participant, dom.topic(U.RESPONSE_TOPIC, U.Response_))
+    service = U.DEFAULT_SERVICE
+    reqs = U.DataReader(dom.participant, dom.topic(U.request_topic(service), U.Request_))
+    resp = U.DataWriter(dom.participant, dom.topic(U.response_topic(service), U.Response_))
     odom = U.DataWriter(dom.participant, dom.topic(U.ODOM_TOPIC, U.SportModeState_))
     logf = open(a.log, "a", buffering=1)  # noqa: SIM115 - lives as long as the process
 
@@ -57,7 +58,7 @@ def main() -> int:
     v = [0.0, 0.0, 0.0]
     target = [0.0, 0.0, 0.0]
     until = 0.0
-    fsm = 200
+    fsm = U.FSM_START
     dt = 0.01
     last = time.monotonic()
     tick = 0
