@@ -13,9 +13,10 @@ imports inside functions; ``if TYPE_CHECKING:`` blocks are annotations only and 
 * the HTTP boundary: fastapi and pydantic only in ``service.api``, ``service.core`` and the app
   factory / CLI;
 * in ``sim_client``: the relay depends on the loop, the client, the errors, the scenarios, the
-  bag writer (``sim_client.bags``, a leaf) and the robot constants only (never on the simulated
-  robot, data collection or the experiments); the loop reaches neither mujoco nor torch;
-  experiments do not import each other.
+  bag writer (``sim_client.bags``, a leaf), the collection's command schedules and log format
+  (``sim_client.data.commands`` / ``.logformat``) and the robot constants only (never on the
+  simulated robot, the simulator's collection or the experiments); the loop reaches neither
+  mujoco nor torch; experiments do not import each other.
 """
 
 from __future__ import annotations
@@ -169,7 +170,10 @@ def test_lazy_imports_only_for_optional_packages() -> None:
 
 
 def test_the_relay_depends_on_the_loop_only() -> None:
+    # sim_client.data.commands / .logformat: the collection strategies and log format that
+    # ``relay collect`` shares with the simulator's collection (numpy and the constants only)
     allowed = {"sim_client", "sim_client.bags", "sim_client.client", "sim_client.errors",
+               "sim_client.data", "sim_client.data.commands", "sim_client.data.logformat",
                "sim_client.g1",
                "sim_client.g1.constants", "sim_client.nav", "sim_client.nav.loop",
                "sim_client.nav.scenarios"}

@@ -30,7 +30,6 @@ yaw, vx, vy, wz, cmd_vx, cmd_vy, cmd_wz, phase; yaw unwrapped, i.e. continuous),
 
 from __future__ import annotations
 
-import io
 import json
 import multiprocessing as mp
 import os
@@ -50,26 +49,13 @@ from sim_client.data.commands import (
     check_strategy,
     make_schedule,
 )
+from sim_client.data.logformat import LOG_COLUMNS, LOG_FORMAT_VERSION, format_csv, log_name
 from sim_client.errors import ConfigError
 from sim_client.g1 import constants as C
 from sim_client.g1.assets import check
 from sim_client.g1.policy import BatchedPolicy, load_weights
 from sim_client.g1.sim import G1BatchSim
 
-LOG_COLUMNS: tuple[str, ...] = (
-    "t",
-    "px",
-    "py",
-    "yaw",
-    "vx",
-    "vy",
-    "wz",
-    "cmd_vx",
-    "cmd_vy",
-    "cmd_wz",
-    "phase",
-)
-LOG_FORMAT_VERSION = 1
 #: a batch reports its progress every this many policy ticks (0.5 s of simulated time)
 REPORT_TICKS = 25
 #: how often (wall seconds) the parent reads the workers' progress counter
@@ -261,19 +247,6 @@ def simulate_batch(
         meta = _meta(cfg, idx, strategy, sch, tick, keep, settle, settle + rows_n)
         out.append(TrajectoryResult(index=int(idx), rows=rows, meta=meta))
     return out
-
-
-def format_csv(rows: np.ndarray) -> str:
-    """CSV text with a header; fixed formats so identical rows give identical bytes."""
-    buf = io.StringIO()
-    buf.write(",".join(LOG_COLUMNS) + "\n")
-    for r in rows:
-        buf.write(f"{r[0]:.3f}," + ",".join(f"{v:.9g}" for v in r[1:10]) + f",{r[10]:.4f}\n")
-    return buf.getvalue()
-
-
-def log_name(index: int) -> str:
-    return f"traj_{index:05d}"
 
 
 LOG_FORMATS = ("csv", "mcap")

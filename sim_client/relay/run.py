@@ -109,6 +109,20 @@ def _backend(run: RelayRun, domain: DdsDomain | None, stack: ExitStack) -> Backe
     raise RelayError(f"unknown backend {run.backend!r} (unitree | homie)")
 
 
+def open_robot(run: RelayRun, stack: ExitStack) -> Watchdog:
+    """The pose source and the backend of ``run`` behind a :class:`Watchdog` (the backend's
+    own incidents go to the watchdog's log); ``stack`` closes them. Shared by ``relay`` and
+    ``relay collect``."""
+    domain = _domain(run) if run.backend == "unitree" or run.pose == "odom" else None
+    source = _pose_source(run, domain)
+    stack.callback(source.close)
+    backend = _backend(run, domain, stack)
+    wd = Watchdog(source, backend, run.limits, run.deadline_s)
+    if hasattr(backend, "report"):
+        backend.report = wd.incident
+    return wd
+
+
 def relay(run: RelayRun) -> dict[str, Any]:
     """One episode on the robot; returns the summary (outcome, incidents, sent commands)."""
     sc = load(run.scenario)
@@ -116,13 +130,8 @@ def relay(run: RelayRun) -> dict[str, Any]:
     cfg = NavConfig(model_id=run.model_id, solver=run.solver, margin=run.margin,
                     replan_hz=run.replan_hz, deadline_s=run.request_deadline_s)
     with ExitStack() as stack:
-        domain = _domain(run) if run.backend == "unitree" or run.pose == "odom" else None
-        source = _pose_source(run, domain)
-        stack.callback(source.close)
-        backend = _backend(run, domain, stack)
-        wd = Watchdog(source, backend, run.limits, run.deadline_s)
-        if hasattr(backend, "report"):
-            backend.report = wd.incident  # the backend's incidents in the same log
+        wd = open_robot(run, stack)
+        backend = wd.backend
         client = stack.enter_context(ServiceClient(run.server))
         outcome = "interrupted"
         ep: Episode | None = None
