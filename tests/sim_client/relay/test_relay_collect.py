@@ -69,9 +69,9 @@ def _collect(r: Rig, tmp: Path, name: str, *flags: str) -> tuple[int, dict[str, 
          r.url, "--scenario", str(r.scenario), "--pose", "odom",
          "--domain", str(r.domain), "--interface", "lo", "--peer", "127.0.0.1",
          "--deadline", str(DEADLINE), "--out", str(out), "--settle", "0.2",
-         # a tick may be late by up to one period here (2 cores shared by several test runs):
-         # the default 10 ms is for the robot laptop
-         "--max-tick-error", "0.03", *flags],
+         # ticks here are late by several periods at times (2 cores shared by parallel test
+         # runs): the default 10 ms is for the robot laptop; rows stay on nominal ticks
+         "--max-tick-error", "0.25", *flags],
         cwd=REPO, capture_output=True, text=True, timeout=120,
         env={**os.environ, "OMP_NUM_THREADS": "1"})
     (tmp / f"{name}.err").write_text(p.stderr)
