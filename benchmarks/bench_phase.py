@@ -8,7 +8,8 @@ simulator's true clock) and ``phase=False``, with the same dataset spec (``Datas
 dt 0.5 s, windows of 16, 20 % of the logs held out by trajectory, seed 0), through the
 service's own ``run_fit`` (the path ``POST /v1/fits`` takes), and reports the held-out metrics:
 one-step RMSE (phys, position, velocity, each component) and the 12-step rollout position and
-phys RMSE, plus the ratios no-phase / phase.
+phys RMSE, plus the ratios no-phase / phase; the integrator kind (no data, no phase) is fitted
+too, as the floor.
 
 Usage: python benchmarks/bench_phase.py --logs DIR [--out bench-results/phase.json]
 (DIR: ``koopnav-sim collect`` output, e.g. 60 trajectories x 60 s; docs/relay.md).
@@ -46,9 +47,11 @@ def main() -> int:
     trajs = [parse_log(f.read_bytes(), f.name, max_samples=10**7) for f in files]
     dataset = DatasetSpec()
     results: dict[str, Any] = {}
-    for name, phase in (("phase", True), ("no_phase", False)):
+    # the integrator (no data, no phase) as the floor any fitted model must beat
+    for name, spec in (("phase", ModelSpec(phase=True)), ("no_phase", ModelSpec(phase=False)),
+                       ("integrator", ModelSpec(kind="integrator", phase=False))):
         t0 = time.perf_counter()
-        r = run_fit(trajs, ModelSpec(phase=phase), dataset)
+        r = run_fit(trajs, spec, dataset)
         m = r.metrics
         results[name] = {
             "label": r.label, "fit_s": round(time.perf_counter() - t0, 2),

@@ -121,6 +121,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     c.add_argument("--stop-file", help="end the run when this file appears (operator stop)")
     c.add_argument("--upload", action="store_true",
                    help="POST each log to the service (--server) at the end")
+    c.add_argument("--fit", action="store_true",
+                   help="after --upload, fit a model on the logs: se2_koopman without phase "
+                   "(hardware has no gait phase; docs/relay.md has the cost)")
+    c.add_argument("--fit-spec", default="{}",
+                   help="JSON merged into the fit body, e.g. '{\"window\": 8}'; its \"model\" "
+                   "into the model (phase stays false unless set)")
     c.set_defaults(run=run_collect, parser=c)
 
 
@@ -177,6 +183,13 @@ def run_collect(args: argparse.Namespace) -> int:
     _logging()
     if args.upload and not args.server:
         args.parser.error("--upload needs --server")
+    if args.fit and not args.upload:
+        args.parser.error("--fit needs --upload")
+    try:
+        fit_body = json.loads(args.fit_spec)
+        assert isinstance(fit_body, dict)
+    except (ValueError, AssertionError):
+        args.parser.error(f"--fit-spec is not a JSON object: {args.fit_spec!r}")
     cr = CollectRun(
         robot=_robot(args, model_id=""), out=args.out, trajectories=args.trajectories,
         duration_s=args.duration, strategy=args.strategy, seed=args.seed,
@@ -184,7 +197,7 @@ def run_collect(args: argparse.Namespace) -> int:
                                wz=args.range_wz or args.wz, interval_s=args.interval),
         settle_s=args.settle, margin=args.fence_margin, soft=args.fence_soft,
         home_speed=args.home_speed, stop_file=args.stop_file, upload=args.upload,
-        max_tick_error_s=args.max_tick_error)
+        max_tick_error_s=args.max_tick_error, fit=args.fit, fit_body=fit_body)
     try:
         s = collect(cr)
     except KeyboardInterrupt:

@@ -52,6 +52,11 @@ from sim_client.relay.watchdog import Watchdog, sigterm_as_interrupt
 
 log = logging.getLogger("koopnav.relay")
 
+#: what ``relay collect --fit`` fits: the default structured model *without* phase, because
+#: hardware reports no gait phase; on held-out simulator logs it loses ~10 % of 12-step
+#: position accuracy against the true phase (benchmarks/bench_phase.py, docs/relay.md)
+FIT_MODEL: dict[str, Any] = {"kind": "se2_koopman", "phase": False}
+
 
 @dataclass(frozen=True)
 class Geofence:
@@ -129,6 +134,10 @@ class CollectRun:
     home_speed: float = 0.2
     stop_file: str | None = None
     upload: bool = False
+    #: after the upload, fit a model on the logs: FIT_MODEL (phase-free, docs/relay.md) with
+    #: ``fit_body`` merged in (its "model" into the model)
+    fit: bool = False
+    fit_body: dict[str, Any] = field(default_factory=dict)
     min_samples: int = 25
     #: a tick further than this from its nominal time ends the trajectory (half a period)
     max_tick_error_s: float = 0.01
@@ -194,8 +203,9 @@ def collect(run: CollectRun) -> dict[str, Any]:
         finally:
             wd.close(f"collection ended: {outcome}")
     uploaded = _upload(run, out, written) if run.upload and written else []
+    fitted = _fit(run, uploaded) if run.fit and uploaded else {}
     summary = {"outcome": outcome, "trajectories": len(written), "logs": written,
-               "uploaded": uploaded, "out": str(out),
+               "uploaded": uploaded, **fitted, "out": str(out),
                "incident_log": sorted(wd.incidents, key=lambda e: e["t"])}
     (out / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     return summary
@@ -290,3 +300,20 @@ def _upload(run: CollectRun, out: Path, names: list[str]) -> list[str]:
             ids.append(str(client.upload_log(out / n)["id"]))
             log.info("uploaded %s as log %s", n, ids[-1])
         return ids
+
+
+def _fit(run: CollectRun, log_ids: list[str]) -> dict[str, Any]:
+    """Fit :data:`FIT_MODEL` (with ``run.fit_body`` merged) on the uploaded logs; the model id
+    and its held-out metrics."""
+    body = {**run.fit_body, "logs": log_ids,
+            "model": {**FIT_MODEL, **run.fit_body.get("model", {})}}
+    with ServiceClient(run.robot.server) as client:
+        job = client.wait(client.start_fit(body), progress=False)
+        model_id = str(job["model_id"])
+        metrics = client.model(model_id).get("metrics") or {}
+    log.info("fitted model %s (%s)", model_id, body["model"])
+    keep = ("split", "rmse_phys", "rmse_pos", "rmse_vel")
+    return {"model_id": model_id, "fit_model": body["model"],
+            "fit_metrics": {**{k: metrics[k] for k in keep if k in metrics},
+                            **({"rmse_pos_12": metrics["rollout_rmse_pos"][-1]}
+                               if metrics.get("rollout_rmse_pos") else {})}}

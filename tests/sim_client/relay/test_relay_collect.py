@@ -87,13 +87,18 @@ def test_relay_collect_on_the_vendor_g1(tmp_path: Path) -> None:
     with rig(tmp_path, [*g1, "--start", "4.5,3.0,0.0"]) as r:
         r.scenario.write_text(json.dumps({**SCENARIO, "bounds": list(BOX)}))
 
-        # 1. three trajectories, uploaded; the service reads them back
+        # 1. three trajectories, uploaded (the service reads them back) and fitted phase-free
+        # (short windows: the logs are 2 s)
         rc, s = _collect(r, tmp_path, "c1", "--trajectories", "3", "--duration", "2",
                          "--seed", "7", "--vx=-0.2,0.2", "--vy=-0.1,0.1", "--wz=-0.3,0.3",
-                         "--upload")
+                         "--upload", "--fit", "--fit-spec",
+                         '{"dt": 0.1, "window": 6, "validation_fraction": 0}')
         assert rc == 0, (tmp_path / "c1.err").read_text()[-2000:]
         assert s["outcome"] == "completed" and s["trajectories"] == 3
         assert len(s["uploaded"]) == 3
+        assert s["fit_model"] == {"kind": "se2_koopman", "phase": False}
+        model = httpx.get(f"{r.url}/v1/models/{s['model_id']}", timeout=5).json()
+        assert model["spec"]["kind"] == "se2_koopman" and model["spec"]["phase"] is False, model
         cfg = CommandConfig(vx=(-0.2, 0.2), vy=(-0.1, 0.1), wz=(-0.3, 0.3))
         for i, (name, log_id) in enumerate(zip(s["logs"], s["uploaded"], strict=True)):
             f = tmp_path / "c1" / name
