@@ -31,9 +31,10 @@ def _add_robot_args(r: argparse.ArgumentParser) -> None:
     d = Limits()
     # not required here: ``relay`` needs it, ``relay collect`` only with --upload (checked in
     # run/run_collect: a required option on the parent parser would reject ``relay collect``)
-    r.add_argument("--server", help="service base URL, e.g. http://127.0.0.1:8000")
+    r.add_argument("--server", help="service base URL, e.g. http://127.0.0.1:8000 (relay "
+                   "needs it; relay collect only with --upload; default: none)")
     r.add_argument("--scenario", help="scenario name or JSON file, in the pose source's frame "
-                   "(required)")
+                   "(needed; default: none)")
     r.add_argument("--backend", choices=["unitree", "homie"], default="unitree",
                    help="what walks the robot: Unitree loco over DDS, or HOMIE over LCM")
     r.add_argument("--pose", choices=["odom", "mocap"], default="odom",
@@ -77,8 +78,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     r = add_command(sub, "relay", "drive the physical robot through the service "
                     "(and 'relay collect': collect data on it)")
     _add_robot_args(r)
-    r.add_argument("--model", help="model id (required); without phase unless the backend "
-                   "provides it (Unitree odometry and mocap do not)")
+    r.add_argument("--model", help="model id (needed; default: none); without phase unless the "
+                   "backend provides it (Unitree odometry and mocap do not)")
     r.add_argument("--request-deadline", type=float, default=0.25, help="HTTP timeout, s")
     r.add_argument("--replan-hz", type=float, default=10.0, help="replanning rate")
     r.add_argument("--goal", type=_point,
@@ -118,7 +119,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     c.add_argument("--max-tick-error", type=float, default=0.01,
                    help="a tick further than this from its nominal time (k x 0.02 s) ends the "
                    "trajectory, s")
-    c.add_argument("--stop-file", help="end the run when this file appears (operator stop)")
+    c.add_argument("--stop-file", help="end the run when this file appears (operator stop; "
+                   "default: none, Ctrl-C or SIGTERM only)")
     c.add_argument("--upload", action="store_true",
                    help="POST each log to the service (--server) at the end")
     c.add_argument("--fit", action="store_true",

@@ -28,7 +28,9 @@ def test_the_subcommands_keep_their_names_and_every_option_says_what_it_does() -
     commands = _subparsers(build_parser())
     assert list(commands) == COMMANDS
     parsers = {**commands, **{f"assets {k}": v for k, v in
-                              _subparsers(commands["assets"]).items()}}
+                              _subparsers(commands["assets"]).items()},
+               **{f"relay {k}": v for k, v in _subparsers(commands["relay"]).items()}}
+    assert "relay collect" in parsers
     missing: list[str] = []
     for name, p in parsers.items():
         formatter = p._get_formatter()
