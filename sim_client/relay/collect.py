@@ -48,7 +48,7 @@ from sim_client.nav.loop import RobotState
 from sim_client.nav.scenarios import Scenario, load, min_signed_distance
 from sim_client.relay.base import BackendFailed, RelayError
 from sim_client.relay.run import RelayRun, open_robot
-from sim_client.relay.watchdog import Watchdog, sigterm_as_interrupt
+from sim_client.relay.watchdog import Limits, Watchdog, sigterm_as_interrupt
 
 log = logging.getLogger("koopnav.relay")
 
@@ -126,8 +126,9 @@ class CollectRun:
     duration_s: float
     strategy: str = "all"
     seed: int = 0
+    #: the schedules' ranges; default: the relay's clamp limits
     commands: CommandConfig = field(default_factory=lambda: CommandConfig(
-        vx=(-0.3, 0.6), vy=(-0.3, 0.3), wz=(-0.8, 0.8)))
+        vx=Limits().vx, vy=Limits().vy, wz=Limits().wz))
     settle_s: float = 1.0
     margin: float = 0.5
     soft: float = 0.5
@@ -175,10 +176,11 @@ def collect(run: CollectRun) -> dict[str, Any]:
         try:
             with sigterm_as_interrupt():
                 for i in range(run.trajectories):
-                    strategy = STRATEGIES[i % 3] if run.strategy == "all" else run.strategy
+                    strategy = check_strategy(STRATEGIES[i % 3] if run.strategy == "all"
+                                              else run.strategy)
                     rng = np.random.default_rng(np.random.SeedSequence(run.seed,
                                                                        spawn_key=(i,)))
-                    sch = make_schedule(strategy, ticks, run.commands, rng)  # type: ignore[arg-type]
+                    sch = make_schedule(strategy, ticks, run.commands, rng)
                     rows: list[list[float]] = []
                     meta: dict[str, Any] = {}
                     try:
