@@ -13,6 +13,7 @@ the tangent line), which is what the MPC's distance constraints use (paper secti
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
@@ -58,10 +59,15 @@ Obstacle = Circle | Box | Polygon | Segment
 def validate(obs: Obstacle, field: str = "obstacles") -> None:
     """Refuse degenerate or non-finite shapes with a message naming ``field``."""
     for part, numbers in _parts(obs):
-        vals = np.asarray(numbers, dtype=np.float64)
-        if not np.all(np.isfinite(vals)):
+        # plain floats, not numpy: a handful of numbers per shape (issue 16's profile)
+        try:
+            vals = [float(v) for v in numbers]
+        except (TypeError, ValueError):
+            raise InvalidInput("obstacle coordinates must be numbers",
+                               field=f"{field}.{part}") from None
+        if not all(math.isfinite(v) for v in vals):
             raise InvalidInput("obstacle coordinates must be finite", field=f"{field}.{part}")
-        if np.any(np.abs(vals) > MAX_COORDINATE):
+        if any(abs(v) > MAX_COORDINATE for v in vals):
             # refused, never dropped: a shape too large to compute with must not be ignored
             raise InvalidInput(f"obstacle {part} must be within +-{MAX_COORDINATE:g} m",
                                field=f"{field}.{part}")

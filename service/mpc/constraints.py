@@ -30,6 +30,7 @@ import numpy as np
 from service.arrays import BoolArray, FloatArray, IndexArray
 from service.geometry import Box, Circle, Obstacle, Polygon, Segment, box_vertices
 from service.geometry import distance_and_gradient as sd_grad
+from service.mpc.obstacle_set import obstacle_set
 from service.mpc.problem import FootprintCircle
 
 
@@ -133,8 +134,10 @@ class ObstacleField:
         self.margin = float(margin)
         self.prune = float(prune_distance)
         self.gamma = float(gamma)
-        bc, self.br = bounding_circles(obstacles)
-        self.bc = (bc - self.origin[:2]) @ self._R  # centres in the local frame
+        # packed (and validated) once per obstacle tuple: vectorised distance queries
+        self.packed = obstacle_set(obstacles)
+        self.br = self.packed.br
+        self.bc = (self.packed.bc - self.origin[:2]) @ self._R  # centres in the local frame
 
     @property
     def obstacles(self) -> tuple[Obstacle, ...]:
@@ -151,6 +154,12 @@ class ObstacleField:
         d, g = sd_grad(self.world[j], pts @ self._R.T + self.origin[:2])
         return d, g @ self._R
 
+    def _sd_all(self, idx: IndexArray, pts: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """sd (P, m) and local-frame gradients (P, m, 2) of world obstacles ``idx`` at local
+        points ``pts`` (P, 2), all in one vectorised query."""
+        d, g = self.packed.distance_and_gradient(idx, pts @ self._R.T + self.origin[:2])
+        return d, g @ self._R
+
     def lower_bounds(self, centres: FloatArray) -> FloatArray:
         """Lower bound (J,) of min over centres of sd_j - r_i - margin."""
         if not self.obstacles:
@@ -165,13 +174,9 @@ class ObstacleField:
         within = self.prune if within is None else within
         H1, nc, _ = centres.shape
         idx = np.flatnonzero(self.lower_bounds(centres) < within)
-        sd = np.zeros((H1, nc, idx.shape[0]))
-        g = np.zeros((H1, nc, idx.shape[0], 2))
-        pts = centres.reshape(-1, 2)
-        for col, j in enumerate(idx):
-            d, gr = self._sd(int(j), pts)
-            sd[:, :, col] = d.reshape(H1, nc)
-            g[:, :, col] = gr.reshape(H1, nc, 2)
+        d, gr = self._sd_all(idx, centres.reshape(-1, 2))
+        sd = d.reshape(H1, nc, idx.shape[0])
+        g = gr.reshape(H1, nc, idx.shape[0], 2)
         h = sd - self.radii[None, :, None] - self.margin
         return Near(idx, sd, g, h)
 
@@ -204,8 +209,7 @@ class ObstacleField:
         return coef[act], rhs[act]
 
     def min_clearance(self, centres: FloatArray) -> float:
-        """Exact min over steps 1..H, circles and *all* obstacles of sd - r_i (branch and
-        bound on the bounding-circle lower bounds)."""
+        """Exact min over steps 1..H, circles and *all* obstacles of sd - r_i."""
         if not self.obstacles:
             return float("inf")
         pts = centres[1:]
@@ -213,10 +217,12 @@ class ObstacleField:
         flat = pts.reshape(-1, 2)
         lb = np.linalg.norm(flat[:, None, :] - self.bc[None], axis=2) - self.br[None]
         lb = lb.min(axis=0) - self.radii.max()
-        best = np.inf
-        for j in np.argsort(lb):
-            if lb[j] >= best:
-                break
-            d = self._sd(int(j), flat)[0].reshape(-1, nc) - self.radii[None]
-            best = min(best, float(d.min()))
+        # bound: the exact value of the obstacle with the lowest lower bound; only obstacles
+        # whose lower bound is below it can hold the minimum (one vectorised query for them)
+        first = np.array([int(np.argmin(lb))])
+        best = float((self._sd_all(first, flat)[0].reshape(-1, nc) - self.radii[None]).min())
+        cand = np.flatnonzero(lb < best)
+        if cand.shape[0]:
+            d = self._sd_all(cand, flat)[0].reshape(-1, nc, cand.shape[0])
+            best = min(best, float((d - self.radii[None, :, None]).min()))
         return best

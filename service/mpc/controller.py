@@ -41,7 +41,7 @@ import numpy as np
 
 from service.arrays import FloatArray
 from service.errors import InvalidInput, KoopnavError
-from service.geometry import validate as validate_obstacle
+from service.geometry import Obstacle
 from service.koopman.frames import to_local, to_world
 from service.koopman.models.base import DynamicsModel
 from service.mpc.constraints import (
@@ -53,6 +53,7 @@ from service.mpc.constraints import (
 from service.mpc.dynamics import Predictor
 from service.mpc.loop import Context, StepFn, StepOutcome
 from service.mpc.nlp import nlp_step
+from service.mpc.obstacle_set import obstacle_set
 from service.mpc.problem import NO_OBSTACLE_CLEARANCE, MPCRequest, MPCResult
 from service.mpc.qp import QP, dense_solve_seconds
 from service.mpc.reference import build_reference
@@ -118,8 +119,14 @@ def _check_footprint_and_obstacles(req: MPCRequest) -> None:
             raise InvalidInput("offset must be [dx, dy]", field=f"footprint[{i}].offset")
         if not (math.isfinite(f.radius) and f.radius > 0):
             raise InvalidInput("radius must be > 0", field=f"footprint[{i}].radius")
-    for i, obs in enumerate(req.obstacles):
-        validate_obstacle(obs, field=f"obstacles[{i}]")
+    # validated (and packed for the distance queries) once per obstacle tuple
+    obstacle_set(_obstacles(req))
+
+
+def _obstacles(req: MPCRequest) -> tuple[Obstacle, ...]:
+    """The request's obstacles as the tuple it holds (a list is copied into one)."""
+    obs = req.obstacles
+    return obs if isinstance(obs, tuple) else tuple(obs)
 
 
 def _check_commands(req: MPCRequest) -> None:
@@ -208,7 +215,7 @@ def build_context(req: MPCRequest, t0: float) -> Context:
                                 float(origin[2]), float(req.speed), req.model.dt, H)[1:]
     xref = to_local(ref_world, origin)  # positions and heading into the frame; velocities kept
     gamma = 0.0 if req.cbf_gamma is None else float(req.cbf_gamma)
-    fld = ObstacleField(tuple(req.obstacles), tuple(req.footprint), req.margin,
+    fld = ObstacleField(_obstacles(req), tuple(req.footprint), req.margin,
                         req.prune_distance, gamma, origin)
     w = np.array([req.weight_pos, req.weight_pos, req.weight_yaw,
                   req.weight_vel, req.weight_vel, req.weight_vel], dtype=np.float64)

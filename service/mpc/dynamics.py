@@ -34,17 +34,20 @@ class Predictor:
         self.affine = cond is not None
         self.c: FloatArray | None = None if cond is None else cond[0]
         self.G: FloatArray | None = None if cond is None else cond[1]
+        # nonlinear kinds: whatever depends only on (x0, H) is computed once per solve
+        self._lin = None if cond is not None else model.local_linearizer(self.x0, self.H)
 
     def rollout(self, U: FloatArray) -> FloatArray:
         """True prediction (H, 6) local states for steps 1..H."""
         if self.c is not None and self.G is not None:
             return self.c + self.G @ np.asarray(U, dtype=np.float64).reshape(-1)
-        return self.model.predict_local(self.x0, np.asarray(U, dtype=np.float64)
-                                        .reshape(self.H, 3))
+        assert self._lin is not None
+        return self._lin.predict(U)
 
     def linearize(self, U: FloatArray) -> tuple[FloatArray, FloatArray]:
         """(X(U) (H, 6), J = dX/dU (H, 6, 3H)) at U (H, 3)."""
         if self.G is not None:
             return self.rollout(U), self.G
-        return self.model.linearize(self.x0, np.asarray(U, dtype=np.float64).reshape(self.H, 3))
+        assert self._lin is not None
+        return self._lin.linearize(U)
 

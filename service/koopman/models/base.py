@@ -168,6 +168,11 @@ class DynamicsModel(ABC):
         affine in the commands; None otherwise."""
         return None
 
+    def local_linearizer(self, x0: FloatArray, horizon: int) -> LocalLinearizer:
+        """X(U) and (X, dX/dU) from one local state x0 over ``horizon`` steps, with what
+        depends only on (x0, horizon) computed once (an MPC solve evaluates many U)."""
+        return LocalLinearizer(self, x0, horizon)
+
     def casadi_initial(self, x0: FloatArray) -> FloatArray:
         """The NLP's initial shooting state S_0 for the local state x0 (here x0 itself)."""
         return np.asarray(x0, dtype=np.float64).copy()
@@ -257,3 +262,23 @@ class SumsModel(DynamicsModel):
             score: Score | None) -> DynamicsModel:
         sums = cls.statistics(cls.fit_lifting(spec), cls.uses_phase_for(spec), train, progress)
         return cls.from_statistics(spec, train.dt, sums, score)
+
+
+class LocalLinearizer:
+    """:meth:`DynamicsModel.predict_local` and :meth:`DynamicsModel.linearize` at a fixed x0;
+    kinds that can precompute part of the map for (x0, H) return a subclass."""
+
+    def __init__(self, model: DynamicsModel, x0: FloatArray, horizon: int) -> None:
+        self.model = model
+        self.x0 = np.asarray(x0, dtype=np.float64)
+        self.H = int(horizon)
+
+    def predict(self, U: FloatArray) -> FloatArray:
+        """X (H, 6) for U (H, 3) or (3H,)."""
+        return self.model.predict_local(self.x0, np.asarray(U, dtype=np.float64)
+                                        .reshape(self.H, 3))
+
+    def linearize(self, U: FloatArray) -> tuple[FloatArray, FloatArray]:
+        """(X (H, 6), J (H, 6, 3H)) at U (H, 3) or (3H,)."""
+        return self.model.linearize(self.x0, np.asarray(U, dtype=np.float64)
+                                    .reshape(self.H, 3))

@@ -15,6 +15,9 @@ from service.koopman.clipping import eig_pairs, spectral_clip
 from service.koopman.models.base import N_COMMANDS, DynamicsModel, Score, SumsModel
 from service.koopman.spec import ModelSpec
 
+#: (readout, horizon) pairs whose :meth:`ClippedStateModel.affine_chain` a model keeps
+AFFINE_CHAIN_CACHE = 16
+
 
 def clip_state_matrix(
     spec: ModelSpec,
@@ -50,6 +53,40 @@ class ClippedStateModel(SumsModel):
         self.B = np.asarray(B, dtype=np.float64)
         self.A_raw = self.A if A_raw is None else np.asarray(A_raw, dtype=np.float64)
         self.clip = clip
+
+    def affine_chain(self, readout: str, E: FloatArray, horizon: int
+                     ) -> tuple[FloatArray, FloatArray]:
+        """(T (H + 1, r, p), G (H, r, 3H)) for the readout y_k = E z_k of
+        z_k = A^k z_0 + sum_{j<k} A^{k-1-j} B u_j: T_k = E A^k and
+        G[k-1, :, 3j:3j+3] = E A^{k-1-j} B (j < k), so [y_1..y_H] = T[1:] z_0 + G U.
+
+        Independent of z_0 and U, so computed once per (readout, horizon) and kept on the model
+        (issue 16: the MPC needs it at every solve; at most :data:`AFFINE_CHAIN_CACHE` of them,
+        oldest dropped first); the arrays are read-only. The cache is
+        keyed by the identity of A and B as well, so replacing them invalidates it."""
+        key = (readout, int(horizon))
+        cache: dict[tuple[str, int], tuple[Any, Any, FloatArray, FloatArray]] = \
+            self.__dict__.setdefault("_affine_chains", {})
+        hit = cache.get(key)
+        if hit is not None and hit[0] is self.A and hit[1] is self.B:
+            return hit[2], hit[3]
+        H = int(horizon)
+        # T_m = E A^m, by repeated right-multiplication (no matrix powers)
+        T = [np.asarray(E, dtype=np.float64)]
+        for _ in range(H):
+            T.append(T[-1] @ self.A)
+        Ts = np.stack(T)
+        TB = Ts[:H] @ self.B  # (H, r, 3): E A^m B
+        G = np.zeros((H, Ts.shape[1], N_COMMANDS * H))
+        for k in range(1, H + 1):
+            for j in range(k):
+                G[k - 1, :, N_COMMANDS * j: N_COMMANDS * (j + 1)] = TB[k - 1 - j]
+        Ts.flags.writeable = False
+        G.flags.writeable = False
+        while len(cache) >= AFFINE_CHAIN_CACHE:  # bounded: horizons are request fields
+            cache.pop(next(iter(cache)))
+        cache[key] = (self.A, self.B, Ts, G)
+        return Ts, G
 
     @property
     def lift_dim(self) -> int | None:

@@ -148,17 +148,9 @@ class LiftedLinearModel(ClippedStateModel):
         whatever the linearisation point."""
         H = int(horizon)
         phi0 = self.lift(np.asarray(x0, dtype=np.float64)[None])[0]
-        A, B = self.A, self.B
-        # T_m = E A^m (6 x p), built by repeated right-multiplication (no matrix powers)
-        T = [np.eye(A.shape[0])[:N_PHYSICAL]]
-        for _ in range(H):
-            T.append(T[-1] @ A)
-        TB = [t @ B for t in T[:H]]  # E A^m B (6 x 3)
-        c = np.stack([T[k] @ phi0 for k in range(1, H + 1)])  # (H, 6)
-        G = np.zeros((H, N_PHYSICAL, 3 * H))
-        for k in range(1, H + 1):
-            for j in range(k):
-                G[k - 1, :, 3 * j : 3 * j + 3] = TB[k - 1 - j]
+        # E A^k and the block-Toeplitz G depend only on (A, B, H): cached on the model
+        T, G = self.affine_chain("physical", np.eye(self.A.shape[0])[:N_PHYSICAL], H)
+        c = T[1:] @ phi0  # (H, 6)
         return c, G
 
     def linearize(self, x0: FloatArray, U: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -28,11 +28,12 @@ import numpy as np
 from service.arrays import FloatArray
 from service.koopman.dataset import WindowSet
 from service.koopman.edmd import GramAccumulator, NamedSums
-from service.koopman.frames import rotate, rotate_sx, rotation_and_derivative
+from service.koopman.frames import rotate, rotate_sx
 from service.koopman.models.base import (
     COMMAND_NAMES,
     N_COMMANDS,
     DynamicsModel,
+    LocalLinearizer,
     Progress,
     Score,
     phase_tag,
@@ -147,32 +148,16 @@ class SE2KoopmanModel(ClippedStateModel):
 
     def linearize(self, x0: FloatArray, U: FloatArray) -> tuple[FloatArray, FloatArray]:
         """z_{k+1} = A z_k + B u_k, d_k = C z_k + D u_k, p_{k+1} = p_k + R(yaw_k) d_k[:2],
-        differentiated along the recursion (forward mode)."""
-        H = U.shape[0]
-        N = 3 * H
-        U = np.asarray(U, dtype=np.float64).reshape(H, 3)
-        z0 = self.lift(np.asarray(x0, dtype=np.float64)[None])[0]
-        z, dz = z0.copy(), np.zeros((z0.shape[0], N))
-        pose, dpose = np.zeros(3), np.zeros((3, N))
-        X, J = np.zeros((H, 6)), np.zeros((H, 6, N))
-        for k in range(H):
-            cols = slice(3 * k, 3 * k + 3)
-            d = self.C @ z + self.D @ U[k]
-            dd = self.C @ dz
-            dd[:, cols] += self.D
-            R, dR = rotation_and_derivative(pose[2])
-            new_dxy = dpose[:2] + R @ dd[:2] + np.outer(dR @ d[:2], dpose[2])
-            pose = pose + np.r_[R @ d[:2], d[2]]
-            dpose = np.vstack([new_dxy, dpose[2] + dd[2]])
-            z = self.A @ z + self.B @ U[k]
-            dz = self.A @ dz
-            dz[:, cols] += self.B
-            X[k, :3], X[k, 3:] = pose, z[:3]
-            J[k, :3], J[k, 3:] = dpose, dz[:3]
-        return X, J
+        differentiated along the recursion (forward mode; see :class:`SE2Linearizer`)."""
+        U = np.asarray(U, dtype=np.float64)
+        return self.local_linearizer(x0, U.shape[0]).linearize(U)
 
     def predict_local(self, x0: FloatArray, U: FloatArray) -> FloatArray:
-        return self.linearize(x0, U)[0]
+        U = np.asarray(U, dtype=np.float64)
+        return self.local_linearizer(x0, U.shape[0]).predict(U)
+
+    def local_linearizer(self, x0: FloatArray, horizon: int) -> SE2Linearizer:
+        return SE2Linearizer(self, x0, horizon)
 
     def casadi_initial(self, x0: FloatArray) -> FloatArray:
         """S = [pose; z], the pose starting at the local origin."""
@@ -202,6 +187,73 @@ class SE2KoopmanModel(ClippedStateModel):
     def info(self) -> dict[str, Any]:
         names = self.lifting.feature_names(HEADING_FREE_NAMES[: self.h_dim])
         return self._matrix_info(names, C=self.C, D=self.D)
+
+
+class SE2Linearizer(LocalLinearizer):
+    """The SE(2) model's prediction from one x0, vectorised over the horizon (issue 16).
+
+    z is linear, so the displacements are affine in the commands, d = c_d + G_d U, with
+    c_d[k] = C A^k z_0 and G_d[k] = [C A^{k-1-j} B]_{j<k} + D at block k (the chain is cached on
+    the model per horizon, z_0 is lifted once here). Only the pose is nonlinear:
+
+        yaw_k = sum_{j<k} d_j[2],   p_{k+1} = sum_{j<=k} R(yaw_j) d_j[:2],
+
+    and its Jacobian is the same sums of R(yaw_j) dd_j[:2] + (dR(yaw_j) d_j[:2]) dyaw_j^T
+    (cumulative sums over k, in the order the step-by-step recursion adds them).
+    """
+
+    def __init__(self, model: SE2KoopmanModel, x0: FloatArray, horizon: int) -> None:
+        super().__init__(model, x0, horizon)
+        H, p = self.H, model.A.shape[0]
+        z0 = model.lift(self.x0[None])[0]
+        Tc, Gc = model.affine_chain("se2_displacement", model.C, H)  # C z_k, k = 1..H
+        Tv, Gv = model.affine_chain("se2_velocity", np.eye(p)[:3], H)  # z_k[:3], k = 1..H
+        N = 3 * H
+        # d_k uses z_k for k = 0..H-1: the chain shifted by one step, plus D u_k
+        Gd = np.zeros((H, 3, N))
+        Gd[1:] = Gc[: H - 1]
+        for k in range(H):
+            Gd[k, :, 3 * k: 3 * k + 3] += model.D
+        self.cd = Tc[:H] @ z0  # (H, 3)
+        self.Gd = Gd
+        self.cv = Tv[1:] @ z0  # (H, 3) velocities z_{k+1}[:3]
+        self.Gv = Gv
+        # dyaw before step k (H, N): sum_{j<k} Gd[j, 2]
+        self.dyaw_before = np.zeros((H, N))
+        self.dyaw_before[1:] = np.cumsum(Gd[:-1, 2], axis=0)
+        self.dyaw_after = np.cumsum(Gd[:, 2], axis=0)
+
+    def _poses(self, U: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray,
+                                               FloatArray]:
+        u = np.asarray(U, dtype=np.float64).reshape(-1)
+        d = self.cd + self.Gd @ u  # (H, 3)
+        yaw_after = np.cumsum(d[:, 2])
+        yaw_before = np.concatenate([[0.0], yaw_after[:-1]])
+        c, s = np.cos(yaw_before), np.sin(yaw_before)
+        inc = np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]], axis=1)
+        X = np.empty((self.H, 6))
+        X[:, :2] = np.cumsum(inc, axis=0)
+        X[:, 2] = yaw_after
+        X[:, 3:] = self.cv + self.Gv @ u
+        return X, d, c, s, u
+
+    def predict(self, U: FloatArray) -> FloatArray:
+        return self._poses(U)[0]
+
+    def linearize(self, U: FloatArray) -> tuple[FloatArray, FloatArray]:
+        X, d, c, s, _ = self._poses(U)
+        Gd = self.Gd
+        # R(yaw_k) dd_k[:2] + dR(yaw_k) d_k[:2] dyaw_k, dR = [[-s, -c], [c, -s]]
+        rdx = -s * d[:, 0] - c * d[:, 1]
+        rdy = c * d[:, 0] - s * d[:, 1]
+        dinc_x = (c[:, None] * Gd[:, 0] - s[:, None] * Gd[:, 1]) + rdx[:, None] * self.dyaw_before
+        dinc_y = (s[:, None] * Gd[:, 0] + c[:, None] * Gd[:, 1]) + rdy[:, None] * self.dyaw_before
+        J = np.empty((self.H, 6, Gd.shape[2]))
+        J[:, 0] = np.cumsum(dinc_x, axis=0)
+        J[:, 1] = np.cumsum(dinc_y, axis=0)
+        J[:, 2] = self.dyaw_after
+        J[:, 3:] = self.Gv
+        return X, J
 
 
 def accumulate_se2(
