@@ -208,10 +208,19 @@ class ObstacleField:
         act = self.active(near)
         return coef[act], rhs[act]
 
-    def min_clearance(self, centres: FloatArray) -> float:
-        """Exact min over steps 1..H, circles and *all* obstacles of sd - r_i."""
+    def min_clearance(self, centres: FloatArray, near: Near | None = None) -> float:
+        """Exact min over steps 1..H, circles and *all* obstacles of sd - r_i.
+
+        ``near`` (computed at these ``centres``) holds the exact sd of every obstacle whose
+        bound came within ``prune`` of them; every other obstacle is at least prune + margin
+        away from every circle (its lower bound, radii and margin included, is >= prune), so
+        when the nearest of ``near`` is closer than that it is the answer."""
         if not self.obstacles:
             return float("inf")
+        if near is not None and not near.empty:
+            cand = float((near.sd[1:] - self.radii[None, :, None]).min())
+            if cand <= self.prune + self.margin:
+                return cand
         pts = centres[1:]
         nc = pts.shape[1]
         flat = pts.reshape(-1, 2)

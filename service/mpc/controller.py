@@ -32,6 +32,7 @@ infeasible problem; only a malformed request raises InvalidInput naming its fiel
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -229,14 +230,23 @@ def build_context(req: MPCRequest, t0: float) -> Context:
 
 # --------------------------------------------------------------------------- the QP
 
-def _difference_terms(H: int, R: FloatArray, u_prev: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """D^T R D (3H, 3H) and D^T R e (3H,) for sum ||u_k - u_{k-1}||^2_R."""
+@functools.lru_cache(maxsize=64)
+def _difference_hessian(H: int, R: tuple[float, float, float]) -> FloatArray:
+    """D^T R D (3H, 3H), D the first-difference matrix (cached: it depends on H and R only)."""
     N = 3 * H
     D = np.eye(N) - np.eye(N, k=-3)
-    Rw = np.tile(R, H)
-    e = np.zeros(N)
-    e[:3] = u_prev
-    return D.T @ (Rw[:, None] * D), D.T @ (Rw * e)
+    out: FloatArray = D.T @ (np.tile(np.asarray(R), H)[:, None] * D)
+    out.flags.writeable = False
+    return out
+
+
+def _difference_terms(H: int, R: FloatArray, u_prev: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """D^T R D (3H, 3H) and D^T R e (3H,) for sum ||u_k - u_{k-1}||^2_R."""
+    DRD = _difference_hessian(H, (float(R[0]), float(R[1]), float(R[2])))
+    # e = [u_prev; 0 ...] and D^T's first block row is I: D^T R e = [R u_prev; 0 ...]
+    DRe = np.zeros(3 * H)
+    DRe[:3] = R * u_prev
+    return DRD, DRe
 
 
 def build_qp(ctx: Context, X: FloatArray, J: FloatArray, U_bar: FloatArray,
@@ -405,11 +415,12 @@ def _result(ctx: Context, best: Iterate | None, iterations: int, message: str,
         message = f"no solution ({message}); stop command"
     else:
         U, X, violation, cost = best.U, best.X, best.violation, best.cost
+        near = best.near
         status = "optimal" if violation <= tol else "relaxed"
         if relaxed:
             message = f"hard constraints infeasible, slack-relaxed problem solved; {message}"
     centres = footprint_centres(X, ctx.field.footprint)
-    clearance = ctx.field.min_clearance(centres)
+    clearance = ctx.field.min_clearance(centres, near)  # near: the sd already computed at X
     predicted = to_world(X[:, :3], ctx.origin)
     ctx.timings["total"] = ctx.elapsed()
     return MPCResult(

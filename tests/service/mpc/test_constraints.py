@@ -30,3 +30,20 @@ def test_min_clearance_is_exact_despite_pruning() -> None:
     brute = min(float(np.min(signed_distance(o, cen[1:, i]) - f.radius))
                 for o in OBSTACLES for i, f in enumerate(fp))
     assert np.isclose(fld.min_clearance(cen), brute)
+
+
+def test_min_clearance_from_the_near_distances_is_the_exact_minimum() -> None:
+    fp = (FootprintCircle((0.2, 0.0), 0.2), FootprintCircle((-0.2, 0.0), 0.15))
+    rng = np.random.default_rng(7)
+    reused = 0
+    for prune in (0.05, 0.5, 3.0):  # small prune: often nothing near, the full search runs
+        fld = ObstacleField(OBSTACLES, fp, 0.05, prune, 0.0)
+        for _ in range(20):
+            X = rng.uniform(-2.5, 2.5, size=(7, 6))
+            cen = footprint_centres(X, fp)
+            brute = min(float(np.min(signed_distance(o, cen[1:, i]) - f.radius))
+                        for o in OBSTACLES for i, f in enumerate(fp))
+            near = fld.near(cen)
+            reused += not near.empty
+            assert np.isclose(fld.min_clearance(cen, near), brute, rtol=0, atol=1e-12)
+    assert reused > 0

@@ -1,0 +1,132 @@
+"""The MPC controller's own overhead against its QP solver, and how both grow (issue 16).
+
+Problems of ``bench_mpc.py`` (obstacles around a 12 m path, one 0.3 m circle, dt = 0.5 s,
+DAQP), for the 72-dim Koopman-PA model (one condensed QP per linearisation) and for the
+se2_koopman model (sequential QPs). Reported, per model, for H in 4..32 at 40 obstacles and
+for 0..200 obstacles at H = 12: p50 of the whole ``solve_mpc`` call and of the time inside the
+QP backend (``MPCResult.timings["solver"]``), and their ratio; the goals of issue 16 are the
+ratio at H = 12 with 40 obstacles (<= 5) and se2_koopman's whole call over the Koopman model's
+(<= 2). Both sides of every ratio come from the same run.
+
+Usage: python benchmarks/bench_mpc_overhead.py benchmarks/results/mpc_overhead.json
+       [--problems 10] [--repeats 5]   (writes the PNG next to the JSON)
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from benchmarks.profile_mpc import fit, requests
+from service.koopman.models.base import DynamicsModel
+from service.mpc.controller import solve_mpc
+
+HORIZONS = (4, 8, 12, 16, 24, 32)
+OBSTACLE_COUNTS = (0, 10, 20, 40, 80, 120, 200)
+
+
+def measure(model: DynamicsModel, H: int, n_obs: int, problems: int, repeats: int
+            ) -> dict[str, Any]:
+    reqs = requests(model, problems, H=H, n_obstacles=n_obs)
+    for r in reqs:
+        solve_mpc(r)  # warm-up: caches per (model, horizon) and obstacle tuple
+    total, solver, iters = [], [], []
+    for _ in range(repeats):
+        for r in reqs:
+            res = solve_mpc(r)
+            total.append(res.timings["total"])
+            solver.append(res.timings.get("solver", 0.0))
+            iters.append(res.iterations)
+    t50, s50 = float(np.median(total)), float(np.median(solver))
+    return {"horizon": H, "obstacles": n_obs, "total_p50_ms": t50,
+            "total_p99_ms": float(np.percentile(total, 99)), "solver_p50_ms": s50,
+            "ratio_total_to_solver": t50 / s50 if s50 > 0 else float("nan"),
+            "iterations_mean": float(np.mean(iters)), "n": len(total)}
+
+
+def plot(report: dict[str, Any], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for kind, style in (("koopman", "-"), ("se2_koopman", "--")):
+        for key, ax, x in (("vs_horizon", axes[0], "horizon"),
+                           ("vs_obstacles", axes[1], "obstacles")):
+            rows = report[kind][key]
+            xs = [r[x] for r in rows]
+            ax.plot(xs, [r["total_p50_ms"] for r in rows], "o" + style, label=f"{kind} solve_mpc")
+            ax.plot(xs, [r["solver_p50_ms"] for r in rows], "s" + style, label=f"{kind} DAQP")
+    axes[0].set_xlabel("horizon H (40 obstacles)")
+    axes[1].set_xlabel("obstacles (H = 12)")
+    for ax in axes:
+        ax.set_ylabel("p50 ms")
+        ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize=7)
+    fig.suptitle("MPC whole call vs QP solver (same run; 2 shared cores, absolute times noisy)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=100)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("out", type=Path)
+    ap.add_argument("--problems", type=int, default=10)
+    ap.add_argument("--repeats", type=int, default=5)
+    args = ap.parse_args()
+    t0 = time.perf_counter()
+    report: dict[str, Any] = {"machine": {"python": platform.python_version(),
+                                          "platform": platform.platform(),
+                                          "cpus": os.cpu_count()}, "solver": "daqp"}
+    for kind in ("koopman", "se2_koopman"):
+        model = fit(kind)
+        report[kind] = {
+            "lift_dim": model.lift_dim,
+            "vs_horizon": [measure(model, H, 40, args.problems, args.repeats)
+                           for H in HORIZONS],
+            "vs_obstacles": [measure(model, 12, n, args.problems, args.repeats)
+                             for n in OBSTACLE_COUNTS],
+        }
+        print(kind)
+        for key in ("vs_horizon", "vs_obstacles"):
+            for r in report[kind][key]:
+                print(f"  H={r['horizon']:3d} obstacles={r['obstacles']:4d}  solve_mpc "
+                      f"{r['total_p50_ms']:7.3f} ms  DAQP {r['solver_p50_ms']:7.3f} ms  "
+                      f"ratio {r['ratio_total_to_solver']:5.1f}")
+    at = {k: next(r for r in report[k]["vs_horizon"] if r["horizon"] == 12)
+          for k in ("koopman", "se2_koopman")}
+    report["goals"] = {
+        "koopman solve_mpc / DAQP at H=12, 40 obstacles (goal <= 5)":
+            at["koopman"]["ratio_total_to_solver"],
+        "se2_koopman solve_mpc / DAQP at H=12, 40 obstacles":
+            at["se2_koopman"]["ratio_total_to_solver"],
+        "se2_koopman solve_mpc / koopman solve_mpc at H=12 (goal <= 2)":
+            at["se2_koopman"]["total_p50_ms"] / at["koopman"]["total_p50_ms"],
+    }
+    report["wall_s"] = time.perf_counter() - t0
+    for k, v in report["goals"].items():
+        print(f"{k}: {v:.2f}")
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(report, indent=2))
+    plot(report, args.out.with_suffix(".png"))
+    print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
+
+
+if __name__ == "__main__":
+    main()
