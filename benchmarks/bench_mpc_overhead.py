@@ -30,8 +30,10 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from benchmarks.profile_mpc import fit, requests
+from profile_mpc import fit, requests
+
 from service.koopman.models.base import DynamicsModel
 from service.mpc.controller import solve_mpc
 

@@ -30,8 +30,10 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from benchmarks.bench_mpc import FOOTPRINT, PATH, obstacles, states
+from bench_mpc import FOOTPRINT, PATH, obstacles, states
+
 from service.koopman.fitting import run_fit
 from service.koopman.models.base import DynamicsModel
 from service.koopman.spec import DatasetSpec, ModelSpec

@@ -230,8 +230,8 @@ class ObstacleField:
         # whose lower bound is below it can hold the minimum (one vectorised query for them)
         first = np.array([int(np.argmin(lb))])
         best = float((self._sd_all(first, flat)[0].reshape(-1, nc) - self.radii[None]).min())
-        cand = np.flatnonzero(lb < best)
-        if cand.shape[0]:
-            d = self._sd_all(cand, flat)[0].reshape(-1, nc, cand.shape[0])
+        rest = np.flatnonzero(lb < best)
+        if rest.shape[0]:
+            d = self._sd_all(rest, flat)[0].reshape(-1, nc, rest.shape[0])
             best = min(best, float((d - self.radii[None, :, None]).min()))
         return best
