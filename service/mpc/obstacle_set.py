@@ -58,9 +58,14 @@ class ObstacleSet:
         for r, v in enumerate(verts):
             self.pv[r, : v.shape[0]] = v
             self.pv[r, v.shape[0]:] = v[-1]
-        self.pe = np.roll(self.pv, -1, axis=1) - self.pv  # edges v_i -> v_{i+1}
-        self.pe2 = np.sum(self.pe * self.pe, axis=2)
-        self.pe2_safe = np.where(self.pe2 > 0, self.pe2, 1.0)  # padded edges: t = 0
+        pe = np.roll(self.pv, -1, axis=1) - self.pv  # edges v_i -> v_{i+1}
+        self.ex, self.ey = pe[..., 0].copy(), pe[..., 1].copy()  # (Jp, V)
+        self.vx, self.vy = self.pv[..., 0].copy(), self.pv[..., 1].copy()
+        e2 = self.ex * self.ex + self.ey * self.ey
+        # 1 / |e|^2, 0 for the padded zero-length edges (t = 0: their closest point is the vertex)
+        self.inv_e2 = np.divide(1.0, e2, out=np.zeros_like(e2), where=e2 > 0)
+        # one gather per query: [vx, vy, ex, ey, 1/|e|^2] (Jp, 5, V)
+        self.pdata = np.stack([self.vx, self.vy, self.ex, self.ey, self.inv_e2], axis=1)
         self.has_inside = np.array([not isinstance(obstacles[j], Segment) for j in poly],
                                    dtype=bool)
         # bounding circles (centre = vertex mean, radius = farthest vertex)
@@ -88,38 +93,54 @@ class ObstacleSet:
 
     def distance_and_gradient(self, idx: IndexArray, pts: FloatArray
                               ) -> tuple[FloatArray, FloatArray]:
-        """sd (P, m) and unit gradients (P, m, 2) of obstacles ``idx`` (m,) at ``pts`` (P, 2)."""
+        """sd (P, m) and unit gradients (P, m, 2) of obstacles ``idx`` (m,) at ``pts`` (P, 2).
+
+        x and y are kept in separate arrays: on these small shapes the cost is the number of
+        numpy calls, not the arithmetic."""
         P, m = pts.shape[0], idx.shape[0]
         sd = np.empty((P, m))
         g = np.empty((P, m, 2))
-        is_c = self.kind[idx] == 0
-        if np.any(is_c):
-            rows = self.row[idx[is_c]]
-            d = pts[:, None, :] - self.cc[rows][None]  # (P, mc, 2)
-            n = np.sqrt(np.sum(d * d, axis=2))
-            sd[:, is_c] = n - self.cr[rows][None]
-            g[:, is_c] = np.where(n[..., None] > 1e-12, d / np.maximum(n, 1e-12)[..., None],
-                                  [1.0, 0.0])
-        is_p = ~is_c
-        if np.any(is_p):
-            rows = self.row[idx[is_p]]
-            a, e = self.pv[rows], self.pe[rows]  # (mp, V, 2)
-            ap = pts[:, None, None, :] - a[None]  # (P, mp, V, 2)
-            t = np.clip(np.sum(ap * e[None], axis=3) / self.pe2_safe[rows][None], 0.0, 1.0)
-            q = a[None] + t[..., None] * e[None]  # closest point on each edge
-            d2 = np.sum((pts[:, None, None, :] - q) ** 2, axis=3)  # (P, mp, V)
-            k = np.argmin(d2, axis=2)
-            qc = np.take_along_axis(q, k[..., None, None], axis=2)[:, :, 0]  # (P, mp, 2)
-            cross = e[None, :, :, 0] * ap[..., 1] - e[None, :, :, 1] * ap[..., 0]
-            inside = (np.all(cross >= 0, axis=2) | np.all(cross <= 0, axis=2)) \
-                & self.has_inside[rows][None]
-            d = pts[:, None, :] - qc
-            n = np.sqrt(np.sum(d * d, axis=2))
-            sign = np.where(inside, -1.0, 1.0)
-            sd[:, is_p] = sign * n
-            g[:, is_p] = sign[..., None] * np.where(
-                n[..., None] > 1e-12, d / np.maximum(n, 1e-12)[..., None], [1.0, 0.0])
+        px, py = pts[:, 0:1], pts[:, 1:2]  # (P, 1)
+        kind = self.kind[idx]
+        cols = np.flatnonzero(kind == 0)
+        if cols.shape[0]:
+            rows = self.row[idx[cols]]
+            dx = px - self.cc[rows, 0]  # (P, mc)
+            dy = py - self.cc[rows, 1]
+            n = np.sqrt(dx * dx + dy * dy)
+            sd[:, cols] = n - self.cr[rows]
+            self._unit(g, cols, dx, dy, n, 1.0)
+        cols = np.flatnonzero(kind == 1)
+        if cols.shape[0]:
+            rows = self.row[idx[cols]]
+            vx, vy, ex, ey, inv_e2 = np.moveaxis(self.pdata[rows], 1, 0)  # (mp, V) each
+            apx = px[:, :, None] - vx  # (P, mp, V): p - v_i
+            apy = py[:, :, None] - vy
+            t = np.minimum(np.maximum((apx * ex + apy * ey) * inv_e2, 0.0), 1.0)
+            dx = apx - t * ex  # p - closest point of each edge
+            dy = apy - t * ey
+            d2 = dx * dx + dy * dy
+            V = d2.shape[2]
+            k = np.argmin(d2, axis=2).reshape(-1) + V * np.arange(P * cols.shape[0])
+            dxk = dx.reshape(-1)[k].reshape(P, -1)  # the nearest edge's
+            dyk = dy.reshape(-1)[k].reshape(P, -1)
+            n = np.sqrt(dxk * dxk + dyk * dyk)
+            cross = ex * apy - ey * apx
+            inside = ((cross.min(axis=2) >= 0) | (cross.max(axis=2) <= 0)) \
+                & self.has_inside[rows]
+            sign = 1.0 - 2.0 * inside
+            sd[:, cols] = sign * n
+            self._unit(g, cols, dxk, dyk, n, sign)
         return sd, g
+
+    @staticmethod
+    def _unit(g: FloatArray, cols: IndexArray, dx: FloatArray, dy: FloatArray, n: FloatArray,
+              sign: FloatArray | float) -> None:
+        """g[:, cols] = sign (dx, dy) / n, and sign (1, 0) where n ~ 0 (on the boundary)."""
+        safe = n > 1e-12
+        inv = sign / np.maximum(n, 1e-12)
+        g[:, cols, 0] = np.where(safe, dx * inv, sign)
+        g[:, cols, 1] = np.where(safe, dy * inv, 0.0)
 
 
 _cache: OrderedDict[int, tuple[tuple[Obstacle, ...], ObstacleSet]] = OrderedDict()
