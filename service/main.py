@@ -67,7 +67,9 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         # generators name their functions after
         generate_unique_id_function=lambda route: route.name,
     )
-    app.dependency_overrides[get_settings] = lambda: settings
+    # read by service.api.deps.get_app_settings (a dependency override would make FastAPI
+    # re-resolve every route's dependencies on every request)
+    app.state.settings = settings
     app.add_middleware(BodySizeLimit, max_bytes=settings.max_upload_bytes,
                        max_json_bytes=settings.max_json_bytes, timeout_s=settings.body_timeout_s)
     # Added after = outside: a request without a valid token is refused before anything

@@ -244,6 +244,25 @@ class SessionManager:
         with session.lock:
             return self.advance(session, state)
 
+    def try_step_now(self, session_id: str, state: FloatArray) -> StepResult | None:
+        """:meth:`step`, run by the caller right away when it is a bounded QP solve (the path
+        is planned, the solver is no NLP) and the session is not mid-step; None otherwise, and
+        then the caller runs :meth:`step` in a worker thread.
+
+        For the HTTP route (issue 16): the hop to a worker thread and back cost more than a
+        step's QP on the measured machine, and the QP holds the GIL anyway; a planning step or
+        an IPOPT solve still goes to a thread, and a session whose lock is taken is never
+        waited for here."""
+        session = self.get(session_id)
+        if session.waypoints is None or session.config.solver == "ipopt":
+            return None
+        if not session.lock.acquire(blocking=False):
+            return None
+        try:
+            return self.advance(session, state)
+        finally:
+            session.lock.release()
+
     def advance(self, session: Session, state: FloatArray) -> StepResult:
         """One control tick of ``session`` (mutated in place; the caller serialises ticks of
         one session: its lock here, a compare-and-set in Redis for a cluster)."""

@@ -1,4 +1,9 @@
-"""Dependencies as ``Annotated`` aliases; routes declare what they need by type."""
+"""Dependencies as ``Annotated`` aliases; routes declare what they need by type.
+
+Every dependency is an ``async def`` that only reads ``app.state``: FastAPI runs a plain
+``def`` dependency in a worker thread, one thread hop per dependency per request, which cost
+more than the work of a session step's route (issue 16). None of them may block.
+"""
 
 from __future__ import annotations
 
@@ -25,21 +30,27 @@ def _state(request: Request, name: str, cls: type[T]) -> T:
     return value
 
 
-def get_store(request: Request) -> Store:
+async def get_app_settings(request: Request) -> Settings:
+    """The settings the app was created with (``create_app``; the environment's by default)."""
+    value = getattr(request.app.state, "settings", None)
+    return value if isinstance(value, Settings) else get_settings()
+
+
+async def get_store(request: Request) -> Store:
     """The store opened by the app's lifespan."""
     return _state(request, "store", Store)
 
 
-def get_jobs(request: Request) -> JobQueue:
+async def get_jobs(request: Request) -> JobQueue:
     """The job queue started by the app's lifespan (this machine's workers, or RQ)."""
     return _state(request, "jobs", JobQueue)  # type: ignore[type-abstract]  # a runtime-checkable Protocol
 
 
-def get_model_cache(request: Request) -> ModelCache:
+async def get_model_cache(request: Request) -> ModelCache:
     return _state(request, "model_cache", ModelCache)
 
 
-def get_sessions(request: Request) -> SessionManager:
+async def get_sessions(request: Request) -> SessionManager:
     """The in-memory MPC sessions created by the app's lifespan."""
     return _state(request, "sessions", SessionManager)
 
@@ -51,12 +62,12 @@ def bag_limits(settings: Settings) -> BagLimits:
                      max_decompressed_bytes=settings.max_bag_decompressed_bytes)
 
 
-def get_parse_slots(request: Request) -> ParseSlots:
+async def get_parse_slots(request: Request) -> ParseSlots:
     """The bound on uploads parsed at once."""
     return _state(request, "parse_slots", ParseSlots)
 
 
-SettingsDep = Annotated[Settings, Depends(get_settings)]
+SettingsDep = Annotated[Settings, Depends(get_app_settings)]
 StoreDep = Annotated[Store, Depends(get_store)]
 JobsDep = Annotated[JobQueue, Depends(get_jobs)]
 ModelCacheDep = Annotated[ModelCache, Depends(get_model_cache)]

@@ -3,7 +3,8 @@
 FastAPI reads and ``json.loads`` a request body on the event loop, even for a sync route: a
 large body then stalls every other request (``/healthz`` included) while it parses, and a
 deeply nested one raises ``RecursionError``, which FastAPI answers with an undocumented 400.
-:class:`JSONRoute` parses the body in a worker thread first, with :func:`parse_json`, and hands
+:class:`JSONRoute` parses the body in a worker thread first (bodies up to
+:data:`INLINE_JSON_BYTES` on the loop: the hop costs more), with :func:`parse_json`, and hands
 the result to FastAPI (Starlette's ``Request.json()`` returns a body parsed once); routes that
 read their body by hand (``routes/fits.py``) call :func:`parse_json` the same way.
 """
@@ -19,6 +20,10 @@ from fastapi.concurrency import run_in_threadpool
 from fastapi.routing import APIRoute
 
 from service.errors import InvalidInput
+
+#: bodies up to this size are parsed on the event loop (well under a millisecond even for
+#: the worst case, a body nested to the recursion limit)
+INLINE_JSON_BYTES = 16 * 1024
 
 
 def parse_json(raw: bytes | str, field: str = "body") -> Any:
@@ -43,8 +48,11 @@ class JSONRoute(APIRoute):
             if request.method in ("POST", "PUT", "PATCH") and is_json:
                 raw = await request.body()
                 if raw:
-                    # Starlette's Request.json() returns this instead of parsing again
-                    request._json = await run_in_threadpool(parse_json, raw)
+                    # Starlette's Request.json() returns this instead of parsing again.
+                    # A small body parses in microseconds, less than the hop to a worker
+                    # thread and back costs (issue 16: a session step is ~100 bytes).
+                    request._json = (parse_json(raw) if len(raw) <= INLINE_JSON_BYTES
+                                     else await run_in_threadpool(parse_json, raw))
             return await handler(request)
 
         return route_handler

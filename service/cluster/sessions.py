@@ -227,6 +227,10 @@ class RedisSessions(SessionManager):
         assert isinstance(session, Session)
         return session, version.decode() if isinstance(version, bytes) else str(version)
 
+    def try_step_now(self, session_id: str, state: FloatArray) -> StepResult | None:
+        """Never: a step here waits on Redis round trips, so it runs in a worker thread."""
+        return None
+
     def get(self, session_id: str) -> Session:
         return self._load(session_id)[0]
 

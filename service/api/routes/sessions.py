@@ -6,6 +6,7 @@ from typing import Any
 
 import numpy as np
 from fastapi import APIRouter, Response, status
+from fastapi.concurrency import run_in_threadpool
 
 from service.api import convert
 from service.api.deps import ModelCacheDep, SessionsDep, SettingsDep, StoreDep
@@ -102,9 +103,13 @@ def create_session(
 @router.post("/{session_id}/step", response_model=StepOut, responses={
     **_ERRORS, 409: {"model": ErrorBody, "description": "cluster mode: other requests kept "
                      "stepping this session at the same time (docs/scaling.md)"}})
-def step_session(session_id: str, body: StepBody, sessions: SessionsDep) -> StepOut:
+async def step_session(session_id: str, body: StepBody, sessions: SessionsDep) -> StepOut:
     """One control tick: the robot's current state in, the MPC answer (+ ``goal_reached``) out."""
-    r = sessions.step(session_id, convert.state_vector(body.state))
+    state = convert.state_vector(body.state)
+    # a bounded QP step runs here, on the loop; planning, IPOPT or Redis go to a worker thread
+    r = sessions.try_step_now(session_id, state)
+    if r is None:
+        r = await run_in_threadpool(sessions.step, session_id, state)
     return StepOut.model_validate({
         **convert.mpc_result(r.result),
         "goal_reached": r.goal_reached,

@@ -20,6 +20,11 @@ from service.arrays import FloatArray
 from service.mpc.qp import QP, Solution, refine_active_set
 
 _MAJOR = int(str(getattr(osqp, "__version__", "0.6")).split(".")[0])
+#: 1.x picks its linear-algebra backend by trying to import each candidate module at every
+#: ``OSQP()`` (failed imports search sys.path each time); the choice is made once here and
+#: passed explicitly (issue 16's profile of a session step)
+_CTOR: dict[str, Any] = ({"algebra": osqp.default_algebra()}
+                         if _MAJOR >= 1 and hasattr(osqp, "default_algebra") else {})
 _INF = 1e30  # OSQP's own infinity
 SETTINGS: dict[str, Any] = {
     "verbose": False,
@@ -86,7 +91,7 @@ def solve(qp: QP, warm: FloatArray | None, time_limit: float | None,
             solver.update(Px=qp.P[rows, cols], Ax=A.ravel(order="F"), q=qp.q, l=lo, u=hi)
             solver.update_settings(time_limit=limit)
         else:
-            solver = osqp.OSQP()
+            solver = osqp.OSQP(**_CTOR)
             solver.setup(_P_csc(qp.P), qp.q, _A_csc(A), lo, hi, time_limit=limit, **SETTINGS)
             if workspace is not None:
                 workspace["osqp"] = (A.shape, solver)
