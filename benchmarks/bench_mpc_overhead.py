@@ -4,7 +4,8 @@ Problems of ``bench_mpc.py`` (obstacles around a 12 m path, one 0.3 m circle, dt
 DAQP), for the 72-dim Koopman-PA model (one condensed QP per linearisation) and for the
 se2_koopman model (sequential QPs). Reported, per model, for H in 4..32 at 40 obstacles and
 for 0..200 obstacles at H = 12: p50 of the whole ``solve_mpc`` call and of the time inside the
-QP backend (``MPCResult.timings["solver"]``), and their ratio; the goals of issue 16 are the
+QP backend (``MPCResult.timings["solver"]``), each the minimum over ``--repeats`` solves of a
+problem and then the median over problems, and their ratio; the goals of issue 16 are the
 ratio at H = 12 with 40 obstacles (<= 5) and se2_koopman's whole call over the Koopman model's
 (<= 2). Both sides of every ratio come from the same run.
 
@@ -46,18 +47,24 @@ def measure(model: DynamicsModel, H: int, n_obs: int, problems: int, repeats: in
     reqs = requests(model, problems, H=H, n_obstacles=n_obs)
     for r in reqs:
         solve_mpc(r)  # warm-up: caches per (model, horizon) and obstacle tuple
-    total, solver, iters = [], [], []
-    for _ in range(repeats):
-        for r in reqs:
+    # per problem, the least disturbed of ``repeats`` solves (min), then the median over
+    # problems: on 2 shared cores a median over all solves mostly measures the neighbours
+    per_total = np.full((len(reqs), repeats), np.inf)
+    per_solver = np.full((len(reqs), repeats), np.inf)
+    iters = []
+    for k in range(repeats):
+        for i, r in enumerate(reqs):
             res = solve_mpc(r)
-            total.append(res.timings["total"])
-            solver.append(res.timings.get("solver", 0.0))
+            per_total[i, k] = res.timings["total"]
+            per_solver[i, k] = res.timings.get("solver", 0.0)
             iters.append(res.iterations)
+    total, solver = per_total.min(axis=1), per_solver.min(axis=1)
     t50, s50 = float(np.median(total)), float(np.median(solver))
     return {"horizon": H, "obstacles": n_obs, "total_p50_ms": t50,
-            "total_p99_ms": float(np.percentile(total, 99)), "solver_p50_ms": s50,
+            "total_max_ms": float(total.max()), "solver_p50_ms": s50,
             "ratio_total_to_solver": t50 / s50 if s50 > 0 else float("nan"),
-            "iterations_mean": float(np.mean(iters)), "n": len(total)}
+            "iterations_mean": float(np.mean(iters)), "problems": len(reqs),
+            "repeats": repeats}
 
 
 def plot(report: dict[str, Any], path: Path) -> None:
@@ -90,7 +97,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)
     ap.add_argument("--problems", type=int, default=10)
-    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--repeats", type=int, default=9)
     args = ap.parse_args()
     t0 = time.perf_counter()
     report: dict[str, Any] = {"machine": {"python": platform.python_version(),
