@@ -174,6 +174,9 @@ class ObstacleField:
         within = self.prune if within is None else within
         H1, nc, _ = centres.shape
         idx = np.flatnonzero(self.lower_bounds(centres) < within)
+        if idx.shape[0] == 0:  # nothing near (or no obstacles): no distance query at all
+            return Near(idx, np.zeros((H1, nc, 0)), np.zeros((H1, nc, 0, 2)),
+                        np.zeros((H1, nc, 0)))
         d, gr = self._sd_all(idx, centres.reshape(-1, 2))
         sd = d.reshape(H1, nc, idx.shape[0])
         g = gr.reshape(H1, nc, idx.shape[0], 2)
