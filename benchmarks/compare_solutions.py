@@ -44,7 +44,7 @@ def dump(out: Path) -> None:
                         arrays[f"{key}/iterations"] = np.array(res.iterations)
                         for f in FIELDS:
                             arrays[f"{key}/{f}"] = np.asarray(getattr(res, f), dtype=float)
-    np.savez(out, **arrays)
+    np.savez(out, **arrays)  # type: ignore[arg-type]  # numpy stubs: allow_pickle in **kwds
     print(f"wrote {len(arrays) // (len(FIELDS) + 2)} problems to {out}")
 
 
