@@ -159,6 +159,36 @@ class SE2KoopmanModel(ClippedStateModel):
     def local_linearizer(self, x0: FloatArray, horizon: int) -> SE2Linearizer:
         return SE2Linearizer(self, x0, horizon)
 
+    def displacement_chain(self, horizon: int) -> tuple[FloatArray, ...]:
+        """What :class:`SE2Linearizer` needs that does not depend on x0, per horizon H:
+        (T_C (H + 1, 3, p) = C A^k, T_v (H + 1, 3, p) = A^k rows 0..2, G_d (H, 3, 3H),
+        G_v (H, 3, 3H), dyaw before step k (H, 3H), dyaw after it (H, 3H)); cached with the
+        chains it is built from (:meth:`affine_chain`), read-only."""
+        H = int(horizon)
+        cache: dict[int, tuple[Any, tuple[FloatArray, ...]]] = \
+            self.__dict__.setdefault("_displacement_chains", {})
+        Tc, Gc = self.affine_chain("se2_displacement", self.C, H)  # C z_k, k = 1..H
+        hit = cache.get(H)
+        if hit is not None and hit[0] is Gc:
+            return hit[1]
+        Tv, Gv = self.affine_chain("se2_velocity", np.eye(self.A.shape[0])[:3], H)
+        N = 3 * H
+        # d_k uses z_k for k = 0..H-1: the chain shifted by one step, plus D u_k
+        Gd = np.zeros((H, 3, N))
+        Gd[1:] = Gc[: H - 1]
+        for k in range(H):
+            Gd[k, :, 3 * k: 3 * k + 3] += self.D
+        before = np.zeros((H, N))  # sum_{j<k} Gd[j, 2]
+        before[1:] = np.cumsum(Gd[:-1, 2], axis=0)
+        after = np.cumsum(Gd[:, 2], axis=0)
+        for a in (Gd, before, after):
+            a.flags.writeable = False
+        out = (Tc, Tv, Gd, Gv, before, after)
+        while len(cache) >= 16:
+            cache.pop(next(iter(cache)))
+        cache[H] = (Gc, out)
+        return out
+
     def casadi_initial(self, x0: FloatArray) -> FloatArray:
         """S = [pose; z], the pose starting at the local origin."""
         return np.concatenate([np.zeros(3), self.lift(np.asarray(x0, dtype=np.float64)[None])[0]])
@@ -204,24 +234,12 @@ class SE2Linearizer(LocalLinearizer):
 
     def __init__(self, model: SE2KoopmanModel, x0: FloatArray, horizon: int) -> None:
         super().__init__(model, x0, horizon)
-        H, p = self.H, model.A.shape[0]
+        H = self.H
         z0 = model.lift(self.x0[None])[0]
-        Tc, Gc = model.affine_chain("se2_displacement", model.C, H)  # C z_k, k = 1..H
-        Tv, Gv = model.affine_chain("se2_velocity", np.eye(p)[:3], H)  # z_k[:3], k = 1..H
-        N = 3 * H
-        # d_k uses z_k for k = 0..H-1: the chain shifted by one step, plus D u_k
-        Gd = np.zeros((H, 3, N))
-        Gd[1:] = Gc[: H - 1]
-        for k in range(H):
-            Gd[k, :, 3 * k: 3 * k + 3] += model.D
-        self.cd = Tc[:H] @ z0  # (H, 3)
-        self.Gd = Gd
+        Tc, Tv, self.Gd, self.Gv, self.dyaw_before, self.dyaw_after = \
+            model.displacement_chain(H)
+        self.cd = Tc[:H] @ z0  # (H, 3) C A^k z0
         self.cv = Tv[1:] @ z0  # (H, 3) velocities z_{k+1}[:3]
-        self.Gv = Gv
-        # dyaw before step k (H, N): sum_{j<k} Gd[j, 2]
-        self.dyaw_before = np.zeros((H, N))
-        self.dyaw_before[1:] = np.cumsum(Gd[:-1, 2], axis=0)
-        self.dyaw_after = np.cumsum(Gd[:, 2], axis=0)
 
     def _poses(self, U: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray,
                                                FloatArray]:
