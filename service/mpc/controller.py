@@ -32,6 +32,7 @@ infeasible problem; only a malformed request raises InvalidInput naming its fiel
 
 from __future__ import annotations
 
+import functools
 import math
 import time
 from dataclasses import dataclass
@@ -41,7 +42,7 @@ import numpy as np
 
 from service.arrays import FloatArray
 from service.errors import InvalidInput, KoopnavError
-from service.geometry import validate as validate_obstacle
+from service.geometry import Obstacle
 from service.koopman.frames import to_local, to_world
 from service.koopman.models.base import DynamicsModel
 from service.mpc.constraints import (
@@ -53,6 +54,7 @@ from service.mpc.constraints import (
 from service.mpc.dynamics import Predictor
 from service.mpc.loop import Context, StepFn, StepOutcome
 from service.mpc.nlp import nlp_step
+from service.mpc.obstacle_set import obstacle_set
 from service.mpc.problem import NO_OBSTACLE_CLEARANCE, MPCRequest, MPCResult
 from service.mpc.qp import QP, dense_solve_seconds
 from service.mpc.reference import build_reference
@@ -118,8 +120,14 @@ def _check_footprint_and_obstacles(req: MPCRequest) -> None:
             raise InvalidInput("offset must be [dx, dy]", field=f"footprint[{i}].offset")
         if not (math.isfinite(f.radius) and f.radius > 0):
             raise InvalidInput("radius must be > 0", field=f"footprint[{i}].radius")
-    for i, obs in enumerate(req.obstacles):
-        validate_obstacle(obs, field=f"obstacles[{i}]")
+    # validated (and packed for the distance queries) once per obstacle tuple
+    obstacle_set(_obstacles(req))
+
+
+def _obstacles(req: MPCRequest) -> tuple[Obstacle, ...]:
+    """The request's obstacles as the tuple it holds (a list is copied into one)."""
+    obs = req.obstacles
+    return obs if isinstance(obs, tuple) else tuple(obs)
 
 
 def _check_commands(req: MPCRequest) -> None:
@@ -208,7 +216,7 @@ def build_context(req: MPCRequest, t0: float) -> Context:
                                 float(origin[2]), float(req.speed), req.model.dt, H)[1:]
     xref = to_local(ref_world, origin)  # positions and heading into the frame; velocities kept
     gamma = 0.0 if req.cbf_gamma is None else float(req.cbf_gamma)
-    fld = ObstacleField(tuple(req.obstacles), tuple(req.footprint), req.margin,
+    fld = ObstacleField(_obstacles(req), tuple(req.footprint), req.margin,
                         req.prune_distance, gamma, origin)
     w = np.array([req.weight_pos, req.weight_pos, req.weight_yaw,
                   req.weight_vel, req.weight_vel, req.weight_vel], dtype=np.float64)
@@ -222,14 +230,23 @@ def build_context(req: MPCRequest, t0: float) -> Context:
 
 # --------------------------------------------------------------------------- the QP
 
-def _difference_terms(H: int, R: FloatArray, u_prev: FloatArray) -> tuple[FloatArray, FloatArray]:
-    """D^T R D (3H, 3H) and D^T R e (3H,) for sum ||u_k - u_{k-1}||^2_R."""
+@functools.lru_cache(maxsize=64)
+def _difference_hessian(H: int, R: tuple[float, float, float]) -> FloatArray:
+    """D^T R D (3H, 3H), D the first-difference matrix (cached: it depends on H and R only)."""
     N = 3 * H
     D = np.eye(N) - np.eye(N, k=-3)
-    Rw = np.tile(R, H)
-    e = np.zeros(N)
-    e[:3] = u_prev
-    return D.T @ (Rw[:, None] * D), D.T @ (Rw * e)
+    out: FloatArray = D.T @ (np.tile(np.asarray(R), H)[:, None] * D)
+    out.flags.writeable = False
+    return out
+
+
+def _difference_terms(H: int, R: FloatArray, u_prev: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """D^T R D (3H, 3H) and D^T R e (3H,) for sum ||u_k - u_{k-1}||^2_R."""
+    DRD = _difference_hessian(H, (float(R[0]), float(R[1]), float(R[2])))
+    # e = [u_prev; 0 ...] and D^T's first block row is I: D^T R e = [R u_prev; 0 ...]
+    DRe = np.zeros(3 * H)
+    DRe[:3] = R * u_prev
+    return DRD, DRe
 
 
 def build_qp(ctx: Context, X: FloatArray, J: FloatArray, U_bar: FloatArray,
@@ -398,11 +415,12 @@ def _result(ctx: Context, best: Iterate | None, iterations: int, message: str,
         message = f"no solution ({message}); stop command"
     else:
         U, X, violation, cost = best.U, best.X, best.violation, best.cost
+        near = best.near
         status = "optimal" if violation <= tol else "relaxed"
         if relaxed:
             message = f"hard constraints infeasible, slack-relaxed problem solved; {message}"
     centres = footprint_centres(X, ctx.field.footprint)
-    clearance = ctx.field.min_clearance(centres)
+    clearance = ctx.field.min_clearance(centres, near)  # near: the sd already computed at X
     predicted = to_world(X[:, :3], ctx.origin)
     ctx.timings["total"] = ctx.elapsed()
     return MPCResult(
