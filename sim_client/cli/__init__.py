@@ -3,9 +3,10 @@
 Each module holds an ``add_parser(subparsers)`` / ``run(args) -> int`` pair (the parser and
 what it runs); :mod:`.args` holds the value parsers and options they share. Subcommands:
 ``assets check|fetch``, ``collect``, ``fit``, ``bench-predict``, ``navigate``, ``bench-nav``,
-``demo``, ``track``, ``bench-track``, ``relay`` (``koopnav-sim SUBCOMMAND --help`` lists each
-one's options and defaults; docs/sim_client.md, docs/navigation.md and docs/relay.md describe
-them). Errors that ``sim_client`` raises on purpose become one line and exit status 2.
+``gen-scenarios``, ``demo``, ``track``, ``bench-track``, ``relay`` (``koopnav-sim SUBCOMMAND
+--help`` lists each one's options and defaults; docs/sim_client.md, docs/navigation.md and
+docs/relay.md describe them). Errors that ``sim_client`` raises on purpose become one line and
+exit status 2.
 """
 
 from __future__ import annotations
@@ -22,6 +23,7 @@ from sim_client.cli import (
     collect,
     demo,
     fit,
+    gen_scenarios,
     navigate,
     relay,
     track,
@@ -30,8 +32,8 @@ from sim_client.errors import SimClientError
 from sim_client.g1.assets import absolute_env
 
 #: the subcommands in ``--help`` order
-COMMANDS = (assets, collect, fit, bench_predict, navigate, bench_nav, demo, track, bench_track,
-            relay)
+COMMANDS = (assets, collect, fit, bench_predict, navigate, bench_nav, gen_scenarios, demo, track,
+            bench_track, relay)
 
 
 def build_parser() -> argparse.ArgumentParser:

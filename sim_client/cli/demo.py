@@ -7,7 +7,13 @@ import json
 from pathlib import Path
 
 from sim_client.cli.args import add_assets, add_command, add_no_progress, csv_list
-from sim_client.experiments.demo import DEMO_MAPS, DEMO_MODELS, DemoConfig, run_demo
+from sim_client.experiments.demo import (
+    DEMO_MAPS,
+    DEMO_MODELS,
+    DemoConfig,
+    collision_free_line,
+    run_demo,
+)
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -29,12 +35,15 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 
 
 def run(args: argparse.Namespace) -> int:
-    """``koopnav-sim demo``: the report path on stderr, the episode outcomes on stdout."""
+    """``koopnav-sim demo``: the report path on stderr; on stdout the episodes' verdicts
+    (collision-free / touched the walls N ticks / stuck / fell / time limit) and the summary
+    (N of M collision-free, footprint and margin)."""
     r = run_demo(DemoConfig(
         out=Path(args.out), server=args.server, trajectories=args.trajectories,
         duration_s=args.duration, seed=args.seed, workers=args.workers, maps=tuple(args.maps),
         models=tuple(args.models), episode_seed=args.episode_seed, assets=args.assets,
         progress=not args.no_progress,
     ))
-    print(json.dumps({f"{e['scenario']} {e['model_key']}": e["outcome"] for e in r["episodes"]}))
+    print(json.dumps({**{f"{e['scenario']} {e['model_key']}": e["verdict"]
+                         for e in r["episodes"]}, "summary": collision_free_line(r)}))
     return 0

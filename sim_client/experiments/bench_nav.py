@@ -13,6 +13,14 @@ fitted through the service from one collected dataset
 (:func:`sim_client.experiments.common.collected_dataset`, reused when the config matches) unless
 given as ids (``--model-id KEY=ID``).
 
+Generated maps (``--family NAME --count N``, issue 13): maps ``family-seed ..
+family-seed + N - 1`` of each family (:mod:`sim_client.nav.generate`) are written to
+``OUT/maps/<family>/`` and run ``pairs_generated`` episodes each (default one), with the
+models of ``--models`` (default for a family run: the service's default kind, ``se2_koopman``).
+``family.md`` / ``family.json`` then hold one table per family (episodes, success,
+collision-free success, stuck, falls, max violation) with every failure and its cause
+(:func:`sim_client.nav.verdict.cause`), beside the paper's Table II totals.
+
 A run resumes: fitted model ids are kept in ``OUT/models.json`` and finished episodes (their
 ``summary.json``, written last) are reused when their settings match; ``--fresh`` re-runs all.
 
@@ -29,7 +37,7 @@ import json
 import multiprocessing as mp
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -40,21 +48,27 @@ from sim_client.experiments import paper
 from sim_client.experiments.common import (
     MODELS,
     dataset_for,
-    episode_path,
+    episode_trace,
     fit_models,
     label,
     logger,
     read_summary,
 )
 from sim_client.experiments.plots import plot_paths
+from sim_client.nav.generate import FAMILIES, write_family
 from sim_client.nav.navigate import NavRun, navigate
 from sim_client.nav.scenarios import Scenario, half_width, load
+from sim_client.nav.verdict import cause, verdict
 
 #: Table II's rows and the structured model (the ``_w2`` variants are asked for by name)
 DEFAULT_MODELS: tuple[str, ...] = ("integrator", "linear_np", "linear_pa", "koopman_pa",
                                    "se2_koopman")
 PAPER_MAPS: tuple[str, ...] = ("corridor_70", "corridor_55", "maze_90")
 HARD_MAPS: tuple[str, ...] = ("corridor_46", "corridor_offset", "corridor_L")
+#: a family run's default model: the service's default kind
+FAMILY_MODELS: tuple[str, ...] = ("se2_koopman",)
+#: path figures per family: its first maps (plus every map with a failure)
+FAMILY_PLOTS = 3
 
 
 @dataclass(frozen=True)
@@ -87,11 +101,28 @@ class BenchNavConfig:
     fresh: bool = False
     #: write each episode's recording (``episode.mcap`` in its folder, for Foxglove)
     record: bool = False
+    #: generated map families to run (:data:`sim_client.nav.generate.FAMILIES`)
+    families: tuple[str, ...] = ()
+    #: maps per family, and the seed of the first
+    count: int = 100
+    family_seed: int = 0
+    #: start/goal pairs per generated map
+    pairs_generated: int = 1
+    #: the generated maps' files (filled in by :func:`run_bench_nav`)
+    generated: tuple[str, ...] = ()
 
     def pairs(self, scenario: str) -> int:
         """Pairs per map: the paper's 20 per corridor, 5 per maze (the maze episodes are 5x
-        longer)."""
-        return self.pairs_maze if scenario.startswith("maze") else self.pairs_corridor
+        longer), ``pairs_generated`` per generated map."""
+        if scenario in self.generated:
+            return self.pairs_generated
+        return self.pairs_maze if map_name(scenario).startswith("maze") else self.pairs_corridor
+
+
+def map_name(scenario: str) -> str:
+    """A map's name for folders and figures: a file's stem (``maps/lz/lz_0003.json`` ->
+    ``lz_0003``), a built-in's name."""
+    return Path(scenario).stem if scenario.endswith(".json") else scenario
 
 
 _log = logger("bench-nav")
@@ -99,7 +130,7 @@ _log = logger("bench-nav")
 
 def _episode_dir(cfg: BenchNavConfig, fp: str, margin: float, sc: str, seed: int, key: str
                  ) -> Path:
-    return cfg.out / "episodes" / f"{fp}_m{margin:g}" / sc / f"seed{seed}_{key}"
+    return cfg.out / "episodes" / f"{fp}_m{margin:g}" / map_name(sc) / f"seed{seed}_{key}"
 
 
 def _with(sc: Scenario, footprint: str) -> Scenario:
@@ -142,6 +173,7 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
         "contact_ticks": int(sum(e["contacts"] for e in episodes)),
         "episodes_with_contact": sum(e["contacts"] > 0 for e in episodes),
         "falls": sum(e["fell"] for e in episodes),
+        "stuck": sum(e["outcome"] == "stuck" for e in episodes),
         "outcomes": {o: sum(e["outcome"] == o for e in episodes)
                      for o in sorted({e["outcome"] for e in episodes})},
         "solve_ms_p50": float(np.median(solve)) if solve else None,
@@ -151,6 +183,7 @@ def aggregate(episodes: list[dict[str, Any]]) -> dict[str, Any]:
 def tables(episodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """One table per (footprint, margin): rows = models, cells per map and in total."""
     out = []
+    episodes = [e for e in episodes if not e.get("family")]
     groups = sorted({(e["footprint_arg"], e["margin"]) for e in episodes},
                     key=lambda g: (g[0] != "paper", g[0], g[1]))
     for fp, margin in groups:
@@ -170,11 +203,74 @@ def tables(episodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
     return out
 
 
+def family_tables(episodes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """One row per (family, footprint, margin, model) of the generated maps' episodes:
+    :func:`aggregate`'s cells plus every failure (map, seed, cause)."""
+    gen = [e for e in episodes if e.get("family")]
+    keys = list(dict.fromkeys((e["family"], e["footprint_arg"], e["margin"], e["model_key"])
+                              for e in gen))
+    out = []
+    for fam, fp, mg, key in keys:
+        eps = [e for e in gen if (e["family"], e["footprint_arg"], e["margin"],
+                                  e["model_key"]) == (fam, fp, mg, key)]
+        failures = [{"map": e["scenario"], "seed": e["seed"], "cause": c,
+                     "footprint": e.get("footprint"), "max_violation": e["max_violation"]}
+                    for e in eps if (c := e.get("cause")) is not None]
+        maps = sorted({e["scenario"] for e in eps})
+        # the footprint by its name ("paper" means each generated map's own, g1_measured)
+        name = ",".join(sorted({str(e.get("footprint") or fp) for e in eps}))
+        out.append({"family": fam, "footprint": name, "footprint_arg": fp, "margin": mg,
+                    "model": key,
+                    "label": label(key), "maps": len(maps), **aggregate(eps),
+                    "failures": failures})
+    return out
+
+
+def family_markdown(report: dict[str, Any]) -> str:
+    """The generated maps' table per family, the failures with their causes, Table II's
+    totals beside it."""
+    lines = ["# Navigation on generated maps (sim_client.nav.generate)", ""]
+    if report.get("command"):
+        lines += ["```", report["command"], "```", ""]
+    lines += [
+        "One row per family x footprint x margin x model. Success = goal reached in the time "
+        "limit without a fall; collision-free also needs no MuJoCo robot-wall contact tick; "
+        "stuck = moved < 0.1 m in 5 s; max violation = deepest footprint penetration (m). "
+        "Models: " + ", ".join(f"{label(k)} `{v}`" for k, v in report["model_ids"].items())
+        + ".", "",
+        "| family | footprint | margin (m) | model | maps | episodes | success | "
+        "collision-free | stuck | falls | max violation (m) | contact ticks |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in report["families"]:
+        lines.append(
+            f"| {r['family']} | {r['footprint']} | {r['margin']:g} | {r['label']} | "
+            f"{r['maps']} | {r['n']} | {100 * r['success']:.1f} % | "
+            f"{100 * r['collision_free']:.1f} % | {r['stuck']} | {r['falls']} | "
+            f"{r['max_violation']:.4f} | {r['contact_ticks']} |")
+    lines += ["", "Paper, Table II (total over its maps, its footprints, no G1 arms): " + "; ".join(
+        f"{name} {100 * ok:.0f} %" + (f", mean {mean:.4f} m, max {mx:.4f} m"
+                                      if mean is not None and mx is not None else "")
+        for name, (ok, mean, mx) in paper.TABLE_II_TOTAL.items()) + ".", "", "## Failures", ""]
+    any_fail = False
+    for r in report["families"]:
+        for f in r["failures"]:
+            any_fail = True
+            lines.append(f"- {r['family']} {f['map']} seed {f['seed']} ({r['footprint']}, "
+                         f"margin {r['margin']:g}, {r['label']}): {f['cause']} (max violation "
+                         f"{f['max_violation']:.4f} m)")
+    if not any_fail:
+        lines.append("None.")
+    lines += [""] + [f"![{n}]({n}.png)" for n in report.get("family_pngs", [])]
+    lines += ["", f"Wall time {report['wall_s']:.0f} s."]
+    return "\n".join(lines) + "\n"
+
+
 def _cell(a: dict[str, Any]) -> str:
     if not a.get("n"):
         return "-"
+    stuck = f" stuck {a['stuck']}" if a.get("stuck") else ""
     return (f"{100 * a['success']:.0f}% ({100 * a['collision_free']:.0f}%) "
-            f"{a['mean_violation']:.4f}/{a['max_violation']:.4f} c{a['contact_ticks']}")
+            f"{a['mean_violation']:.4f}/{a['max_violation']:.4f} c{a['contact_ticks']}{stuck}")
 
 
 def markdown(report: dict[str, Any]) -> str:
@@ -184,7 +280,8 @@ def markdown(report: dict[str, Any]) -> str:
         lines += ["```", report["command"], "```", ""]
     lines += [
         "Cell: success rate (collision-free success rate) mean/max violation depth (m) "
-        "c<contact ticks, 50 Hz, summed over the episodes>. Success = goal reached in the time "
+        "c<contact ticks, 50 Hz, summed over the episodes> [stuck <episodes that ended stuck>]. "
+        "Success = goal reached in the time "
         "limit without a fall; collision-free also needs no MuJoCo robot-wall contact. Pairs "
         f"per map: {report['pairs']}. Models: "
         + ", ".join(f"{label(k)} `{v}`" for k, v in report["model_ids"].items())
@@ -209,6 +306,8 @@ def markdown(report: dict[str, Any]) -> str:
             name = f"paths_{t['footprint']}_m{t['margin']:g}_{m}.png"
             lines.append(f"![{m}]({name})")
         lines.append("")
+    if report.get("families"):
+        lines += ["Generated maps: see [family.md](family.md).", ""]
     lines.append(f"Wall time {report['wall_s']:.0f} s.")
     return "\n".join(lines) + "\n"
 
@@ -244,8 +343,8 @@ def _run_episodes(cfg: BenchNavConfig, plan: list[tuple[str, float, str, int, st
         fp, mg, sc, seed, key = plan[i]
         results[i] = s
         # One line per episode even without progress bars: a long run must show it is alive.
-        _log(f"[{n}/{len(todo)}] {fp} m{mg:g} {sc} seed {seed} {key}: {s['outcome']} "
-             f"t={s['time_s']:.1f} s viol {s['max_violation']:.3f} contacts {s['contacts']}"
+        _log(f"[{n}/{len(todo)}] {fp} m{mg:g} {map_name(sc)} seed {seed} {key}: "
+             f"{verdict(s)} t={s['time_s']:.1f} s viol {s['max_violation']:.3f}"
              f" ({time.perf_counter() - t0:.0f} s)")
 
     if cfg.jobs <= 1:
@@ -264,32 +363,51 @@ def _run_episodes(cfg: BenchNavConfig, plan: list[tuple[str, float, str, int, st
     return out
 
 
-def _table_rows(plan: list[tuple[str, float, str, int, str]], runs: list[NavRun],
-                results: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """The episodes as Table II aggregates them: summary + model key, footprint, path."""
+def _table_rows(cfg: BenchNavConfig, plan: list[tuple[str, float, str, int, str]],
+                runs: list[NavRun], results: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The episodes as Table II aggregates them: summary + model key, footprint, verdict,
+    cause, family (generated maps), path."""
+    family = {p: Path(p).parent.name for p in cfg.generated}
     episodes: list[dict[str, Any]] = []
-    for (fp, _mg, _sc, _seed, key), r, s in zip(plan, runs, results, strict=True):
+    for (fp, _mg, sc, _seed, key), r, s in zip(plan, runs, results, strict=True):
         s = dict(s)
+        v, c = verdict(s), cause(s)
         s.pop("incident_log", None)
         s.pop("config", None)
-        s.update({"model_key": key, "footprint_arg": fp,
-                  "path": episode_path(Path(str(r.out))).round(3).tolist()})
+        s.update({"model_key": key, "footprint_arg": fp, "verdict": v, "cause": c,
+                  "family": family.get(sc), "map_file": sc,
+                  "trace": episode_trace(Path(str(r.out))).round(3).tolist()})
+        s["path"] = [row[:2] for row in s["trace"]]
         episodes.append(s)
     return episodes
 
 
 def _write(cfg: BenchNavConfig, report: dict[str, Any], episodes: list[dict[str, Any]]
            ) -> None:
-    """The path figures, ``table2.json`` and ``table2.md``."""
+    """The path figures, ``table2.json`` and ``table2.md`` (and ``family.{json,md}`` for
+    generated maps: their figures for the first :data:`FAMILY_PLOTS` maps of each family and
+    every map with a failure)."""
+    pngs = []
     for fp in cfg.footprints:
         for mg in cfg.margins:
             for sc in cfg.maps:
                 eps = [e for e in episodes
-                       if e["footprint_arg"] == fp and e["margin"] == mg and e["scenario"] == sc]
-                plot_paths(sc, fp, eps, cfg.out / f"paths_{fp}_m{mg:g}_{sc}.png")
-    (cfg.out / "table2.json").write_text(json.dumps({**report, "episodes": [
-        {k: v for k, v in e.items() if k != "path"} for e in episodes]}, indent=1) + "\n")
+                       if e["footprint_arg"] == fp and e["margin"] == mg and e["map_file"] == sc]
+                if sc in cfg.generated:
+                    k = cfg.generated.index(sc) % max(cfg.count, 1)
+                    if k >= FAMILY_PLOTS and all(e["cause"] is None for e in eps):
+                        continue
+                    pngs.append(f"paths_{fp}_m{mg:g}_{map_name(sc)}")
+                plot_paths(sc, fp, eps, cfg.out / f"paths_{fp}_m{mg:g}_{map_name(sc)}.png")
+    slim = [{k: v for k, v in e.items() if k not in ("path", "trace")} for e in episodes]
+    (cfg.out / "table2.json").write_text(json.dumps({**report, "episodes": slim}, indent=1)
+                                         + "\n")
     (cfg.out / "table2.md").write_text(markdown(report))
+    if cfg.generated:
+        report = {**report, "family_pngs": pngs}
+        (cfg.out / "family.json").write_text(json.dumps(
+            {**report, "episodes": [e for e in slim if e["family"]]}, indent=1) + "\n")
+        (cfg.out / "family.md").write_text(family_markdown(report))
 
 
 def run_bench_nav(cfg: BenchNavConfig) -> dict[str, Any]:
@@ -297,16 +415,24 @@ def run_bench_nav(cfg: BenchNavConfig) -> dict[str, Any]:
     bad = [k for k in cfg.models if k not in MODELS and k not in cfg.model_ids]
     if bad:
         raise ConfigError(f"--models: unknown {bad} (one of {', '.join(MODELS)})")
+    bad_fam = [f for f in cfg.families if f not in FAMILIES]
+    if bad_fam:
+        raise ConfigError(f"--family: unknown {bad_fam} (one of {', '.join(FAMILIES)})")
     for m in cfg.maps:
         load(m)  # fail before any fitting on a bad map name
     cfg.out.mkdir(parents=True, exist_ok=True)
+    if cfg.families:
+        files = tuple(str(p) for f in cfg.families
+                      for p in write_family(f, cfg.count, cfg.out / "maps" / f, cfg.family_seed))
+        _log(f"{len(files)} generated maps in {cfg.out / 'maps'}")
+        cfg = replace(cfg, maps=cfg.maps + files, generated=files)
     t0 = time.perf_counter()
     need_data = any(k not in cfg.model_ids for k in cfg.models)
     logs_dir = dataset_for(cfg, _log) if need_data else None
     ids = fit_models(cfg.server, cfg.models, logs_dir, _log, cfg.model_ids, cfg.progress,
                      cache=cfg.out / "models.json")
     plan, runs = _plan(cfg, ids)
-    episodes = _table_rows(plan, runs, _run_episodes(cfg, plan, runs, t0))
+    episodes = _table_rows(cfg, plan, runs, _run_episodes(cfg, plan, runs, t0))
     report = {
         "server": cfg.server,
         "command": cfg.command,
@@ -314,6 +440,7 @@ def run_bench_nav(cfg: BenchNavConfig) -> dict[str, Any]:
         "model_ids": ids,
         "pairs": {m: cfg.pairs(m) for m in cfg.maps},
         "tables": tables(episodes),
+        "families": family_tables(episodes),
         "wall_s": time.perf_counter() - t0,
     }
     _write(cfg, report, episodes)

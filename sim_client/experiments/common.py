@@ -222,6 +222,14 @@ def episode_path(out: Path) -> np.ndarray:
     return np.array([[float(r["px"]), float(r["py"])] for r in rows]).reshape(-1, 2)
 
 
+def episode_trace(out: Path) -> np.ndarray:
+    """The pelvis pose and wall contacts per tick of one episode from its ``trajectory.csv``:
+    rows (x, y, yaw, contacts) for the path figures (footprint poses, contact marks)."""
+    rows = read_csv(out / "trajectory.csv")
+    return np.array([[float(r["px"]), float(r["py"]), float(r["yaw"]),
+                      float(r.get("contacts") or 0.0)] for r in rows]).reshape(-1, 4)
+
+
 def read_summary(out: Path) -> dict[str, Any] | None:
     """An episode's ``summary.json`` (written last: its presence means the episode is
     whole), or None when it is missing or unreadable."""

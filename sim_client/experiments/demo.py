@@ -39,13 +39,14 @@ from sim_client.errors import ConfigError
 from sim_client.experiments.common import (
     MODELS,
     collected_dataset,
-    episode_path,
+    episode_trace,
     fit_models,
     logger,
 )
 from sim_client.experiments.plots import plot_paths
 from sim_client.experiments.rollouts import ConstantCommand, constant_rollouts, simulate_constant
 from sim_client.nav.navigate import NavRun, navigate
+from sim_client.nav.verdict import verdict
 
 DEMO_MODELS: tuple[str, ...] = ("koopman_pa", "se2_koopman")
 DEMO_MAPS: tuple[str, ...] = ("corridor_70", "maze_90")
@@ -228,13 +229,16 @@ def _episodes(cfg: DemoConfig, server: str, ids: dict[str, str], t0: float
         s = navigate(NavRun(server=server, model_id=ids[key], scenario=sc,
                             seed=cfg.episode_seed, out=d, assets=cfg.assets))
         s.pop("config", None)
+        v = verdict(s)
         incidents = s.pop("incident_log")
-        s.update(model_key=key, footprint_arg="paper", path=episode_path(d).round(3).tolist(),
+        trace = episode_trace(d).round(3).tolist()
+        s.update(model_key=key, footprint_arg="paper", trace=trace,
+                 path=[row[:2] for row in trace], verdict=v,
                  incidents_kinds=sorted({i["kind"] for i in incidents}))
         episodes.append(s)
-        _log(f"[4/4] episode {n}/{len(plan)} {sc} {MODELS[key][0]}: {s['outcome']} in "
-             f"{s['time_s']:.1f} s, max violation {s['max_violation']:.3f} m, "
-             f"{s['contacts']} contact ticks ({time.perf_counter() - t0:.0f} s)")
+        _log(f"[4/4] episode {n}/{len(plan)} {sc} {MODELS[key][0]}: {v} ({s['outcome']} in "
+             f"{s['time_s']:.1f} s, max violation {s['max_violation']:.3f} m; footprint "
+             f"{s['footprint']}, margin {s['margin']:g} m) ({time.perf_counter() - t0:.0f} s)")
     return episodes
 
 
@@ -277,13 +281,26 @@ def _demo(cfg: DemoConfig, server: str) -> dict[str, Any]:
                             for k in ("rmse_phys", "rmse_pos", "rollout_rmse_pos")}
                     for label, m in info.items()},
         "constant_pos_error": {label: r["pos_error"] for label, r in const["models"].items()},
-        "episodes": [{k: v for k, v in e.items() if k != "path"} for e in episodes],
+        "episodes": [{k: v for k, v in e.items() if k not in ("path", "trace")}
+                     for e in episodes],
+        "collision_free": sum(bool(e["collision_free_success"]) for e in episodes),
         "pngs": pngs, "wall_s": time.perf_counter() - t0,
     }
     (cfg.out / "demo.json").write_text(json.dumps(report, indent=1, default=str) + "\n")
     (cfg.out / "demo.md").write_text(markdown(report, cfg))
-    _log(f"done in {report['wall_s']:.0f} s: {cfg.out / 'demo.md'}")
+    _log(f"done in {report['wall_s']:.0f} s: {collision_free_line(report)}; "
+         f"{cfg.out / 'demo.md'}")
     return report
+
+
+def collision_free_line(report: dict[str, Any]) -> str:
+    """The demo's safety summary: ``N of M episodes collision-free`` (goal reached, no fall,
+    no robot-wall contact), with the footprints and margins the MPC used."""
+    eps = report["episodes"]
+    n = sum(bool(e["collision_free_success"]) for e in eps)
+    used = ", ".join(sorted({f"footprint {e['footprint']} margin {e['margin']:g} m"
+                             for e in eps}))
+    return f"{n} of {len(eps)} episodes collision-free ({used})"
 
 
 def markdown(report: dict[str, Any], cfg: DemoConfig) -> str:
@@ -306,10 +323,15 @@ def markdown(report: dict[str, Any], cfg: DemoConfig) -> str:
     if "eigenvalues" in report["pngs"]:
         lines += ["![eigenvalues](eigenvalues.png)", ""]
     lines += ["![prediction](prediction.png)", "", "## Navigation (paper section VI-D)", "",
-              "| map | model | outcome | time (s) | mean / max violation (m) | contact ticks |",
-              "|---|---|---|---|---|---|"]
+              f"**{collision_free_line(report)}.** Verdict: collision-free = goal reached in "
+              "the time limit, no fall, no MuJoCo robot-wall contact; touched the walls N "
+              "ticks = goal reached with N 50 Hz ticks of contact.", "",
+              "| map | model | verdict | footprint | margin (m) | outcome | time (s) | "
+              "mean / max violation (m) | contact ticks |",
+              "|---|---|---|---|---|---|---|---|---|"]
     for e in report["episodes"]:
-        lines.append(f"| {e['scenario']} | {MODELS[e['model_key']][0]} | {e['outcome']} | "
+        lines.append(f"| {e['scenario']} | {MODELS[e['model_key']][0]} | **{e['verdict']}** | "
+                     f"{e['footprint']} | {e['margin']:g} | {e['outcome']} | "
                      f"{e['time_s']:.1f} | {e['mean_violation']:.4f} / "
                      f"{e['max_violation']:.4f} | {e['contacts']} |")
     lines.append("")

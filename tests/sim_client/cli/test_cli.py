@@ -13,8 +13,8 @@ import pytest
 from sim_client.cli import build_parser, main
 
 REPO = Path(__file__).resolve().parents[3]
-COMMANDS = ["assets", "collect", "fit", "bench-predict", "navigate", "bench-nav", "demo",
-            "track", "bench-track", "relay"]
+COMMANDS = ["assets", "collect", "fit", "bench-predict", "navigate", "bench-nav", "gen-scenarios",
+            "demo", "track", "bench-track", "relay"]
 
 
 def _subparsers(p: argparse.ArgumentParser) -> dict[str, argparse.ArgumentParser]:

@@ -16,7 +16,14 @@ from typing import Any
 import pytest
 
 from sim_client.cli import main
-from sim_client.experiments.bench_nav import aggregate, markdown, tables
+from sim_client.experiments.bench_nav import (
+    aggregate,
+    family_markdown,
+    family_tables,
+    map_name,
+    markdown,
+    tables,
+)
 from sim_client.experiments.common import MODELS, fit_body
 from sim_client.experiments.demo import local_service
 from tests.helpers import integrator_logs
@@ -51,6 +58,37 @@ def test_table2_aggregates_per_map_paper_harder_and_total() -> None:
     md = markdown({"command": "koopnav-sim bench-nav ...", "pairs": {"corridor_70": 2},
                    "model_ids": {"integrator": "mdl_x"}, "tables": t, "wall_s": 1.0})
     assert "| Integrator | 50% (50%)" in md and "margin 0.03 m" in md
+
+
+def test_family_tables_count_stuck_falls_and_list_every_failure_with_its_cause() -> None:
+    def gen(fam: str, seed: int, outcome: str, contacts: int = 0, fell: bool = False,
+            viol: float = 0.0) -> dict[str, Any]:
+        e = _ep("se2_koopman", f"{fam}_{seed:04d}", outcome == "goal_reached" and not fell,
+                contacts, viol, margin=0.03)
+        e.update(outcome=outcome, fell=fell, family=fam, seed=0, footprint="g1_measured",
+                 cause=None if e["collision_free_success"] else f"{outcome} {contacts}")
+        return e
+
+    eps = [gen("lz", 0, "goal_reached"), gen("lz", 1, "stuck"),
+           gen("lz", 2, "goal_reached", contacts=4, viol=0.01),
+           gen("maze", 0, "fell", fell=True), gen("maze", 1, "goal_reached"),
+           _ep("se2_koopman", "corridor_70", True)]
+    fams = {r["family"]: r for r in family_tables(eps)}
+    lz, mz = fams["lz"], fams["maze"]
+    assert (lz["n"], lz["maps"], lz["stuck"], lz["falls"]) == (3, 3, 1, 0)
+    assert lz["success"] == pytest.approx(2 / 3) and lz["collision_free"] == pytest.approx(1 / 3)
+    assert lz["max_violation"] == 0.01
+    assert [f["map"] for f in lz["failures"]] == ["lz_0001", "lz_0002"]
+    assert mz["falls"] == 1 and mz["failures"][0]["cause"] == "fell 0"
+    # the built-in map stays in Table II, the generated ones do not
+    (t,) = tables(eps)
+    assert t["maps"] == ["corridor_70"]
+    md = family_markdown({"command": "koopnav-sim bench-nav --family lz,maze", "model_ids":
+                          {"se2_koopman": "mdl_x"}, "families": list(fams.values()),
+                          "wall_s": 2.0})
+    assert "| lz | g1_measured | 0.03 | SE2-Koopman PA | 3 | 3 | 66.7 % | 33.3 % | 1 | 0 |" in md
+    assert "- lz lz_0001 seed 0" in md and "stuck 0" in md and "Table II" in md
+    assert map_name("out/maps/lz/lz_0003.json") == "lz_0003" and map_name("maze_90") == "maze_90"
 
 
 @pytest.mark.sim
