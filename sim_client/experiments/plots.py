@@ -19,11 +19,12 @@ import numpy as np
 from sim_client.experiments.common import label
 from sim_client.nav.scenarios import (
     Scenario,
+    box_vertices,
     draw_obstacles,
     figure_size,
     footprint_centres,
     load,
-    min_signed_distance,
+    signed_distance,
 )
 
 #: footprint outlines drawn per episode path (start and end included)
@@ -32,20 +33,44 @@ FOOTPRINT_POSES = 5
 MAX_CONTACT_MARKS = 40
 
 
+def _nearest_on(p: np.ndarray, ob: dict[str, Any]) -> np.ndarray:
+    """The point of obstacle ``ob``'s boundary nearest to ``p`` (exact: circle, box, polygon
+    edges, segment)."""
+    if ob["type"] == "circle":
+        c = np.asarray(ob["center"], float)
+        d = p - c
+        n = float(np.linalg.norm(d))
+        return c + (d / n if n > 1e-12 else np.array([1.0, 0.0])) * float(ob["radius"])
+    if ob["type"] == "segment":
+        a, b = np.asarray(ob["a"], float), np.asarray(ob["b"], float)
+        edges = [(a, b)]
+    else:
+        v = (box_vertices(ob["center"], ob["size"], float(ob.get("yaw", 0.0)))
+             if ob["type"] == "box" else np.asarray(ob["vertices"], float))
+        edges = list(zip(v, np.roll(v, -1, axis=0), strict=True))
+    best, best_d = p, np.inf
+    for a, b in edges:
+        ab = b - a
+        t = float(np.clip((p - a) @ ab / max(float(ab @ ab), 1e-18), 0.0, 1.0))
+        q = a + t * ab
+        if (d := float(np.linalg.norm(p - q))) < best_d:
+            best, best_d = q, d
+    return best
+
+
 def nearest_wall_point(sc: Scenario, x: float, y: float, yaw: float) -> np.ndarray:
-    """The point of the walls nearest to the robot's footprint at pose (x, y, yaw): from the
-    footprint circle closest to a wall, stepped along the distance field's gradient (central
-    differences) by its signed distance."""
+    """The point of the walls nearest to the robot's footprint at pose (x, y, yaw): over the
+    footprint circles and obstacles, the boundary point with the smallest signed distance
+    minus the circle's radius (where the footprint touches, or comes closest)."""
     c = footprint_centres(sc.footprint, x, y, yaw)
     radii = np.array([f["radius"] for f in sc.footprint], float)
-    sd = min_signed_distance(c, sc.obstacles)
-    i = int(np.argmin(sd - radii))
-    p, h = c[i], 1e-4
-    steps = np.array([[h, 0.0], [-h, 0.0], [0.0, h], [0.0, -h]])
-    d = min_signed_distance(p + steps, sc.obstacles)
-    grad = np.array([d[0] - d[1], d[2] - d[3]]) / (2 * h)
-    n = float(np.linalg.norm(grad))
-    return p if n < 1e-9 else p - grad / n * float(sd[i])
+    best, best_gap = c[0], np.inf
+    for ob in sc.obstacles:
+        gap = signed_distance(c, ob) - radii
+        i = int(np.argmin(gap))
+        if gap[i] < best_gap:
+            best, best_gap = _nearest_on(c[i], ob), float(gap[i])
+    return np.asarray(best, float)
 
 
 def _scenario(scenario: str, footprint: str) -> Scenario:

@@ -4,6 +4,7 @@ neither mujoco nor torch."""
 from __future__ import annotations
 
 import argparse
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -63,3 +64,16 @@ def test_relay_help_needs_neither_mujoco_nor_torch() -> None:
                        timeout=60)
     assert r.returncode == 0, r.stderr
     assert "--backend {unitree,homie}" in r.stdout and "(default: 0.3)" in r.stdout
+
+
+def test_gen_scenarios_writes_valid_maps(tmp_path: Path, capsys: pytest.CaptureFixture[str]
+                                         ) -> None:
+    from sim_client.nav.scenarios import load
+
+    assert main(["gen-scenarios", "--family", "lz", "--count", "2", "--seed", "4",
+                 "--out", str(tmp_path)]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.splitlines()]
+    assert [Path(x["file"]).name for x in lines] == ["lz_0004.json", "lz_0005.json"]
+    assert all(0.55 <= x["min_width"] <= 0.9 for x in lines)
+    assert load(lines[0]["file"]).name == "lz_0004"
+    assert main(["gen-scenarios", "--family", "lz", "--count", "0", "--out", str(tmp_path)]) == 2

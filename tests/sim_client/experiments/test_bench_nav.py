@@ -124,6 +124,36 @@ def test_bench_nav_smoke_one_pair_integrator(assets_dir: Path, tmp_path: Path,
     assert (ep_dir / "trajectory.csv").is_file() and (ep_dir / "summary.json").is_file()
 
 
+@pytest.mark.sim
+def test_bench_nav_family_smoke_one_generated_map(assets_dir: Path, tmp_path: Path,
+                                                  capsys: pytest.CaptureFixture[str]) -> None:
+    """``--family doors --count 1``: the map is written, run once, reported per family with
+    its verdict; Table II has no generated map in it."""
+    logs = integrator_logs(tmp_path / "logs")
+    out = tmp_path / "bench"
+    with local_service(tmp_path / "store") as url:
+        rc = main(["bench-nav", "--server", url, "--out", str(out), "--family", "doors",
+                   "--count", "1", "--family-seed", "7", "--models", "integrator",
+                   "--logs", str(logs), "--margin", "0.03", "--assets", str(assets_dir),
+                   "--no-progress"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert (out / "maps" / "doors" / "doors_0007.json").is_file()
+    fam = json.loads((out / "family.json").read_text())
+    (row,) = fam["families"]
+    assert (row["family"], row["footprint"], row["n"], row["maps"]) == \
+        ("doors", "g1_measured", 1, 1)
+    (ep,) = fam["episodes"]
+    assert ep["scenario"] == "doors_0007" and ep["family"] == "doors" and ep["verdict"]
+    assert (ep["cause"] is None) == ep["collision_free_success"]
+    assert len(row["failures"]) == (0 if ep["collision_free_success"] else 1)
+    md = (out / "family.md").read_text()
+    assert "| doors | g1_measured | 0.03 | Integrator | 1 | 1 |" in md
+    assert (out / "paths_paper_m0.03_doors_0007.png").stat().st_size > 1000
+    assert json.loads(cap.out.strip().splitlines()[-1])["doors g1_measured m0.03"][
+        "integrator"]["n"] == 1
+
+
 def test_fit_body_adds_the_one_step_window_for_the_w2_variants() -> None:
     assert fit_body("koopman_pa", ["log_a"]) == {"logs": ["log_a"],
                                                   "model": MODELS["koopman_pa"][1]}
