@@ -152,7 +152,10 @@ def _finished(run: NavRun) -> dict[str, Any] | None:
             and s.get("margin") == run.margin and s.get("solver") == run.solver
             and (s.get("config") or {}).get("replan_hz") == run.replan_hz
             and s.get("sample_clearance") == run.sample_clearance
-            and (out / "trajectory.csv").exists())
+            and (out / "trajectory.csv").exists()
+            # a generated map file rewritten since (another generator version) is run again
+            and not (run.scenario.endswith(".json") and Path(run.scenario).stat().st_mtime
+                     > (out / "summary.json").stat().st_mtime))
     return s if same else None
 
 
@@ -421,12 +424,13 @@ def run_bench_nav(cfg: BenchNavConfig) -> dict[str, Any]:
     for m in cfg.maps:
         load(m)  # fail before any fitting on a bad map name
     cfg.out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
     if cfg.families:
         files = tuple(str(p) for f in cfg.families
                       for p in write_family(f, cfg.count, cfg.out / "maps" / f, cfg.family_seed))
-        _log(f"{len(files)} generated maps in {cfg.out / 'maps'}")
+        _log(f"{len(files)} generated maps in {cfg.out / 'maps'} "
+             f"({time.perf_counter() - t0:.0f} s)")
         cfg = replace(cfg, maps=cfg.maps + files, generated=files)
-    t0 = time.perf_counter()
     need_data = any(k not in cfg.model_ids for k in cfg.models)
     logs_dir = dataset_for(cfg, _log) if need_data else None
     ids = fit_models(cfg.server, cfg.models, logs_dir, _log, cfg.model_ids, cfg.progress,

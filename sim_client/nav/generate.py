@@ -468,13 +468,18 @@ def family(name: str, count: int, seed0: int = 0) -> list[Scenario]:
 
 def write_family(name: str, count: int, out: str | os.PathLike[str], seed0: int = 0
                  ) -> list[Path]:
-    """Write maps ``seed0 ..`` of family ``name`` to ``out/<family>_<seed>.json``; the paths."""
+    """Write maps ``seed0 ..`` of family ``name`` to ``out/<family>_<seed>.json`` (a file that
+    already holds the same map is left alone); the paths."""
     d = Path(out)
     d.mkdir(parents=True, exist_ok=True)
     paths = []
     for i in range(count):
         data = generate(name, seed0 + i)
         p = d / f"{data['name']}.json"
-        p.write_text(json.dumps(data, indent=1) + "\n", encoding="utf-8")
+        text = json.dumps(data, indent=1) + "\n"
+        # an unchanged map keeps its file (and time stamp): bench-nav reuses an episode only
+        # when its summary is newer than its map
+        if not (p.is_file() and p.read_text(encoding="utf-8") == text):
+            p.write_text(text, encoding="utf-8")
         paths.append(p)
     return paths

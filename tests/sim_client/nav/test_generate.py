@@ -174,3 +174,7 @@ def test_write_family_writes_loadable_files(tmp_path: Path) -> None:
     sc = load(paths[1])
     assert sc.name == "doors_0006"
     assert json.loads(paths[0].read_text()) == G.generate("doors", 5)
+    # the same map again leaves its file alone (bench-nav's resume compares time stamps)
+    stamp = paths[0].stat().st_mtime_ns
+    G.write_family("doors", 1, tmp_path, seed0=5)
+    assert paths[0].stat().st_mtime_ns == stamp
