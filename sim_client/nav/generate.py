@@ -233,8 +233,10 @@ def _closed(free: list[Rect], start: tuple[float, float], goal: tuple[float, flo
 
 
 def pillars(rng: np.random.Generator) -> Layout:
-    """A room ``length`` x ``height`` with circular pillars (radius 0.08..0.25 m) in its middle
-    part; every pillar-pillar and pillar-wall gap is at least the drawn ``gap``."""
+    """A room ``length`` x ``height`` with a target of 3..8 circular pillars (radius
+    0.08..0.25 m; fewer when the spacing leaves no room) in its middle part; every
+    pillar-pillar and pillar-wall gap is at least the drawn ``gap``, or the pillar stands
+    against the wall."""
     lo, hi = RANGES["pillars"]
     gap = float(rng.uniform(lo, hi))
     length, height = float(rng.uniform(4.5, 6.0)), float(rng.uniform(2.2, 3.2))
