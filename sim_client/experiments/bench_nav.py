@@ -111,6 +111,17 @@ class BenchNavConfig:
     #: the generated maps' files (filled in by :func:`run_bench_nav`)
     generated: tuple[str, ...] = ()
 
+    def pair_seeds(self, scenario: str) -> list[int]:
+        """The start/goal draw seeds of a map: ``seed0 ..`` for a built-in map (every map the
+        same seeds), ``seed0 + map seed x pairs_generated ..`` for a generated one, so that each
+        generated map meets its own start poses (a family run would otherwise start every map
+        from the same place and heading) while every model still meets the same ones."""
+        n = self.pairs(scenario)
+        if scenario in self.generated:
+            map_seed = self.family_seed + self.generated.index(scenario) % max(self.count, 1)
+            return [self.seed0 + map_seed * n + i for i in range(n)]
+        return [self.seed0 + i for i in range(n)]
+
     def pairs(self, scenario: str) -> int:
         """Pairs per map: the paper's 20 per corridor, 5 per maze (the maze episodes are 5x
         longer), ``pairs_generated`` per generated map."""
@@ -318,8 +329,8 @@ def markdown(report: dict[str, Any]) -> str:
 def _plan(cfg: BenchNavConfig, ids: dict[str, str]
           ) -> tuple[list[tuple[str, float, str, int, str]], list[NavRun]]:
     """Every episode as (footprint, margin, map, seed, model key), and its :class:`NavRun`."""
-    plan = [(fp, mg, sc, cfg.seed0 + i, key) for fp in cfg.footprints for mg in cfg.margins
-            for sc in cfg.maps for i in range(cfg.pairs(sc)) for key in cfg.models]
+    plan = [(fp, mg, sc, seed, key) for fp in cfg.footprints for mg in cfg.margins
+            for sc in cfg.maps for seed in cfg.pair_seeds(sc) for key in cfg.models]
     # Every footprint meets the same start/goal pairs: drawn clear of the widest one.
     clearance = {m: max(half_width(_with(load(m), fp).footprint) for fp in cfg.footprints)
                  for m in cfg.maps}

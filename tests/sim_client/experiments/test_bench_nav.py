@@ -149,9 +149,23 @@ def test_bench_nav_family_smoke_one_generated_map(assets_dir: Path, tmp_path: Pa
     assert len(row["failures"]) == (0 if ep["collision_free_success"] else 1)
     md = (out / "family.md").read_text()
     assert "| doors | g1_measured | 0.03 | Integrator | 1 | 1 |" in md
+    assert ep["seed"] == 7  # the map's own start draw: seed0 + map seed x pairs
     assert (out / "paths_paper_m0.03_doors_0007.png").stat().st_size > 1000
     assert json.loads(cap.out.strip().splitlines()[-1])["doors g1_measured m0.03"][
         "integrator"]["n"] == 1
+
+
+def test_generated_maps_get_their_own_start_draws() -> None:
+    from sim_client.experiments.bench_nav import BenchNavConfig
+
+    files = ("o/maps/lz/lz_0003.json", "o/maps/lz/lz_0004.json", "o/maps/maze/maze_0003.json",
+             "o/maps/maze/maze_0004.json")
+    cfg = BenchNavConfig(server="x", out=Path("o"), maps=("corridor_70", *files),
+                         generated=files, count=2, family_seed=3, pairs_generated=2, seed0=10,
+                         pairs_corridor=3)
+    assert cfg.pair_seeds("corridor_70") == [10, 11, 12]
+    assert cfg.pair_seeds(files[0]) == [16, 17] and cfg.pair_seeds(files[1]) == [18, 19]
+    assert cfg.pair_seeds(files[2]) == [16, 17]  # the same map seed in another family
 
 
 def test_fit_body_adds_the_one_step_window_for_the_w2_variants() -> None:
