@@ -44,6 +44,7 @@ from service.koopman.models import label, lift_dim
 from service.koopman.models.mlp import parameter_count
 from service.koopman.spec import DatasetSpec, ModelSpec
 from service.logs import ingest_logs, load_trajectory
+from service.robot import RobotProfile, common_profile, stored_profile
 
 log = logging.getLogger("koopnav.jobs")
 
@@ -83,8 +84,12 @@ def error_message(exc: BaseException) -> str:
     return f"internal error: {type(exc).__name__}: {exc}"
 
 
-def model_meta(result: Any, *, job_id: str, log_ids: list[str], dt: float) -> dict[str, Any]:
-    """Sidecar metadata of one fitted model (everything GET /v1/models/{id} shows)."""
+def model_meta(result: Any, *, job_id: str, log_ids: list[str], dt: float,
+               robot: dict[str, Any] | None = None) -> dict[str, Any]:
+    """Sidecar metadata of one fitted model (everything GET /v1/models/{id} shows).
+
+    ``robot``: the fit's robot profile (``service.robot``); None (jobs queued before profiles
+    existed) leaves it out, and the model then reads as g1."""
     info = dict(result.info() or {})
     meta: dict[str, Any] = {
         "kind": result.spec.kind,
@@ -106,6 +111,8 @@ def model_meta(result: Any, *, job_id: str, log_ids: list[str], dt: float) -> di
     }
     info.pop("lift_dim", None)
     meta["info"] = info  # whatever else the model reports, kept verbatim
+    if robot is not None:
+        meta["robot"] = robot
     return meta
 
 
@@ -208,7 +215,8 @@ def _run_job(store: Store, job_id: str, attempt: dict[str, Any], *, retry: bool 
         result = run_fit(trajs, spec, dataset, progress=progress)
         meta = store.put_model(
             result.model.to_arrays(),
-            model_meta(result, job_id=job_id, log_ids=log_ids, dt=dataset.dt),
+            model_meta(result, job_id=job_id, log_ids=log_ids, dt=dataset.dt,
+                       robot=request.get("robot")),
         )
         store.update_job(
             job_id,
@@ -227,7 +235,8 @@ def _run_job(store: Store, job_id: str, attempt: dict[str, Any], *, retry: bool 
     start, ids = shown[0], []
     for i, r in enumerate(results):
         ids.append(store.put_model(
-            r.model.to_arrays(), model_meta(r, job_id=job_id, log_ids=log_ids, dt=dataset.dt)
+            r.model.to_arrays(), model_meta(r, job_id=job_id, log_ids=log_ids, dt=dataset.dt,
+                                           robot=request.get("robot"))
         )["id"])
         progress(start + (1.0 - start) * (i + 1) / len(results),
                  f"storing model {i + 1}/{len(results)}")
@@ -664,8 +673,12 @@ def build_request(
     kind: str = "fit",
     max_lift_dim: int | None = None,
     limits: FitLimits | None = None,
+    robot: RobotProfile | None = None,
 ) -> dict[str, Any]:
     """Validate a fit/sweep request against the core's specs and the store; return it as JSON.
+
+    ``robot``: the fit's robot profile; None: the one profile of its logs
+    (:func:`service.robot.common_profile`, g1 for logs stored without one).
 
     Raises InvalidInput naming the field (``model.poly_degree``, ``logs``), or NotFound naming
     the first unknown log (``logs[2]``), before anything is queued.
@@ -681,6 +694,7 @@ def build_request(
     if len(logs) > max_logs:
         raise InvalidInput(f"at most {max_logs} logs per fit, got {len(logs)}", field="logs")
     seen: dict[str, int] = {}
+    profiles: list[RobotProfile] = []
     for i, log_id in enumerate(logs):
         if log_id in seen:
             raise InvalidInput(
@@ -689,14 +703,17 @@ def build_request(
             )
         seen[log_id] = i
         try:
-            store.get_log_meta(log_id)
+            profiles.append(stored_profile(store.get_log_meta(log_id)))
         except ObjectNotFound:
             raise NotFound(
                 f"logs[{i}]: no log with id {log_id[:80]!r}", field=f"logs[{i}]"
             ) from None
+    if robot is None:
+        robot = common_profile(profiles)
     # A sweep without model fields passes base=None so the core picks its own grid defaults.
     stored_model = model_spec.to_dict() if (model or kind == "fit") else None
-    return {"logs": list(logs), "model": stored_model, "dataset": dataset_spec.to_dict()}
+    return {"logs": list(logs), "model": stored_model, "dataset": dataset_spec.to_dict(),
+            "robot": robot.to_dict()}
 
 
 def submit_job(
@@ -713,6 +730,7 @@ def submit_job(
     max_lift_dim: int | None = None,
     limits: FitLimits | None = None,
     parse_slot: Callable[[], contextlib.AbstractContextManager[None]] | None = None,
+    robot: RobotProfile | None = None,
 ) -> dict[str, Any]:
     """Validate a fit/sweep, store its uploaded logs, queue it; returns the job record.
 
@@ -728,12 +746,15 @@ def submit_job(
         )
     limits = limits or FitLimits(max_lift_dim=max_lift_dim)
     args: dict[str, Any] = {"model": model, "dataset": dataset, "max_logs": max_logs,
-                            "kind": kind, "limits": limits}
+                            "kind": kind, "limits": limits, "robot": robot}
     build_request(store, logs=logs, require_logs=not uploads, **args)
     with jobs.reservation():
         slot = parse_slot() if parse_slot is not None and uploads else contextlib.nullcontext()
         with slot:
-            new_ids = [m["id"] for m in ingest_logs(store, uploads, max_samples=max_samples)]
+            # uploads in a fit request were recorded on the fit's robot
+            new_ids = [m["id"] for m in ingest_logs(
+                store, uploads, max_samples=max_samples,
+                robot=None if robot is None else robot.to_dict())]
         try:
             return jobs.submit(
                 kind, lambda: build_request(store, logs=[*logs, *new_ids], **args),

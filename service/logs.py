@@ -336,7 +336,8 @@ def _validate(cols: dict[str, FloatArray], max_samples: int) -> Trajectory:
 
 
 def ingest_logs(
-    store: LogSink, uploads: list[tuple[bytes, str | None]], *, max_samples: int
+    store: LogSink, uploads: list[tuple[bytes, str | None]], *, max_samples: int,
+    robot: dict[str, Any] | None = None,
 ) -> list[dict[str, Any]]:
     """Parse every upload, then store them all: one bad file stores none of them.
 
@@ -357,7 +358,7 @@ def ingest_logs(
     stored: list[dict[str, Any]] = []
     try:
         for traj, (_, filename) in zip(trajs, uploads, strict=True):
-            stored.append(store_log(store, traj, filename))
+            stored.append(store_log(store, traj, filename, robot))
     except BaseException:
         for meta in stored:  # a disk error midway must not leave half of the batch
             with contextlib.suppress(Exception):
@@ -380,20 +381,29 @@ class LogSource(Protocol):
     def load_log_arrays(self, log_id: str) -> Arrays: ...
 
 
-def log_meta(traj: Trajectory, filename: str | None) -> dict[str, Any]:
-    """The sidecar of a stored log (what ``GET /v1/logs/{id}`` shows, besides the id)."""
-    return {
+def log_meta(traj: Trajectory, filename: str | None,
+             robot: dict[str, Any] | None = None) -> dict[str, Any]:
+    """The sidecar of a stored log (what ``GET /v1/logs/{id}`` shows, besides the id).
+
+    ``robot``: the validated robot profile (``service.robot.RobotProfile.to_dict``) the log
+    was recorded on; left out, the log describes the built-in g1.
+    """
+    meta: dict[str, Any] = {
         "samples": traj.samples,
         "rate_hz": traj.rate_hz,
         "duration_s": traj.duration_s,
         "has_phase": traj.has_phase,
         "filename": filename,
     }
+    if robot is not None:
+        meta["robot"] = robot
+    return meta
 
 
-def store_log(store: LogSink, traj: Trajectory, filename: str | None) -> dict[str, Any]:
+def store_log(store: LogSink, traj: Trajectory, filename: str | None,
+              robot: dict[str, Any] | None = None) -> dict[str, Any]:
     """Store a validated trajectory as its column arrays; returns its metadata (with the id)."""
-    return store.put_log(traj.to_arrays(), log_meta(traj, filename))
+    return store.put_log(traj.to_arrays(), log_meta(traj, filename, robot))
 
 
 def load_trajectory(store: LogSource, log_id: str) -> Trajectory:

@@ -86,12 +86,16 @@ class SessionConfig:
     goal: tuple[float, float]
     obstacles: tuple[Obstacle, ...] = ()
     footprint: tuple[FootprintCircle, ...] = ()  # () = MPCRequest's default
+    #: body-frame command bounds; None = MPCRequest's default
+    u_min: tuple[float, float, float] | None = None
+    u_max: tuple[float, float, float] | None = None
     horizon: int = 4
     speed: float = 0.4
     cbf_gamma: float | None = None
     solver: str = "osqp"
     margin: float = 0.0
-    #: A* inflation; None = the footprint's circumscribed radius + margin
+    #: A* inflation; None = the footprint's half width across its heading (max |dy| + r):
+    #: the robot walks along the path, and the MPC keeps the whole footprint + margin clear
     clearance: float | None = None
     resolution: float = 0.05
     goal_tolerance: float = 0.2
@@ -103,7 +107,7 @@ class SessionConfig:
         if self.clearance is not None:
             return self.clearance
         circles = self.footprint or DEFAULT_FOOTPRINT
-        return max(math.hypot(*fc.offset) + fc.radius for fc in circles) + self.margin
+        return max(abs(fc.offset[1]) + fc.radius for fc in circles)
 
 
 @dataclass
@@ -303,6 +307,10 @@ class SessionManager:
         }
         if cfg.footprint:
             kwargs["footprint"] = cfg.footprint
+        if cfg.u_min is not None:
+            kwargs["u_min"] = np.asarray(cfg.u_min, dtype=np.float64)
+        if cfg.u_max is not None:
+            kwargs["u_max"] = np.asarray(cfg.u_max, dtype=np.float64)
         ws = session.warm_start
         if ws is not None and ws.shape == (cfg.horizon, 3):
             kwargs["warm_start"] = ws

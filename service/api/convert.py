@@ -7,7 +7,7 @@ configured caps and renders an ``MPCResult`` the same way, with the same field n
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from typing import Any, TypeVar
 
 import numpy as np
@@ -21,6 +21,7 @@ from service.api.schemas import (
     FootprintCircleBody,
     ObstacleBody,
     PolygonObstacle,
+    RobotProfileBody,
     RobotState,
 )
 from service.arrays import FloatArray
@@ -29,6 +30,7 @@ from service.errors import CorruptData, InvalidInput, NotFound, SolverError
 from service.geometry import Box, Circle, Obstacle, Polygon, Segment, validate, vertex_count
 from service.koopman.models import DynamicsModel
 from service.mpc.problem import FootprintCircle, MPCResult
+from service.robot import RobotProfile, profile_from_dict, stored_profile
 
 
 def obstacles(bodies: Sequence[ObstacleBody], settings: Settings) -> tuple[Obstacle, ...]:
@@ -86,6 +88,54 @@ def footprint(bodies: Sequence[FootprintCircleBody], settings: Settings
     return tuple(FootprintCircle((b.offset[0], b.offset[1]), b.radius) for b in bodies)
 
 
+def robot_profile(body: RobotProfileBody | None, field: str = "robot") -> RobotProfile | None:
+    """A request's robot profile, validated (errors name ``robot.<field>``); None if omitted."""
+    if body is None:
+        return None
+    return profile_from_dict(body.model_dump(exclude_none=True), field)
+
+
+def with_robot(meta: dict[str, Any]) -> dict[str, Any]:
+    """A stored log/model record with its ``robot`` filled in (records written before
+    profiles existed describe the built-in g1). A stored profile that no longer validates is
+    left as it is (the public schema then reports the record as corrupt, if it must)."""
+    try:
+        return {**meta, "robot": stored_profile(meta).to_dict()}
+    except InvalidInput:
+        return meta
+
+
+def listing_with_robot(listing: Listing) -> Listing:
+    """:func:`with_robot` over a listing's items."""
+    return Listing(items=[with_robot(m) for m in listing.items], corrupt=list(listing.corrupt))
+
+
+def controller_defaults(
+    footprint_bodies: Sequence[FootprintCircleBody] | None,
+    u_min: Sequence[float] | None,
+    u_max: Sequence[float] | None,
+    profile: Callable[[], RobotProfile],
+    settings: Settings,
+) -> tuple[tuple[FootprintCircle, ...], FloatArray, FloatArray]:
+    """The footprint and command bounds of an MPC or session request: what the request gives,
+    else the model's robot profile's (``profile`` is called only when something is missing)."""
+    need = footprint_bodies is None or u_min is None or u_max is None
+    prof = profile() if need else None
+    if footprint_bodies is not None:
+        fp = footprint(footprint_bodies, settings)
+    else:
+        assert prof is not None
+        fp = prof.footprint
+        if len(fp) > settings.max_footprint_circles:
+            raise InvalidInput(
+                f"the model's robot profile {prof.name!r} has {len(fp)} footprint circles, "
+                f"above the cap of {settings.max_footprint_circles}; send a footprint",
+                field="footprint")
+    lo = np.asarray(u_min if u_min is not None else prof.u_min if prof else (), dtype=np.float64)
+    hi = np.asarray(u_max if u_max is not None else prof.u_max if prof else (), dtype=np.float64)
+    return fp, lo, hi
+
+
 def check_horizon(horizon: int, settings: Settings) -> None:
     if horizon > settings.max_horizon:
         raise InvalidInput(f"horizon {horizon} exceeds the cap of {settings.max_horizon}",
@@ -111,6 +161,14 @@ def load_model(store: Store, cache: ModelCache, model_id: str) -> DynamicsModel:
     """The model for ``model_id``; a 404 names ``model_id`` (the store's own error says ``id``)."""
     try:
         return cache.get(store, model_id)
+    except ObjectNotFound as exc:
+        raise NotFound(exc.message, field="model_id") from None
+
+
+def model_profile(store: Store, cache: ModelCache, model_id: str) -> RobotProfile:
+    """The robot profile of ``model_id`` (404 naming ``model_id`` if it is gone)."""
+    try:
+        return cache.profile(store, model_id)
     except ObjectNotFound as exc:
         raise NotFound(exc.message, field="model_id") from None
 

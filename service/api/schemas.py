@@ -56,6 +56,46 @@ class Health(BaseModel):
     version: str
 
 
+# ---------------------------------------------------------------- robot profiles
+
+Point = Annotated[list[Coordinate], Field(min_length=2, max_length=2, description="[x, y] (m)")]
+
+
+class FootprintCircleBody(Body):
+    """One circle of the robot footprint, at ``offset`` [dx, dy] in the robot's body frame."""
+
+    offset: Point = Field(default_factory=lambda: [0.0, 0.0])
+    radius: Annotated[float, Field(allow_inf_nan=False, gt=0, le=10)]
+
+
+Command = Annotated[list[Velocity], Field(min_length=3, max_length=3)]
+
+
+class RobotProfileBody(Body):
+    """Which robot a log or model describes (``service.robot``): its footprint and command
+    bounds. ``{"name": "g1"}`` is the built-in Unitree G1 (5 measured circles, half width
+    0.194 m; vx +-0.8, vy +-0.3, wz +-0.8); another name needs all three other fields."""
+
+    name: str = Field(min_length=1, max_length=64, pattern=r"^[A-Za-z0-9_.\-]+$",
+                      description='"g1" (built in) or your robot\'s name')
+    footprint: list[FootprintCircleBody] | None = Field(
+        default=None, min_length=1, max_length=16,
+        description="body-frame circles covering the robot; default: the built-in's")
+    u_min: Command | None = Field(default=None, description="lowest body-frame command "
+                                  "[vx, vy, wz] (<= 0); default: the built-in's")
+    u_max: Command | None = Field(default=None, description="highest body-frame command "
+                                  "[vx, vy, wz] (>= 0); default: the built-in's")
+
+
+class RobotProfilePublic(BaseModel):
+    """A stored robot profile (a model without one, fitted before profiles existed, shows g1)."""
+
+    name: str
+    footprint: list[dict[str, Any]]
+    u_min: list[float]
+    u_max: list[float]
+
+
 # ---------------------------------------------------------------- logs
 
 
@@ -68,6 +108,8 @@ class LogPublic(BaseModel):
     filename: str | None = None
     created_at: str
     sha256: str | None = None
+    #: the robot the log was recorded on (logs uploaded without one: g1)
+    robot: RobotProfilePublic | None = None
 
 
 class LogList(BaseModel):
@@ -109,6 +151,10 @@ class FitBody(Body):
     validation_fraction: FiniteFloat | None = Field(default=None, ge=0, lt=1)
     seed: int | None = Field(default=None, ge=0, le=2**32 - 1)
     rollout_horizon: int | None = Field(default=None, ge=1, le=1000)
+    robot: RobotProfileBody | None = Field(
+        default=None, description="the robot the logs come from; stored with the model, whose "
+        "MPC and sessions then use its footprint and command bounds by default. Omitted: the "
+        "logs' profile (they must agree), g1 for logs uploaded without one")
 
 
 class FitAccepted(BaseModel):
@@ -151,6 +197,8 @@ class JobList(BaseModel):
 class ModelSummary(BaseModel):
     id: str
     kind: str
+    #: the robot the model describes (models fitted before profiles existed: g1)
+    robot: RobotProfilePublic | None = None
     label: str | None = None
     spec: dict[str, Any]
     state_dim: int | None = None
@@ -222,7 +270,6 @@ class PredictOut(BaseModel):
 
 # ---------------------------------------------------------------- obstacles (MPC, plan, sessions)
 
-Point = Annotated[list[Coordinate], Field(min_length=2, max_length=2, description="[x, y] (m)")]
 
 #: the ``type`` tags of the obstacle union. ``service.api.errors.field_path`` drops them from
 #: error locations, so a bad radius is reported as ``obstacles[3].radius``, not
@@ -278,18 +325,6 @@ ObstacleBody = Annotated[
 ]
 
 
-class FootprintCircleBody(Body):
-    """One circle of the robot footprint, at ``offset`` [dx, dy] in the robot's body frame."""
-
-    offset: Point = Field(default_factory=lambda: [0.0, 0.0])
-    radius: Annotated[float, Field(allow_inf_nan=False, gt=0, le=10)]
-
-
-def _default_footprint() -> list[FootprintCircleBody]:
-    return [FootprintCircleBody(offset=[0.0, 0.0], radius=0.2)]
-
-
-Command = Annotated[list[Velocity], Field(min_length=3, max_length=3)]
 #: static ceilings (parse cost); the configured caps (``Settings.max_*``) are checked by the routes
 _MAX_ITEMS = 100_000
 
@@ -323,9 +358,20 @@ class _ControllerFields(Body):
 
     model_id: str
     obstacles: list[ObstacleBody] = Field(default_factory=list, max_length=_MAX_ITEMS)
-    footprint: list[FootprintCircleBody] = Field(
-        default_factory=_default_footprint, min_length=1, max_length=1000
+    footprint: list[FootprintCircleBody] | None = Field(
+        default=None, min_length=1, max_length=1000,
+        description="body-frame circles the obstacle constraints keep clear (m). Omitted: the "
+        "model's robot profile's footprint (for g1, the default of every model: 5 circles "
+        "measured on the MuJoCo G1 while walking, arms included, half width 0.194 m); never a "
+        "guess smaller than the robot, which is what used to let the G1's hands hit walls"
     )
+    u_min: Command | None = Field(
+        default=None, description="lowest body-frame command [vx, vy, wz] (<= 0). Omitted: "
+        "the model's robot profile's (g1: [-0.8, -0.3, -0.8], the range the data collection "
+        "drew, so the model has data there and the policy tracks it)")
+    u_max: Command | None = Field(
+        default=None, description="highest body-frame command [vx, vy, wz] (>= 0). Omitted: "
+        "the model's robot profile's (g1: [0.8, 0.3, 0.8])")
     horizon: int = Field(default=4, ge=1, description="steps of the model's dt")
     speed: FiniteFloat = Field(default=0.4, gt=0, le=MAX_VELOCITY,
                                description="nominal speed along the path (m/s)")
@@ -388,7 +434,10 @@ class SessionBody(_ControllerFields):
     )
     clearance: NonNegLength | None = Field(
         default=None,
-        description="A* inflation (m); default: the footprint's circumscribed radius + margin",
+        description="A* inflation (m); default: the footprint's half width across its heading "
+        "(max |dy| + r; the robot walks along the path, and the MPC keeps the whole footprint "
+        "plus `margin` clear). The circumscribed radius would close doors the robot fits "
+        "through (g1: 0.46 m, no 80 cm passage)",
     )
     resolution: Length | None = Field(default=None, description="A* grid cell (m)")
     goal_tolerance: Length = Field(default=0.2, description="goal reached within (m)")

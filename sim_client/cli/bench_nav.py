@@ -28,6 +28,7 @@ from sim_client.experiments.bench_nav import (
     run_bench_nav,
 )
 from sim_client.experiments.common import MODELS
+from sim_client.g1 import constants as C
 
 
 def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
@@ -42,10 +43,13 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     b.add_argument("--pairs-corridor", type=int, default=20, help="start/goal pairs per corridor")
     b.add_argument("--pairs-maze", type=int, default=5, help="start/goal pairs per maze")
     b.add_argument("--seed", type=int, default=0, help="first pair seed")
-    b.add_argument("--footprints", type=csv_list, default=["paper", "g1_measured"],
-                   help="comma-separated footprints: paper (each map's) or built-in names")
-    b.add_argument("--margin", type=float, nargs="+", default=[0.0],
-                   help="MPC safety margin(s), m; several values give one table each")
+    b.add_argument("--footprints", type=csv_list, default=[C.DEFAULT_FOOTPRINT],
+                   help="comma-separated footprints: paper (each map's) or built-in names "
+                   f"(default {C.DEFAULT_FOOTPRINT}; paper,{C.DEFAULT_FOOTPRINT} for Table II "
+                   "beside the paper's footprints)")
+    b.add_argument("--margin", type=float, nargs="+", default=[C.DEFAULT_MARGIN],
+                   help="MPC safety margin(s), m; several values give one table each "
+                   f"(default {C.DEFAULT_MARGIN:g})")
     b.add_argument("--solver", default="daqp", help="MPC QP backend")
     b.add_argument("--replan-hz", type=float, default=10.0, help="replanning rate, robot time")
     add_dataset(b, trajectories=30, duration=60.0)

@@ -13,6 +13,7 @@ from sim_client.cli.args import (
     add_server,
     optional_path,
 )
+from sim_client.g1 import constants as C
 from sim_client.nav.navigate import NavRun, navigate
 
 
@@ -24,9 +25,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     n.add_argument("--seed", type=int, default=0, help="draws the start/goal and joint noise")
     n.add_argument("--out", help="directory for summary.json, trajectory.csv, replans.csv "
                    "(default: none written)")
-    n.add_argument("--footprint", default="paper",
-                   help="paper (the scenario's) or a built-in name, e.g. g1_measured")
-    n.add_argument("--margin", type=float, default=0.0, help="MPC safety margin, m")
+    n.add_argument("--footprint", default=C.DEFAULT_FOOTPRINT,
+                   help=f"a built-in footprint name, or paper (the scenario's own, the paper's "
+                   f"circles); default {C.DEFAULT_FOOTPRINT} (the G1 measured in MuJoCo)")
+    n.add_argument("--margin", type=float, default=C.DEFAULT_MARGIN,
+                   help=f"MPC safety margin, m (default {C.DEFAULT_MARGIN:g}, "
+                   "docs/navigation.md)")
     n.add_argument("--solver", default="daqp", help="MPC QP backend (daqp, osqp, ...)")
     n.add_argument("--replan-hz", type=float, default=10.0, help="replanning rate, robot time")
     n.add_argument("--deadline", type=float, default=0.25, help="per-request deadline, s")

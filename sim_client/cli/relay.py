@@ -8,6 +8,7 @@ import logging
 import sys
 
 from sim_client.cli.args import add_command, add_server, parse_range
+from sim_client.g1 import constants as C
 from sim_client.relay.homie import DEFAULT_HEIGHT, DEFAULT_URL
 from sim_client.relay.run import RelayRun, relay
 from sim_client.relay.watchdog import Limits
@@ -42,7 +43,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="X,Y goal (default: drawn from the scenario with --seed)")
     r.add_argument("--seed", type=int, default=0, help="draws the goal when --goal is not given")
     r.add_argument("--solver", default="daqp", help="MPC QP backend")
-    r.add_argument("--margin", type=float, default=0.0, help="MPC safety margin, m")
+    r.add_argument("--margin", type=float, default=C.DEFAULT_MARGIN,
+                   help=f"MPC safety margin, m (default {C.DEFAULT_MARGIN:g})")
     r.add_argument("--domain", type=int, default=0, help="DDS domain id")
     r.add_argument("--interface", help="network interface of the robot, e.g. enp3s0 "
                    "(default: cyclonedds' choice)")

@@ -83,14 +83,49 @@ FALL_TILT = 1.0
 
 # --- navigation footprint (ours; sim_client.g1.world.measure_footprint, docs/navigation.md) --
 #: Circles (dx, dy, r) in the pelvis heading frame covering every collision geom of the robot
-#: while walking straight at 0.5 m/s (extent x -0.19..0.37 m: the fixed arms put the hands
-#: 0.37 m ahead; y +-0.19 m), radius = 0.201 m cover + 0.012 m gait sway of the pelvis.
-#: Measured with ``measure_footprint(k=3, walk_s=4.0)``; a sim test re-measures it.
+#: while walking straight at 0.5 m/s (extent x -0.192..0.369 m: the fixed arms put the hands
+#: 0.37 m ahead; y -0.193..0.191 m): 5 circles on the heading axis, radii fitted per circle
+#: (each slice of the body its own radius, rounded up to the mm). Half width 0.194 m: the
+#: widest point itself (no cover with centres on the heading axis is narrower); reach
+#: x -0.253..0.434 m. The geometry only: the pelvis' gait sway about its smoothed path
+#: (:data:`G1_GAIT_SWAY`) is left to the MPC's safety margin, which must exceed it.
+#: Measured with ``measure_footprint(k=5, walk_s=4.0, fitted=True, with_sway=False)``; a sim
+#: test re-measures it. Named ``g1_measured``.
 G1_MEASURED_FOOTPRINT: tuple[tuple[float, float, float], ...] = (
+    (-0.08, 0.0, 0.173),
+    (0.001, 0.0, 0.194),
+    (0.082, 0.0, 0.192),
+    (0.162, 0.0, 0.188),
+    (0.243, 0.0, 0.191),
+)
+#: The pelvis' largest lateral deviation (m) from its one-gait-period moving average over the
+#: same walk (the forward one is 0.0074 m): what the MPC, predicting the smoothed motion,
+#: cannot see, so the default margin (DEFAULT_MARGIN) must be larger.
+G1_GAIT_SWAY = 0.0124
+#: The earlier cover (before issue 13): 3 equal circles, ``measure_footprint(k=3)``, half width
+#: 0.213 m. Named ``g1_measured_k3``; the tables in docs/navigation.md before issue 13 used it.
+G1_MEASURED_FOOTPRINT_K3: tuple[tuple[float, float, float], ...] = (
     (-0.04, 0.0, 0.213),
     (0.098, 0.0, 0.213),
     (0.236, 0.0, 0.213),
 )
+
+# --- command bounds of the navigation MPC (the service's built-in "g1" robot profile) --------
+#: Body-frame (lo, hi) per vx (m/s), vy (m/s), wz (rad/s): the ranges the data collection draws
+#: (sim_client.data.commands.CommandConfig), inside TRAIN_COMMAND_RANGE, so a fitted model has
+#: data there and the policy tracks them. The service's g1 profile (service/robot.py) holds the
+#: same numbers (it cannot import sim_client; a test checks that they agree).
+G1_COMMAND_BOUNDS: tuple[tuple[float, float], ...] = ((-0.8, 0.8), (-0.3, 0.3), (-0.8, 0.8))
+
+# --- navigation defaults of every CLI (navigate, bench-nav, demo, relay) ----------------------
+#: The footprint a run uses unless told otherwise: the measured one (the paper's circles do not
+#: contain the G1's arms; docs/navigation.md). "paper" (each map's own) stays available by name.
+DEFAULT_FOOTPRINT = "g1_measured"
+#: The MPC's safety margin (m) beyond the footprint: gait sway (G1_GAIT_SWAY) and prediction
+#: error; chosen by the margin sweep of issue 13 (docs/navigation.md, "The safety margin").
+DEFAULT_MARGIN = 0.02
+
+assert DEFAULT_MARGIN > G1_GAIT_SWAY
 
 assert PHASE_PERIOD_STEPS * SIM_DT == PHASE_PERIOD
 assert len(JOINT_NAMES) == NUM_ACTIONS == KP.size == KD.size == DEFAULT_ANGLES.size

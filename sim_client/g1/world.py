@@ -166,6 +166,54 @@ def _cover(points: np.ndarray, k: int) -> tuple[np.ndarray, float]:
     return best[1], best[0]
 
 
+def _round_up(r: float) -> float:
+    """``r`` rounded up to the millimetre (a cover must not shrink by rounding)."""
+    return math.ceil(r * 1000.0 - 1e-9) / 1000.0
+
+
+def _cover_fitted(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """k circles with centres on the x axis and radii fitted, covering ``points``.
+
+    The centres are equally spaced from ``a`` to ``b``; each point is assigned to the centre
+    nearest in x (a partition of the body into k slices), and each radius is the largest
+    distance of its slice's points to its centre, so every point lies in its own circle (a
+    cover by construction). (a, b) is chosen on a 41 x 41 grid over the extent to minimise
+    the largest radius (the half width: what decides a corridor; to 0.1 mm), ties broken by
+    how far the circles reach beyond the body's front and back (what decides a turn near a
+    wall). End circles come out smaller than middle ones: the body tapers.
+    """
+    col = np.floor(points[:, 0] / 0.005).astype(np.int64)
+    order = np.lexsort((-np.abs(points[:, 1]), col))
+    first = np.r_[True, col[order][1:] != col[order][:-1]]
+    # per 5 mm column only the point of largest |y| and the column's x extremes matter
+    far = points[order][first]
+    xmin, xmax = float(points[:, 0].min()), float(points[:, 0].max())
+    pts = np.concatenate([far, points[[points[:, 0].argmin(), points[:, 0].argmax()]]])
+    best: tuple[float, float, np.ndarray, np.ndarray] = (math.inf, math.inf, np.zeros(k),
+                                                        np.zeros(k))
+    grid = np.linspace(xmin, xmax, 41)
+    for a in grid:
+        for b in grid[grid > a]:
+            cx = np.linspace(a, b, k)
+            near = np.argmin(np.abs(pts[:, 0:1] - cx[None]), axis=1)
+            d = np.hypot(pts[:, 0] - cx[near], pts[:, 1])
+            r = np.zeros(k)
+            np.maximum.at(r, near, d)
+            over = max(0.0, float(np.max(cx + r)) - xmax) + max(0.0, xmin - float(np.min(cx - r)))
+            key = (round(float(r.max()), 4), over)
+            if key < best[:2]:
+                best = (*key, cx, r)
+    # the search ran on one point per column; the radii of the chosen centres are recomputed
+    # on every point (in chunks), so the result is an exact cover of all of them
+    cx = best[2]
+    r = np.zeros(k)
+    for lo in range(0, len(points), 1_000_000):
+        chunk = points[lo:lo + 1_000_000]
+        near = np.argmin(np.abs(chunk[:, 0:1] - cx[None]), axis=1)
+        np.maximum.at(r, near, np.hypot(chunk[:, 0] - cx[near], chunk[:, 1]))
+    return cx, r
+
+
 def _walk(assets_dir: str | os.PathLike[str] | None, walk_s: float, vx: float,
           settle_s: float) -> tuple[np.ndarray, np.ndarray]:
     """A straight walk at ``vx``: the robot's geom points in the pelvis heading frame over the
@@ -214,18 +262,33 @@ def measure_footprint(
     walk_s: float = 4.0,
     vx: float = 0.5,
     settle_s: float = 1.0,
+    fitted: bool = False,
+    with_sway: bool = True,
 ) -> dict[str, Any]:
     """Circles covering the G1's planar extent while walking (see the module docstring).
+
+    ``fitted``: radii fitted per circle (:func:`_cover_fitted`, rounded up to the mm) instead
+    of k equal circles (:func:`_cover`). ``with_sway=False``: the radii are the geometric
+    cover alone (the body about the pelvis it is measured from), and the pelvis' sway about
+    its smoothed path, still returned in ``sway``, is left to the MPC's safety margin, which
+    must then exceed it (``g1_measured`` is measured so; see docs/navigation.md).
 
     Returns ``{"circles": [(dx, dy, r), ...], "sway": (sx, sy), "extent": [xmin, xmax, ymin,
     ymax]}`` with the circles in the pelvis heading frame (x forward), radius = cover + sway.
     """
     pts, pelvis = _walk(assets_dir, walk_s, vx, settle_s)
     lon, lat = _sway(pelvis)
-    centres, radius = _cover(pts, k)
-    sway = max(lat, lon)
+    sway = max(lat, lon) if with_sway else 0.0
+    if fitted:
+        cx, radii = _cover_fitted(pts, k)
+        circles = [(round(float(x), 3), 0.0, _round_up(float(r) + sway))
+                   for x, r in zip(cx, radii, strict=True)]
+        radius = float(radii.max())
+    else:
+        centres, radius = _cover(pts, k)
+        circles = [(round(float(x), 3), 0.0, round(radius + sway, 3)) for x, _ in centres]
     return {
-        "circles": [(round(float(x), 3), 0.0, round(radius + sway, 3)) for x, _ in centres],
+        "circles": circles,
         "sway": (round(lon, 4), round(lat, 4)),
         "extent": [round(float(v), 3) for v in (pts[:, 0].min(), pts[:, 0].max(),
                                                 pts[:, 1].min(), pts[:, 1].max())],

@@ -58,7 +58,7 @@ import numpy as np
 
 from sim_client.client import ServiceError, ServiceUnavailable
 from sim_client.g1 import constants as C
-from sim_client.nav.scenarios import Scenario, half_width
+from sim_client.nav.scenarios import Scenario, clearance, half_width
 
 Command = tuple[float, float, float]
 ZERO: Command = (0.0, 0.0, 0.0)
@@ -110,7 +110,7 @@ class NavConfig:
 
     model_id: str
     solver: str = "daqp"
-    margin: float = 0.0
+    margin: float = C.DEFAULT_MARGIN
     replan_hz: float = 10.0
     deadline_s: float = 0.25
     first_deadline_s: float = 1.0
@@ -118,6 +118,15 @@ class NavConfig:
     give_up_s: float = 3.0
     stuck_s: float = 5.0
     stuck_dist: float = 0.1
+    #: recovery (see :meth:`_Loop.no_progress`): after ``recover_s`` without ``progress_dist``
+    #: of progress, at most ``max_recoveries`` times an episode: back off ``back_off_m`` (only
+    #: where the map leaves the footprint + margin clear) and re-plan from the current pose in
+    #: a fresh session (new A* path, no warm start); 0 recoveries restores the old behaviour
+    recover_s: float = 2.0
+    progress_dist: float = 0.1
+    max_recoveries: int = 3
+    back_off_m: float = 0.15
+    back_off_speed: float = 0.2
     cbf_gamma: float | None = None
     #: latency-faithful simulation: the robot keeps walking on the previous command for as
     #: long as each answer took (wall time), instead of the physics waiting for it
@@ -182,6 +191,11 @@ class _Loop:
         self.backoff = cfg.backoff_s[0]
         self.last_ok = 0.0  # robot time of the last answer of the service (any status)
         self.spent = 0.0  # robot time already simulated in this pass (latency mode)
+        self.recoveries = 0
+        self.recovered_at = -math.inf  # robot time the last recovery ended
+        self.t0 = math.inf  # robot time of the first state read
+        #: (robot time, path_remaining) of every answer since the last recovery
+        self.remaining: list[tuple[float, float]] = []
 
     def incident(self, t: float, kind: str, message: str) -> None:
         self.incidents.append({"t": round(t, 3), "kind": kind, "message": message,
@@ -199,6 +213,8 @@ class _Loop:
             return "time_limit"
         if self.stuck(s):
             return "stuck"
+        if self.no_progress(s):
+            self.recover(s)
         if s.t - self.last_ok >= self.cfg.give_up_s:
             self.incident(s.t, "give_up",
                           f"no usable answer for {s.t - self.last_ok:.1f} s; stopping")
@@ -215,6 +231,60 @@ class _Loop:
         past = [h for h in self.history if h[0] <= s.t - self.cfg.stuck_s]
         return bool(past) and math.hypot(s.px - past[-1][1],
                                          s.py - past[-1][2]) < self.cfg.stuck_dist
+
+    # --- recovery -----------------------------------------------------------------------------
+
+    def no_progress(self, s: RobotState) -> bool:
+        """No ``progress_dist`` of progress in the last ``recover_s`` (robot time), recoveries
+        left. Progress is the service's ``path_remaining`` (arc length to the goal along the
+        A* path) going down: it also catches a robot that oscillates at an entrance without
+        moving on, which the distance moved does not; before any answer, the distance moved.
+        Off for a client-given path (tracking: no walls, and the goal is the path's end)."""
+        if self.body is not None or self.recoveries >= self.cfg.max_recoveries:
+            return False
+        since = max(self.recovered_at, self.t0)
+        if s.t - since < self.cfg.recover_s - 1e-9:
+            return False
+        window = [r for r in self.remaining if r[0] >= s.t - self.cfg.recover_s - 1e-9]
+        past = [r for r in self.remaining if r[0] < s.t - self.cfg.recover_s - 1e-9]
+        if past and window:
+            return min(r[1] for r in window) > past[-1][1] - self.cfg.progress_dist
+        old = [h for h in self.history if h[0] <= s.t - self.cfg.recover_s + 1e-9]
+        return bool(old) and math.hypot(s.px - old[-1][1],
+                                        s.py - old[-1][2]) < self.cfg.progress_dist
+
+    def back_off_clear(self, s: RobotState) -> bool:
+        """Whether backing off ``back_off_m`` straight behind keeps every footprint circle
+        ``margin`` clear of every obstacle of the map (checked every 2 cm along the way)."""
+        steps = max(2, math.ceil(self.cfg.back_off_m / 0.02) + 1)
+        c, sn = math.cos(s.yaw), math.sin(s.yaw)
+        for d in np.linspace(0.0, self.cfg.back_off_m, steps)[1:]:
+            x, y = s.px - d * c, s.py - d * sn
+            if clearance(self.sc.footprint, self.sc.obstacles, x, y, s.yaw) < self.cfg.margin:
+                return False
+        return True
+
+    def recover(self, s: RobotState) -> None:
+        """Back off (if the map allows it) and re-plan from here in a fresh session: a new A*
+        path from the current pose, and no warm start from the solution that got stuck."""
+        self.recoveries += 1
+        backed = self.cfg.back_off_m > 0 and self.back_off_clear(s)
+        dur = self.cfg.back_off_m / self.cfg.back_off_speed if backed else 0.0
+        self.incidents.append({
+            "t": round(s.t, 3), "kind": "recovery",
+            "message": f"no progress for {self.cfg.recover_s:g} s (recovery "
+                       f"{self.recoveries}/{self.cfg.max_recoveries})",
+            "action": (f"back off {self.cfg.back_off_m:g} m, " if backed else
+                       "no room behind to back off, ") + "re-plan from the current pose"})
+        if backed:
+            self.sink.apply((-self.cfg.back_off_speed, 0.0, 0.0), dur)
+        self.cmd = ZERO
+        if self.session is not None:
+            self.client.delete_session(self.session)
+            self.session = None
+        self.recovered_at = s.t + dur
+        self.remaining.clear()
+        self.history.clear()
 
     # --- one replan ---------------------------------------------------------------------------
 
@@ -274,6 +344,8 @@ class _Loop:
         self.plans.append({"t": round(s.t, 3), "waypoints": resp.get("waypoints"),
                            "predicted": resp.get("predicted")})
         self.service_goal = bool(resp.get("goal_reached"))
+        if isinstance(resp.get("path_remaining"), int | float):
+            self.remaining.append((s.t, float(resp["path_remaining"])))
         if resp["status"] == "optimal" and resp.get("commands"):
             vx, vy, wz = map(float, resp["commands"][0])
             self.cmd = (vx, vy, wz)
@@ -309,13 +381,18 @@ def run_episode(sc: Scenario, cfg: NavConfig, client: SessionAPI, source: StateS
     outcome = "time_limit"
     # Bounded: every pass advances the robot's time by one period, and the loop ends at the
     # scenario's time limit at the latest.
-    for _ in range(math.ceil(sc.time_limit_s / period) + 2):
+    # (A recovery pass may not advance it: at most max_recoveries of those.)
+    for _ in range(math.ceil(sc.time_limit_s / period) + 2 + max(0, cfg.max_recoveries)):
         s = source.read()
+        loop.t0 = min(loop.t0, s.t)
         loop.history.append((s.t, s.px, s.py))
+        recoveries = loop.recoveries
         end = loop.end(s)
         if end is not None:
             outcome = end
             break
+        if loop.recoveries != recoveries:
+            continue  # it backed off: read the state again before the next replan
         spent = 0.0
         if s.t + 1e-9 >= loop.next_try:
             rejected = loop.replan(s)
@@ -330,7 +407,8 @@ def run_episode(sc: Scenario, cfg: NavConfig, client: SessionAPI, source: StateS
     if loop.session is not None:
         client.delete_session(loop.session)
     final = source.read()
-    return Episode(summary={"outcome": outcome, "t_end": round(final.t, 3)},
+    return Episode(summary={"outcome": outcome, "t_end": round(final.t, 3),
+                            "recoveries": loop.recoveries},
                    incidents=loop.incidents, replans=loop.replans, plans=loop.plans,
                    trace=loop.trace)
 
@@ -374,6 +452,9 @@ def summarize(sc: Scenario, ep: Episode, rows: list[dict[str, float]]) -> dict[s
         "rtt_ms_p99": _pct(rtt, 99),
         "scenario": sc.name,
         "footprint": sc.footprint_name,
+        #: recoveries from no progress (back off, re-plan); ``stuck``: the outcome was stuck
+        "recoveries": int(ep.summary.get("recoveries", 0)),
+        "stuck": ep.summary["outcome"] == "stuck",
     }
 
 

@@ -17,6 +17,7 @@ import numpy as np
 
 from sim_client.bags import STATE_FIELDS, EpisodeTrace, write_episode
 from sim_client.client import ServiceClient
+from sim_client.g1 import constants as C
 from sim_client.nav.loop import Episode, NavConfig, run_episode, summarize, write_outputs
 from sim_client.nav.scenarios import Scenario, load
 from sim_client.nav.sim_robot import SimRobot
@@ -45,8 +46,9 @@ class NavRun:
     scenario: str
     seed: int = 0
     out: Path | None = None
-    footprint: str = "paper"
-    margin: float = 0.0
+    #: a built-in footprint name, or "paper" (the scenario's own)
+    footprint: str = C.DEFAULT_FOOTPRINT
+    margin: float = C.DEFAULT_MARGIN
     solver: str = "daqp"
     replan_hz: float = 10.0
     deadline_s: float = 0.25

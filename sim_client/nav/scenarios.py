@@ -51,14 +51,15 @@ PAPER_TWO_CIRCLES: tuple[dict[str, Any], ...] = (
 )
 
 
-def _measured() -> tuple[dict[str, Any], ...]:
-    return tuple({"offset": [dx, dy], "radius": r} for dx, dy, r in C.G1_MEASURED_FOOTPRINT)
+def _circles(table: tuple[tuple[float, float, float], ...]) -> tuple[dict[str, Any], ...]:
+    return tuple({"offset": [dx, dy], "radius": r} for dx, dy, r in table)
 
 
 FOOTPRINTS: dict[str, Any] = {
     "paper_one_circle": lambda: PAPER_ONE_CIRCLE,
     "paper_two_circles": lambda: PAPER_TWO_CIRCLES,
-    "g1_measured": _measured,
+    "g1_measured": lambda: _circles(C.G1_MEASURED_FOOTPRINT),
+    "g1_measured_k3": lambda: _circles(C.G1_MEASURED_FOOTPRINT_K3),
 }
 
 SHAPES = ("circle", "box", "polygon", "segment")
@@ -132,6 +133,17 @@ def footprint_centres(footprint: list[dict[str, Any]], x: float, y: float, yaw: 
     off = np.array([c["offset"] for c in footprint], dtype=float)
     c, s = math.cos(yaw), math.sin(yaw)
     return off @ np.array([[c, s], [-s, c]]) + np.array([x, y])
+
+
+def clearance(footprint: list[dict[str, Any]], obstacles: list[dict[str, Any]],
+              x: float, y: float, yaw: float) -> float:
+    """``min_i (sd(c_i) - r_i)``: how far the footprint at pose (x, y, yaw) is from the
+    nearest obstacle (negative: the depth it is in); +inf without obstacles."""
+    if not obstacles:
+        return math.inf
+    centres = footprint_centres(footprint, x, y, yaw)
+    radii = np.array([c["radius"] for c in footprint], dtype=float)
+    return float(np.min(min_signed_distance(centres, obstacles) - radii))
 
 
 def violation_depth(footprint: list[dict[str, Any]], obstacles: list[dict[str, Any]],

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any
 
 from sim_client.bags import loop_trace, write_episode
 from sim_client.client import ServiceClient
+from sim_client.g1 import constants as C
 from sim_client.nav.loop import Episode, NavConfig, run_episode
 from sim_client.nav.scenarios import load
 from sim_client.relay.base import Backend, PoseSource, RelayError
@@ -45,7 +46,7 @@ class RelayRun:
     goal: tuple[float, float] | None = None
     seed: int = 0
     solver: str = "daqp"
-    margin: float = 0.0
+    margin: float = C.DEFAULT_MARGIN
     domain: int = 0
     interface: str | None = None
     peers: list[str] | None = None

@@ -28,6 +28,7 @@ from pydantic import ValidationError
 from starlette.datastructures import UploadFile
 
 from models_store import Store
+from service.api import convert
 from service.api.deps import JobsDep, ParseSlotsDep, SettingsDep, StoreDep, bag_limits
 from service.api.routing import JSONRoute, parse_json
 from service.api.schemas import ErrorBody, FitAccepted, FitBody
@@ -215,6 +216,7 @@ def _submit(
         max_samples=settings.max_samples_per_log,
         limits=FitLimits(settings.max_lift_dim, settings.max_mlp_work, settings.max_mlp_steps),
         parse_slot=slots.slot,
+        robot=convert.robot_profile(body.robot),
     )
     return FitAccepted(job_id=record["id"], log_ids=record["request"]["logs"], status="queued",
                        notes=notes)

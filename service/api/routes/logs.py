@@ -14,11 +14,12 @@ from fastapi import APIRouter, File, Form, Response, UploadFile, status
 
 from service.api import convert
 from service.api.deps import JobsDep, ParseSlotsDep, SettingsDep, StoreDep, bag_limits
-from service.api.routing import JSONRoute
+from service.api.routing import JSONRoute, parse_json
 from service.api.schemas import ErrorBody, LogList, LogPublic
 from service.bags import BagTopics, bag_storage, parse_bag
 from service.errors import InvalidInput
 from service.logs import ingest_logs, store_log
+from service.robot import profile_from_dict
 
 router = APIRouter(prefix="/v1/logs", tags=["logs"], route_class=JSONRoute)
 
@@ -49,36 +50,45 @@ def upload_log(
     rate_hz: Annotated[float | None, Form(
         gt=0, le=10_000, description="bags: resampling rate (Hz); default: the odometry's "
         "median rate")] = None,
+    robot: Annotated[str | None, Form(
+        max_length=65_536, description='the robot the log was recorded on, as JSON: '
+        '{"name": "g1"} (the default: the built-in Unitree G1 profile) or {"name", '
+        '"footprint": [{"offset": [dx, dy], "radius": r}, ...], "u_min": [vx, vy, wz], '
+        '"u_max": [...]}; a model fitted on the log inherits it')] = None,
 ) -> LogPublic:
     """Upload one log (``curl -F file=@log.csv``, or ``-F file=@run.mcap -F odom_topic=/odom``
     for a bag); it is validated fully before it is stored."""
     # Sync route: FastAPI runs it in a thread, so parsing a large CSV never blocks the loop.
     given = [n for n, v in (("odom_topic", odom_topic), ("cmd_topic", cmd_topic),
                             ("phase_topic", phase_topic), ("rate_hz", rate_hz)) if v is not None]
+    profile = None if robot is None else profile_from_dict(parse_json(robot, "robot"), "robot")
+    stored_robot = None if profile is None else profile.to_dict()
     with slots.slot():
         data = file.file.read()
         if bag_storage(data) is not None:
             topics = BagTopics(odom=odom_topic, cmd=cmd_topic, phase=phase_topic,
                                rate_hz=rate_hz)
             traj = parse_bag(data, topics, bag_limits(settings))
-            return convert.public(LogPublic, store_log(store, traj, file.filename), "log")
+            meta = store_log(store, traj, file.filename, stored_robot)
+            return convert.public(LogPublic, convert.with_robot(meta), "log")
         if given:
             raise InvalidInput(f"{given[0]} applies to ROS 2 bag files only (.mcap / .db3); "
                                "this file is not one", field=given[0])
         [meta] = ingest_logs(store, [(data, file.filename)],
-                             max_samples=settings.max_samples_per_log)
-    return convert.public(LogPublic, meta, "log")
+                             max_samples=settings.max_samples_per_log, robot=stored_robot)
+    return convert.public(LogPublic, convert.with_robot(meta), "log")
 
 
 @router.get("", response_model=LogList)
 def list_logs(store: StoreDep) -> LogList:
     """All stored logs, oldest first; logs failing their checksum are listed under ``corrupt``."""
-    return LogList.model_validate(convert.public_listing(LogPublic, store.list_logs()))
+    listing = convert.listing_with_robot(store.list_logs())
+    return LogList.model_validate(convert.public_listing(LogPublic, listing))
 
 
 @router.get("/{log_id}", response_model=LogPublic, responses=_ERRORS)
 def get_log(log_id: str, store: StoreDep) -> LogPublic:
-    return convert.public(LogPublic, store.get_log_meta(log_id), "log")
+    return convert.public(LogPublic, convert.with_robot(store.get_log_meta(log_id)), "log")
 
 
 @router.delete("/{log_id}", status_code=status.HTTP_204_NO_CONTENT,

@@ -29,13 +29,15 @@ _ERRORS: dict[int | str, dict[str, Any]] = {404: {"model": ErrorBody}, 422: {"mo
 @router.get("", response_model=ModelList)
 def list_models(store: StoreDep) -> ModelList:
     """All models, oldest first, without their matrices (fetch one model for A and B)."""
-    return ModelList.model_validate(convert.public_listing(ModelSummary, store.list_models()))
+    listing = convert.listing_with_robot(store.list_models())
+    return ModelList.model_validate(convert.public_listing(ModelSummary, listing))
 
 
 @router.get("/{model_id}", response_model=ModelPublic, responses=_ERRORS)
 def get_model(model_id: str, store: StoreDep) -> ModelPublic:
-    """One model with A, B and eigenvalues before/after clipping (null for kinds without)."""
-    meta = store.get_model_meta(model_id)
+    """One model with A, B and eigenvalues before/after clipping (null for kinds without), and
+    its robot profile (``robot``; g1 for a model fitted before profiles existed)."""
+    meta = convert.with_robot(store.get_model_meta(model_id))
     return convert.public(ModelPublic, {**meta, **store.load_model_matrices(model_id)}, "model")
 
 

@@ -29,15 +29,21 @@ def mpc(body: MPCBody, store: StoreDep, cache: ModelCacheDep, settings: Settings
     """Commands for the next ``horizon`` steps tracking ``reference`` around ``obstacles``.
 
     An infeasible problem is still HTTP 200: ``status`` is ``relaxed`` (slacks, see
-    ``violation``) or ``infeasible`` (a stop command).
+    ``violation``) or ``infeasible`` (a stop command). ``footprint``, ``u_min`` and ``u_max``
+    left out come from the model's robot profile (g1 unless the model was fitted with another).
     """
     convert.check_horizon(body.horizon, settings)
+    fp, u_min, u_max = convert.controller_defaults(
+        body.footprint, body.u_min, body.u_max,
+        lambda: convert.model_profile(store, cache, body.model_id), settings)
     kwargs: dict[str, Any] = {
         "model": convert.load_model(store, cache, body.model_id),
         "state": convert.state_vector(body.state),
         "reference": convert.check_reference(body.reference, settings),
         "obstacles": convert.obstacles(body.obstacles, settings),
-        "footprint": convert.footprint(body.footprint, settings),
+        "footprint": fp,
+        "u_min": u_min,
+        "u_max": u_max,
         "horizon": body.horizon,
         "speed": body.speed,
         "cbf_gamma": body.cbf_gamma,

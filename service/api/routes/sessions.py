@@ -53,7 +53,9 @@ def create_session(
     settings: SettingsDep,
 ) -> SessionCreated:
     """Open a session; plans with A* now from ``start``, or from the first stepped state, or
-    follows the client's ``path`` (no planning)."""
+    follows the client's ``path`` (no planning). ``footprint``, ``u_min`` and ``u_max`` left
+    out come from the model's robot profile (g1 unless the model was fitted with another), so a
+    robot that sends none still gets its own footprint, not a guess."""
     convert.check_horizon(body.horizon, settings)
     path = None
     if body.path is not None:
@@ -73,6 +75,9 @@ def create_session(
                 raise InvalidInput(f"{name} is required unless a `path` is given", field=name)
         assert body.goal is not None
         goal = (body.goal[0], body.goal[1])
+    fp, u_min, u_max = convert.controller_defaults(
+        body.footprint, body.u_min, body.u_max,
+        lambda: convert.model_profile(store, cache, body.model_id), settings)
     bounds = None if body.bounds is None else (
         body.bounds[0], body.bounds[1], body.bounds[2], body.bounds[3])
     config = SessionConfig(
@@ -82,7 +87,9 @@ def create_session(
         goal=goal,
         path=path,
         obstacles=convert.obstacles(body.obstacles, settings),
-        footprint=convert.footprint(body.footprint, settings),
+        footprint=fp,
+        u_min=(float(u_min[0]), float(u_min[1]), float(u_min[2])),
+        u_max=(float(u_max[0]), float(u_max[1]), float(u_max[2])),
         horizon=body.horizon,
         speed=body.speed,
         cbf_gamma=body.cbf_gamma,

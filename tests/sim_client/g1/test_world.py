@@ -13,7 +13,15 @@ import pytest
 
 from sim_client.g1 import constants as C
 from sim_client.g1.sim import G1BatchSim
-from sim_client.g1.world import build_model, measure_footprint, wall_contacts, wall_geoms
+from sim_client.g1.world import (
+    _cover,
+    _cover_fitted,
+    _sway,
+    _walk,
+    build_model,
+    wall_contacts,
+    wall_geoms,
+)
 
 
 @pytest.mark.sim
@@ -35,8 +43,19 @@ def test_walls_are_physical_and_their_contacts_counted(assets_dir: Path) -> None
 
 
 @pytest.mark.sim
-def test_measured_footprint_matches_the_constant(assets_dir: Path) -> None:
-    m = measure_footprint(assets_dir, k=3, walk_s=2.0)
-    got = np.array(m["circles"])
+def test_measured_footprints_match_the_constants(assets_dir: Path) -> None:
+    """One short walk, both covers: the 3 equal circles of before issue 13 (with the gait sway
+    in the radius) and the 5 fitted circles of ``g1_measured`` (geometry only), to 1 cm."""
+    pts, pelvis = _walk(assets_dir, 2.0, 0.5, 1.0)
+    lon, lat = _sway(pelvis)
+    assert abs(max(lon, lat) - C.G1_GAIT_SWAY) <= 0.005
+    centres, radius = _cover(pts, 3)
+    got = np.array([(x, 0.0, radius + max(lon, lat)) for x, _ in centres])
+    assert np.abs(got - np.array(C.G1_MEASURED_FOOTPRINT_K3)).max() <= 0.01
+    cx, radii = _cover_fitted(pts, 5)
+    got = np.c_[cx, np.zeros(5), radii]
     assert np.abs(got - np.array(C.G1_MEASURED_FOOTPRINT)).max() <= 0.01
-    assert m["extent"][1] > 0.3  # the hands are far ahead: the paper's 0.2 m circle misses them
+    # a cover by construction: every body point lies in some circle (its own slice's)
+    d = np.hypot(pts[:, None, 0] - cx[None], pts[:, None, 1]) - radii[None]
+    assert d.min(axis=1).max() <= 1e-9
+    assert pts[:, 0].max() > 0.3  # the hands are far ahead: the paper's 0.2 m circle misses them

@@ -59,10 +59,13 @@ def test_loop_stands_on_relaxed_and_stops_on_rejection() -> None:
         return {**ok, "status": "relaxed"} if 2.0 <= state["px"] < 2.1 else ok
 
     robot = _Point()
-    ep = run_episode(sc, NavConfig(model_id="m"), _FakeClient(answers), robot, robot, (3.0, 1.5))
-    # The fake robot stands forever once relaxed: the loop reports it stuck, having logged it.
+    ep = run_episode(sc, NavConfig(model_id="m", max_recoveries=0), _FakeClient(answers), robot,
+                     robot, (3.0, 1.5))
+    # The fake robot stands forever once relaxed: without recoveries the loop reports it
+    # stuck, having logged it.
     assert ep.summary["outcome"] == "stuck" and ep.incidents[0]["kind"] == "status"
     assert robot.applied[-1] == (0.0, 0.0, 0.0)
+    assert ep.summary["recoveries"] == 0
 
     robot = _Point()
     err = ServiceError("no collision-free path", 422, "no_path", "goal")
@@ -114,3 +117,63 @@ def test_latency_mode_keeps_the_old_command_while_the_service_computes(solve_s: 
     else:  # every later pass is one round trip on the previous command, nothing more
         assert len(held) == n["calls"] >= 3
         assert all(d == pytest.approx(solve_s) for _, d in held[1:]), held
+
+
+class _Sessions(_FakeClient):
+    """A fake client that counts the sessions it opens and deletes."""
+
+    def __init__(self, answers: Callable[[dict[str, float | None]], Answer]) -> None:
+        super().__init__(answers)
+        self.created: list[dict[str, Any]] = []
+        self.deleted = 0
+
+    def create_session(self, body: dict[str, Any], timeout: float = 10.0) -> str:
+        self.created.append(body)
+        return f"ses_{len(self.created)}"
+
+    def delete_session(self, session_id: str) -> None:
+        self.deleted += 1
+
+
+def test_no_progress_backs_off_and_replans_from_the_current_pose() -> None:
+    """A robot held at x = 2.0 (relaxed answers there; path_remaining stops falling) is
+    recovered: after recover_s it backs off 0.15 m (the corridor_70 map leaves room behind),
+    a fresh session is opened from where it stands, and after max_recoveries it ends stuck."""
+    sc = S.load("corridor_70")
+
+    def answers(state: dict[str, Any]) -> Answer:
+        rem = 3.0 - float(state["px"])
+        if state["px"] >= 2.0:
+            return {"status": "relaxed", "commands": [[0.0, 0.0, 0.0]], "path_remaining": rem}
+        return {"status": "optimal", "commands": [[0.5, 0.0, 0.0]], "path_remaining": rem}
+
+    robot = _Point()
+    client = _Sessions(answers)
+    cfg = NavConfig(model_id="m", max_recoveries=2, stuck_s=3.0)
+    sc30 = S.Scenario(**{**sc.__dict__, "time_limit_s": 30.0})
+    ep = run_episode(sc30, cfg, client, robot, robot, (3.0, 1.5))
+    rec = [i for i in ep.incidents if i["kind"] == "recovery"]
+    assert ep.summary["recoveries"] == 2 == len(rec)
+    assert all("back off 0.15 m" in i["action"] for i in rec)
+    assert (-0.2, 0.0, 0.0) in robot.applied  # the back-off command
+    # one session at the start and one re-plan per recovery, each from the pose then
+    assert len(client.created) == 3 and client.deleted == 3
+    assert client.created[1]["start"][0] == pytest.approx(2.0 - 0.15, abs=0.06)
+    # recoveries exhausted: the no-progress rule hands over to stuck
+    assert ep.summary["outcome"] == "stuck"
+
+
+def test_no_back_off_where_the_map_leaves_no_room() -> None:
+    """A wall just behind the footprint: the recovery re-plans without backing off."""
+    sc = S.load("corridor_70")
+    wall = {"type": "box", "center": [0.7 - 0.3 - 0.05, 1.5], "size": [0.1, 1.0]}
+    sc = S.Scenario(**{**sc.__dict__, "obstacles": [*sc.obstacles, wall],
+                       "footprint": [{"offset": [0.0, 0.0], "radius": 0.25}]})
+    robot = _Point()
+    client = _Sessions(lambda s: {"status": "relaxed", "commands": [[0, 0, 0]],
+                                  "path_remaining": 2.0})
+    ep = run_episode(sc, NavConfig(model_id="m", max_recoveries=1, margin=0.02), client, robot,
+                     robot, (3.0, 1.5))
+    [rec] = [i for i in ep.incidents if i["kind"] == "recovery"]
+    assert rec["action"].startswith("no room behind")
+    assert all(c[0] >= 0 for c in robot.applied) and len(client.created) == 2

@@ -6,10 +6,12 @@ Nothing here needs the simulator or a service.
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 
 from sim_client.nav import scenarios as S
@@ -30,9 +32,9 @@ def test_every_builtin_loads_and_samples_inside_its_sets() -> None:
 
 def test_sample_keeps_the_clearance_asked_for() -> None:
     """A benchmark draws pairs clear of its widest footprint, so the planner never rejects one
-    (corridor_L seed 0 used to draw a goal 0.205 m from a wall, under g1_measured's 0.213 m)."""
+    (corridor_L seed 0 used to draw a goal 0.205 m from a wall, under g1_measured_k3's 0.213 m)."""
     sc = S.load("corridor_L")
-    need = S.half_width(sc.with_footprint("g1_measured").footprint)
+    need = S.half_width(sc.with_footprint("g1_measured_k3").footprint)
     assert need == pytest.approx(0.213, abs=1e-3)
     for seed in range(40):
         (sx, sy, _), (gx, gy) = sc.sample(seed, need)
@@ -96,3 +98,25 @@ def test_violation_depth_and_signed_distances() -> None:
     wall = {"type": "box", "center": [1.6, 0.0], "size": [0.2, 2.0]}
     assert S.violation_depth(fp, [wall], 1.1, 0.0, 0.0) == 0.0
     assert S.violation_depth(g1, [wall], 1.1, 0.0, 0.0) > 0.0
+
+
+def test_g1_footprint_clearance_against_known_walls() -> None:
+    """The measured footprint's signed distance to walls at known places: a wall along the
+    heading sees the half width (0.194 m), a wall ahead the front circle's reach
+    (0.243 + 0.191 m), a turned robot its rotated circles; and the body's extreme points
+    (the measured extent x -0.192..0.369, y -0.193..0.191, on the axes) lie inside it."""
+    fp, _ = S.resolve_footprint("g1_measured")
+    assert S.half_width(fp) == pytest.approx(0.194)
+    side = [{"type": "box", "center": [0.0, 0.8], "size": [4.0, 1.0]}]  # face at y = 0.3
+    assert S.clearance(fp, side, 0.0, 0.0, 0.0) == pytest.approx(0.3 - 0.194)
+    ahead = [{"type": "box", "center": [1.1, 0.0], "size": [1.0, 4.0]}]  # face at x = 0.6
+    assert S.clearance(fp, ahead, 0.0, 0.0, 0.0) == pytest.approx(0.6 - 0.434)
+    # turned 90 degrees left, the front circle faces the side wall
+    assert S.clearance(fp, side, 0.0, 0.0, math.pi / 2) == pytest.approx(0.3 - 0.434)
+    assert S.violation_depth(fp, side, 0.0, 0.0, math.pi / 2) == pytest.approx(0.434 - 0.3)
+    assert S.clearance(fp, [], 0.0, 0.0, 0.0) == math.inf
+    body = np.array([[0.369, 0.0], [-0.192, 0.0], [0.0, 0.193], [0.0, -0.193]])
+    c = S.footprint_centres(fp, 0.0, 0.0, 0.0)
+    r = np.array([f["radius"] for f in fp])
+    inside = np.linalg.norm(body[:, None] - c[None], axis=2) <= r[None] + 1e-9
+    assert inside.any(axis=1).all()

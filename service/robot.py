@@ -1,0 +1,185 @@
+"""Robot profiles: which robot a model describes, its footprint and its command bounds.
+
+A model is fitted on one robot's logs, so it knows that robot: a log upload or a fit can carry
+a profile (name, footprint circles in the body frame, body-frame command bounds
+``u_min``/``u_max``), and the fitted model stores it. ``/v1/mpc`` and ``/v1/sessions`` use the
+model's profile for whatever the request leaves out, so a client that sends no footprint gets
+the robot's, not a guess.
+
+``g1`` is the built-in profile (:data:`G1`), the default of every log, fit and model, and the
+profile of every model stored before profiles existed (their records have no ``robot``):
+
+* footprint ``g1_measured``: 5 circles on the heading axis covering every collision geom of the
+  Unitree G1 over a steady straight walk at 0.5 m/s (measured on the MuJoCo model by
+  ``sim_client.g1.world.measure_footprint(k=5, fitted=True, with_sway=False)``; extent
+  x -0.19..0.37 m, y +-0.19 m; half width 0.194 m). The geometry only: the pelvis' gait sway
+  (0.012 m) is for the MPC's ``margin`` to cover, and clients default to 0.02 m;
+* command bounds vx +-0.8 m/s, vy +-0.3 m/s, wz +-0.8 rad/s: the ranges the data collection
+  draws (``sim_client.data.commands.CommandConfig``), inside the policy's training ranges
+  (+-1 each), i.e. where the policy tracks its command and where a fitted model has data.
+
+The service never imports ``sim_client``; these numbers are the client's robot constants
+(``sim_client.g1.constants.G1_MEASURED_FOOTPRINT``, ``G1_COMMAND_BOUNDS``), and a test checks
+that the two agree.
+
+Pure: no pydantic, no I/O. :func:`profile_from_dict` validates a profile (raising
+:class:`~service.errors.InvalidInput` naming the field, e.g. ``robot.footprint[2].radius``).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+from service.errors import InvalidInput
+from service.mpc.problem import FootprintCircle
+
+#: most circles a profile's footprint may have (the MPC's rows grow with it)
+MAX_PROFILE_CIRCLES = 16
+#: largest footprint radius / offset and command bound a profile may give (m, m/s, rad/s)
+MAX_PROFILE_SIZE = 10.0
+MAX_PROFILE_COMMAND = 100.0
+#: the name of a profile: letters, digits, ``_-.``, at most this long
+MAX_NAME = 64
+
+Bounds = tuple[float, float, float]
+
+
+@dataclass(frozen=True)
+class RobotProfile:
+    """A robot as the MPC sees it: body-frame footprint circles and command bounds."""
+
+    name: str
+    footprint: tuple[FootprintCircle, ...]
+    u_min: Bounds
+    u_max: Bounds
+
+    def to_dict(self) -> dict[str, Any]:
+        """The JSON stored with a log or model (and shown by the API)."""
+        return {
+            "name": self.name,
+            "footprint": [{"offset": list(c.offset), "radius": c.radius} for c in self.footprint],
+            "u_min": list(self.u_min),
+            "u_max": list(self.u_max),
+        }
+
+
+#: the Unitree G1 (see the module docstring for where each number comes from)
+G1 = RobotProfile(
+    name="g1",
+    footprint=tuple(FootprintCircle((dx, 0.0), r) for dx, r in (
+        (-0.08, 0.173), (0.001, 0.194), (0.082, 0.192), (0.162, 0.188), (0.243, 0.191),
+    )),
+    u_min=(-0.8, -0.3, -0.8),
+    u_max=(0.8, 0.3, 0.8),
+)
+
+BUILTIN: dict[str, RobotProfile] = {G1.name: G1}
+DEFAULT: RobotProfile = G1
+
+
+def _number(v: Any, field: str, lo: float, hi: float, what: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+        raise InvalidInput(f"{what} must be a finite number", field=field)
+    if not lo <= float(v) <= hi:
+        raise InvalidInput(f"{what} must be in [{lo:g}, {hi:g}], got {float(v):g}", field=field)
+    return float(v)
+
+
+def _triple(v: Any, field: str) -> Bounds:
+    if not isinstance(v, Sequence) or isinstance(v, str) or len(v) != 3:
+        raise InvalidInput("expected [vx, vy, wz]", field=field)
+    a, b, c = (_number(x, f"{field}[{i}]", -MAX_PROFILE_COMMAND, MAX_PROFILE_COMMAND,
+                       "a command bound") for i, x in enumerate(v))
+    return a, b, c
+
+
+def _footprint(v: Any, field: str) -> tuple[FootprintCircle, ...]:
+    if not isinstance(v, Sequence) or isinstance(v, str) or not v:
+        raise InvalidInput("expected a non-empty list of {offset: [dx, dy], radius} circles",
+                           field=field)
+    if len(v) > MAX_PROFILE_CIRCLES:
+        raise InvalidInput(f"at most {MAX_PROFILE_CIRCLES} circles, got {len(v)}", field=field)
+    out = []
+    for i, c in enumerate(v):
+        where = f"{field}[{i}]"
+        if not isinstance(c, Mapping):
+            raise InvalidInput("expected {offset: [dx, dy], radius}", field=where)
+        off = c.get("offset", [0.0, 0.0])
+        if not isinstance(off, Sequence) or isinstance(off, str) or len(off) != 2:
+            raise InvalidInput("offset must be [dx, dy]", field=f"{where}.offset")
+        dx, dy = (_number(x, f"{where}.offset[{j}]", -MAX_PROFILE_SIZE, MAX_PROFILE_SIZE,
+                          "an offset") for j, x in enumerate(off))
+        r = _number(c.get("radius"), f"{where}.radius", 0.0, MAX_PROFILE_SIZE, "radius")
+        if r <= 0:
+            raise InvalidInput("radius must be > 0", field=f"{where}.radius")
+        out.append(FootprintCircle((dx, dy), r))
+    return tuple(out)
+
+
+def profile_from_dict(data: Any, field: str = "robot") -> RobotProfile:
+    """A profile from its JSON, validated; the error names the field (``robot.u_max[1]``).
+
+    ``{"name": "g1"}`` (a built-in name alone) is the built-in profile; a built-in name with
+    other fields overrides those fields. Any other name needs ``footprint``, ``u_min`` and
+    ``u_max``. Bounds must hold the stop command: ``u_min <= 0 <= u_max``, ``u_min < u_max``.
+    """
+    if not isinstance(data, Mapping):
+        raise InvalidInput("a robot profile is an object {name, footprint, u_min, u_max}",
+                           field=field)
+    unknown = sorted(set(data) - {"name", "footprint", "u_min", "u_max"})
+    if unknown:
+        raise InvalidInput(f"unknown profile field {unknown[0]!r} (name, footprint, u_min, "
+                           "u_max)", field=f"{field}.{unknown[0]}")
+    name = data.get("name")
+    if not (isinstance(name, str) and 0 < len(name) <= MAX_NAME
+            and all(ch.isalnum() or ch in "_-." for ch in name)):
+        raise InvalidInput(f"name must be 1-{MAX_NAME} letters, digits or _-.",
+                           field=f"{field}.name")
+    base = BUILTIN.get(name)
+    if base is None:
+        missing = [k for k in ("footprint", "u_min", "u_max") if data.get(k) is None]
+        if missing:
+            raise InvalidInput(
+                f"{missing[0]} is required for a robot that is not built in "
+                f"({', '.join(sorted(BUILTIN))} are)", field=f"{field}.{missing[0]}")
+    fp = (_footprint(data["footprint"], f"{field}.footprint")
+          if data.get("footprint") is not None else base.footprint if base else ())
+    lo = _triple(data["u_min"], f"{field}.u_min") if data.get("u_min") is not None else (
+        base.u_min if base else (0.0, 0.0, 0.0))
+    hi = _triple(data["u_max"], f"{field}.u_max") if data.get("u_max") is not None else (
+        base.u_max if base else (0.0, 0.0, 0.0))
+    for i in range(3):
+        if lo[i] > 0:
+            raise InvalidInput("u_min must be <= 0 (the stop command must be allowed)",
+                               field=f"{field}.u_min[{i}]")
+        if hi[i] < 0:
+            raise InvalidInput("u_max must be >= 0 (the stop command must be allowed)",
+                               field=f"{field}.u_max[{i}]")
+        if not lo[i] < hi[i]:
+            raise InvalidInput("u_max must be above u_min", field=f"{field}.u_max[{i}]")
+    return RobotProfile(name=name, footprint=fp, u_min=lo, u_max=hi)
+
+
+def stored_profile(meta: Mapping[str, Any]) -> RobotProfile:
+    """The profile of a stored log or model record: its ``robot``, or :data:`DEFAULT` (g1) for
+    records written before profiles existed (or without one)."""
+    raw = meta.get("robot")
+    return DEFAULT if raw is None else profile_from_dict(raw, "robot")
+
+
+def common_profile(profiles: Sequence[RobotProfile], field: str = "logs") -> RobotProfile:
+    """The one profile of a fit's logs: a model describes one robot, so logs of different
+    robots cannot be fitted together (422 naming ``field``); no logs -> :data:`DEFAULT`."""
+    if not profiles:
+        return DEFAULT
+    first = profiles[0]
+    for i, p in enumerate(profiles[1:], start=1):
+        if p != first:
+            raise InvalidInput(
+                f"the logs describe different robots ({first.name!r} and {p.name!r} at "
+                f"{field}[{i}]); fit one robot's logs, or give the fit's `robot` explicitly",
+                field=f"{field}[{i}]")
+    return first
