@@ -225,16 +225,20 @@ def _episodes(cfg: DemoConfig, server: str, ids: dict[str, str], t0: float
     plan = [(sc, k) for sc in cfg.maps for k in cfg.models]
     for n, (sc, key) in enumerate(plan, 1):
         d = cfg.out / "episodes" / f"{sc}_{key}"
-        s = navigate(NavRun(server=server, model_id=ids[key], scenario=sc,
-                            seed=cfg.episode_seed, out=d, assets=cfg.assets))
+        run = NavRun(server=server, model_id=ids[key], scenario=sc, seed=cfg.episode_seed,
+                     out=d, assets=cfg.assets)  # the CLI defaults: measured footprint, margin
+        s = navigate(run)
         s.pop("config", None)
         incidents = s.pop("incident_log")
-        s.update(model_key=key, footprint_arg="paper", path=episode_path(d).round(3).tolist(),
+        s.update(model_key=key, footprint_arg=run.footprint,
+                 path=episode_path(d).round(3).tolist(),
                  incidents_kinds=sorted({i["kind"] for i in incidents}))
         episodes.append(s)
         _log(f"[4/4] episode {n}/{len(plan)} {sc} {MODELS[key][0]}: {s['outcome']} in "
              f"{s['time_s']:.1f} s, max violation {s['max_violation']:.3f} m, "
-             f"{s['contacts']} contact ticks ({time.perf_counter() - t0:.0f} s)")
+             f"{s['contacts']} contact ticks, "
+             f"{'collision-free' if s['collision_free_success'] else 'NOT collision-free'} "
+             f"({time.perf_counter() - t0:.0f} s)")
     return episodes
 
 
@@ -247,7 +251,7 @@ def _figures(cfg: DemoConfig, info: dict[str, dict[str, Any]], const: dict[str, 
         pngs["eigenvalues"] = "eigenvalues.png"
     plot_prediction(info, const, truth, cfg.out / "prediction.png")
     for sc in cfg.maps:
-        plot_paths(sc, "paper", [e for e in episodes if e["scenario"] == sc],
+        plot_paths(sc, NavRun.footprint, [e for e in episodes if e["scenario"] == sc],
                    cfg.out / f"path_{sc}.png")
         pngs[f"path_{sc}"] = f"path_{sc}.png"
     return pngs
@@ -278,6 +282,8 @@ def _demo(cfg: DemoConfig, server: str) -> dict[str, Any]:
                     for label, m in info.items()},
         "constant_pos_error": {label: r["pos_error"] for label, r in const["models"].items()},
         "episodes": [{k: v for k, v in e.items() if k != "path"} for e in episodes],
+        "footprint": NavRun.footprint, "margin": NavRun.margin,
+        "collision_free": sum(bool(e["collision_free_success"]) for e in episodes),
         "pngs": pngs, "wall_s": time.perf_counter() - t0,
     }
     (cfg.out / "demo.json").write_text(json.dumps(report, indent=1, default=str) + "\n")
@@ -305,13 +311,20 @@ def markdown(report: dict[str, Any], cfg: DemoConfig) -> str:
     lines += [""]
     if "eigenvalues" in report["pngs"]:
         lines += ["![eigenvalues](eigenvalues.png)", ""]
+    eps = report["episodes"]
     lines += ["![prediction](prediction.png)", "", "## Navigation (paper section VI-D)", "",
-              "| map | model | outcome | time (s) | mean / max violation (m) | contact ticks |",
-              "|---|---|---|---|---|---|"]
-    for e in report["episodes"]:
+              f"Footprint `{report['footprint']}`, safety margin {report['margin']:g} m. "
+              f"**{report['collision_free']} of {len(eps)} episodes collision-free** (goal "
+              "reached, no fall, no robot-wall contact in MuJoCo).", "",
+              "| map | model | outcome | collision-free | time (s) | mean / max violation (m) "
+              "| contact ticks | recoveries |",
+              "|---|---|---|---|---|---|---|---|"]
+    for e in eps:
         lines.append(f"| {e['scenario']} | {MODELS[e['model_key']][0]} | {e['outcome']} | "
+                     f"{'yes' if e['collision_free_success'] else 'no'} | "
                      f"{e['time_s']:.1f} | {e['mean_violation']:.4f} / "
-                     f"{e['max_violation']:.4f} | {e['contacts']} |")
+                     f"{e['max_violation']:.4f} | {e['contacts']} | "
+                     f"{e.get('recoveries', 0)} |")
     lines.append("")
     lines += [f"![{k}]({v})" for k, v in report["pngs"].items() if k.startswith("path_")]
     return "\n".join(lines) + "\n"

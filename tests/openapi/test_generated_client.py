@@ -116,7 +116,7 @@ def test_upload_fit_mpc_session_with_the_generated_client(gen: ModuleType,
             model_id=model_id, state=state, reference=[[0.0, 0.0], [2.0, 0.0]],
             obstacles=[wall], solver="osqp", horizon=4))
         assert isinstance(out, m.MPCOut), out
-        assert str(out.status) == "optimal" and len(out.commands) == 4
+        assert str(out.status) == "optimal" and len(out.commands) == 4, out.message
 
         created = _mod(gen, "api.sessions.create_session").sync(client=client, body=m.SessionBody(
             model_id=model_id, bounds=[-1.0, -1.0, 3.0, 2.0], goal=[2.0, 0.0], start=[0.0, 0.0],
