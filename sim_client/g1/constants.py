@@ -122,8 +122,11 @@ G1_COMMAND_BOUNDS: tuple[tuple[float, float], ...] = ((-0.8, 0.8), (-0.3, 0.3), 
 #: contain the G1's arms; docs/navigation.md). "paper" (each map's own) stays available by name.
 DEFAULT_FOOTPRINT = "g1_measured"
 #: The MPC's safety margin (m) beyond the footprint: gait sway (G1_GAIT_SWAY) and prediction
-#: error; chosen by the margin sweep of issue 13 (docs/navigation.md, "The safety margin").
-DEFAULT_MARGIN = 0.02
+#: error; chosen by the margin sweep of issue 13 (docs/navigation.md, "The safety margin"):
+#: 0.02 m touched the maze walls in 10 of 10 maze episodes (the footprint is measured walking
+#: straight; turning steps reach further), 0.03 m in 1 of 10; 0.03 m leaves corridor_46 mostly
+#: impassable (1 of 5; 5 of 5 at --margin 0.02), and a safe default comes first.
+DEFAULT_MARGIN = 0.03
 
 assert DEFAULT_MARGIN > G1_GAIT_SWAY
 
