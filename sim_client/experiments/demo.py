@@ -6,7 +6,8 @@
    collection config is already there), via
    :func:`sim_client.experiments.common.collected_dataset`.
 3. Two fits through the service: the paper's Koopman PA model (Poly3+Cross+Trig, phase
-   augmented, spectral clipping; section V-C) and the SE(2)-structured model (docs/models.md).
+   augmented, spectral clipping; section V-C; fitted on one-step windows, :data:`DEMO_MODELS`)
+   and the SE(2)-structured model (docs/models.md).
 4. Closed loop (section VI-D): ``corridor_70`` and ``maze_90`` with each model
    (:func:`sim_client.nav.navigate.navigate`).
 5. ``OUT/demo.md`` + PNGs: the Koopman model's eigenvalues before and after clipping (from
@@ -47,7 +48,11 @@ from sim_client.experiments.plots import plot_paths
 from sim_client.experiments.rollouts import ConstantCommand, constant_rollouts, simulate_constant
 from sim_client.nav.navigate import NavRun, navigate
 
-DEMO_MODELS: tuple[str, ...] = ("koopman_pa", "se2_koopman")
+#: The paper's Koopman PA fitted on one-step windows (``koopman_pa_w2``, see
+#: experiments.common) and the structured model: with the default footprint and margin both go
+#: through both maps without touching a wall. The default-window Koopman PA does not (measured
+#: for issue 13: 1 and 6 contact ticks in corridor_70 and maze_90; ``--models koopman_pa,...``).
+DEMO_MODELS: tuple[str, ...] = ("koopman_pa_w2", "se2_koopman")
 DEMO_MAPS: tuple[str, ...] = ("corridor_70", "maze_90")
 
 

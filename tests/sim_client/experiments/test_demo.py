@@ -19,12 +19,13 @@ def test_demo_smoke_tiny(assets_dir: Path, tmp_path: Path) -> None:
     r = run_demo(DemoConfig(out=out, trajectories=4, duration_s=12.0, workers=1,
                             maps=("corridor_70",), assets=str(assets_dir), progress=False))
     assert len(r["episodes"]) == 2 and {e["model_key"] for e in r["episodes"]} == \
-        {"koopman_pa", "se2_koopman"}
+        {"koopman_pa_w2", "se2_koopman"}
     for png in ("eigenvalues.png", "prediction.png", "path_corridor_70.png"):
         assert (out / png).stat().st_size > 1000, png
     md = (out / "demo.md").read_text()
-    assert "![eigenvalues](eigenvalues.png)" in md and "| corridor_70 | Koopman PA |" in md
-    assert r["clipping"]["Koopman PA"]["spectral_radius_after"] <= 1.0 + 1e-6
+    assert "![eigenvalues](eigenvalues.png)" in md and "| corridor_70 | Koopman PA (w=2) |" in md
+    assert r["clipping"]["Koopman PA (w=2)"]["spectral_radius_after"] <= 1.0 + 1e-6
+    assert "episodes collision-free" in md and r["footprint"] == "g1_measured"
 
 
 def test_clipping_is_said_in_words_that_show_what_moved() -> None:
