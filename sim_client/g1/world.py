@@ -215,15 +215,17 @@ def _cover_fitted(points: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _walk(assets_dir: str | os.PathLike[str] | None, walk_s: float, vx: float,
-          settle_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """A straight walk at ``vx``: the robot's geom points in the pelvis heading frame over the
-    steady gait (after the first second), and the pelvis (x, y, yaw) at every tick."""
+          settle_s: float, command: tuple[float, float, float] | None = None
+          ) -> tuple[np.ndarray, np.ndarray]:
+    """A walk at ``vx`` straight ahead (or at body-frame ``command`` [vx, vy, wz]): the robot's
+    geom points in the pelvis heading frame over the steady gait (after the first second), and
+    the pelvis (x, y, yaw) at every tick."""
     sim = G1BatchSim(1, assets_dir)
     sim.reset(0)
     stand = np.zeros((1, 3))
     for _ in range(round(settle_s / C.POLICY_DT)):
         sim.step(stand)
-    cmd = np.array([[vx, 0.0, 0.0]])
+    cmd = np.array([[vx, 0.0, 0.0]] if command is None else [list(command)], dtype=np.float64)
     local, pelvis = [], []
     m, d = sim.model, sim.datas[0]
     for tick in range(round(walk_s / C.POLICY_DT)):
