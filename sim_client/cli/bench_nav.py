@@ -29,6 +29,7 @@ from sim_client.experiments.bench_nav import (
     run_bench_nav,
 )
 from sim_client.experiments.common import MODELS
+from sim_client.g1 import constants as C
 from sim_client.nav.generate import FAMILIES
 
 
@@ -58,10 +59,12 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     b.add_argument("--seed", type=int, default=0, help="first pair seed")
     b.add_argument("--footprints", type=csv_list,
                    help="comma-separated footprints: paper (each map's own) or built-in names "
-                   "(default: paper,g1_measured; with --family: paper, i.e. the generated "
-                   "maps' own, g1_measured)")
-    b.add_argument("--margin", type=float, nargs="+", default=[0.0],
-                   help="MPC safety margin(s), m; several values give one table each")
+                   f"(default {C.DEFAULT_FOOTPRINT}; paper,{C.DEFAULT_FOOTPRINT} for Table II "
+                   "beside the paper's footprints; a generated map's own is "
+                   f"{C.DEFAULT_FOOTPRINT} too)")
+    b.add_argument("--margin", type=float, nargs="+", default=[C.DEFAULT_MARGIN],
+                   help="MPC safety margin(s), m; several values give one table each "
+                   f"(default {C.DEFAULT_MARGIN:g})")
     b.add_argument("--solver", default="daqp", help="MPC QP backend")
     b.add_argument("--replan-hz", type=float, default=10.0, help="replanning rate, robot time")
     add_dataset(b, trajectories=30, duration=60.0)
@@ -89,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
     fam = bool(args.family)
     models = args.models or list(FAMILY_MODELS if fam else DEFAULT_MODELS)
     maps = args.maps if args.maps is not None else ([] if fam else [*PAPER_MAPS, *HARD_MAPS])
-    footprints = args.footprints or (["paper"] if fam else ["paper", "g1_measured"])
+    footprints = args.footprints or [C.DEFAULT_FOOTPRINT]
     cfg = BenchNavConfig(
         server=args.server, out=Path(args.out), models=tuple(models), model_ids=given,
         maps=tuple(maps), pairs_corridor=args.pairs_corridor, pairs_maze=args.pairs_maze,

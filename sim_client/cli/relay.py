@@ -11,6 +11,7 @@ from typing import Any
 
 from sim_client.cli.args import add_command, parse_range
 from sim_client.data.commands import CommandConfig
+from sim_client.g1 import constants as C
 from sim_client.relay.collect import CollectRun, collect
 from sim_client.relay.homie import DEFAULT_HEIGHT, DEFAULT_MEMBER, DEFAULT_URL
 from sim_client.relay.run import RelayRun, relay
@@ -86,7 +87,8 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="X,Y goal (default: drawn from the scenario with --seed)")
     r.add_argument("--seed", type=int, default=0, help="draws the goal when --goal is not given")
     r.add_argument("--solver", default="daqp", help="MPC QP backend")
-    r.add_argument("--margin", type=float, default=0.0, help="MPC safety margin, m")
+    r.add_argument("--margin", type=float, default=C.DEFAULT_MARGIN,
+                   help=f"MPC safety margin, m (default {C.DEFAULT_MARGIN:g})")
     r.add_argument("--record", metavar="FILE.mcap",
                    help="write an episode recording (ROS 2 bag, MCAP: pose, commands, walls, "
                    "footprint, A* path, MPC predictions) for Foxglove (default: none)")

@@ -6,7 +6,8 @@
    collection config is already there), via
    :func:`sim_client.experiments.common.collected_dataset`.
 3. Two fits through the service: the paper's Koopman PA model (Poly3+Cross+Trig, phase
-   augmented, spectral clipping; section V-C) and the SE(2)-structured model (docs/models.md).
+   augmented, spectral clipping; section V-C; fitted on one-step windows, :data:`DEMO_MODELS`)
+   and the SE(2)-structured model (docs/models.md).
 4. Closed loop (section VI-D): ``corridor_70`` and ``maze_90`` with each model
    (:func:`sim_client.nav.navigate.navigate`).
 5. ``OUT/demo.md`` + PNGs: the Koopman model's eigenvalues before and after clipping (from
@@ -48,7 +49,11 @@ from sim_client.experiments.rollouts import ConstantCommand, constant_rollouts, 
 from sim_client.nav.navigate import NavRun, navigate
 from sim_client.nav.verdict import verdict
 
-DEMO_MODELS: tuple[str, ...] = ("koopman_pa", "se2_koopman")
+#: The paper's Koopman PA fitted on one-step windows (``koopman_pa_w2``, see
+#: experiments.common) and the structured model: with the default footprint and margin both go
+#: through both maps without touching a wall. The default-window Koopman PA does not (measured
+#: for issue 13: 1 and 6 contact ticks in corridor_70 and maze_90; ``--models koopman_pa,...``).
+DEMO_MODELS: tuple[str, ...] = ("koopman_pa_w2", "se2_koopman")
 DEMO_MAPS: tuple[str, ...] = ("corridor_70", "maze_90")
 
 
@@ -226,13 +231,14 @@ def _episodes(cfg: DemoConfig, server: str, ids: dict[str, str], t0: float
     plan = [(sc, k) for sc in cfg.maps for k in cfg.models]
     for n, (sc, key) in enumerate(plan, 1):
         d = cfg.out / "episodes" / f"{sc}_{key}"
-        s = navigate(NavRun(server=server, model_id=ids[key], scenario=sc,
-                            seed=cfg.episode_seed, out=d, assets=cfg.assets))
+        run = NavRun(server=server, model_id=ids[key], scenario=sc, seed=cfg.episode_seed,
+                     out=d, assets=cfg.assets)  # the CLI defaults: measured footprint, margin
+        s = navigate(run)
         s.pop("config", None)
         v = verdict(s)
         incidents = s.pop("incident_log")
         trace = episode_trace(d).round(3).tolist()
-        s.update(model_key=key, footprint_arg="paper", trace=trace,
+        s.update(model_key=key, footprint_arg=run.footprint, trace=trace,
                  path=[row[:2] for row in trace], verdict=v,
                  incidents_kinds=sorted({i["kind"] for i in incidents}))
         episodes.append(s)
@@ -251,7 +257,7 @@ def _figures(cfg: DemoConfig, info: dict[str, dict[str, Any]], const: dict[str, 
         pngs["eigenvalues"] = "eigenvalues.png"
     plot_prediction(info, const, truth, cfg.out / "prediction.png")
     for sc in cfg.maps:
-        plot_paths(sc, "paper", [e for e in episodes if e["scenario"] == sc],
+        plot_paths(sc, NavRun.footprint, [e for e in episodes if e["scenario"] == sc],
                    cfg.out / f"path_{sc}.png")
         pngs[f"path_{sc}"] = f"path_{sc}.png"
     return pngs
@@ -283,6 +289,7 @@ def _demo(cfg: DemoConfig, server: str) -> dict[str, Any]:
         "constant_pos_error": {label: r["pos_error"] for label, r in const["models"].items()},
         "episodes": [{k: v for k, v in e.items() if k not in ("path", "trace")}
                      for e in episodes],
+        "footprint": NavRun.footprint, "margin": NavRun.margin,
         "collision_free": sum(bool(e["collision_free_success"]) for e in episodes),
         "pngs": pngs, "wall_s": time.perf_counter() - t0,
     }
@@ -322,18 +329,20 @@ def markdown(report: dict[str, Any], cfg: DemoConfig) -> str:
     lines += [""]
     if "eigenvalues" in report["pngs"]:
         lines += ["![eigenvalues](eigenvalues.png)", ""]
+    eps = report["episodes"]
     lines += ["![prediction](prediction.png)", "", "## Navigation (paper section VI-D)", "",
               f"**{collision_free_line(report)}.** Verdict: collision-free = goal reached in "
               "the time limit, no fall, no MuJoCo robot-wall contact; touched the walls N "
               "ticks = goal reached with N 50 Hz ticks of contact.", "",
               "| map | model | verdict | footprint | margin (m) | outcome | time (s) | "
-              "mean / max violation (m) | contact ticks |",
-              "|---|---|---|---|---|---|---|---|---|"]
-    for e in report["episodes"]:
+              "mean / max violation (m) | contact ticks | recoveries |",
+              "|---|---|---|---|---|---|---|---|---|---|"]
+    for e in eps:
         lines.append(f"| {e['scenario']} | {MODELS[e['model_key']][0]} | **{e['verdict']}** | "
                      f"{e['footprint']} | {e['margin']:g} | {e['outcome']} | "
                      f"{e['time_s']:.1f} | {e['mean_violation']:.4f} / "
-                     f"{e['max_violation']:.4f} | {e['contacts']} |")
+                     f"{e['max_violation']:.4f} | {e['contacts']} | "
+                     f"{e.get('recoveries', 0)} |")
     lines.append("")
     lines += [f"![{k}]({v})" for k, v in report["pngs"].items() if k.startswith("path_")]
     return "\n".join(lines) + "\n"
