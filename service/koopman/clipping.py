@@ -146,7 +146,8 @@ def _choose_route(
         use_eigen = eigen_valid and cond <= cond_limit and f_eigen <= 10.0 * max(f_schur, 1e-12)
         why = (f"Frobenius change {f_eigen:.3g} (eigen) vs {f_schur:.3g} (Schur), "
                f"cond(V) = {cond:.3g} (limit {cond_limit:.3g})")
-    if not eigen_valid:
+    if not eigen_valid or (score is None and cond > cond_limit):
+        # whether V^-1 came out invalid or merely huge depends on LAPACK's rounding
         why += "; the eigenbasis is defective or too ill-conditioned to clip through V"
     return use_eigen, why, scores
 

@@ -88,7 +88,9 @@ def test_ill_conditioned_basis_uses_schur_and_bounds_the_change() -> None:
     n = 12
     V = rng.normal(size=(n, n))
     V[:, 1] = V[:, 0] + 1e-6 * rng.normal(size=n)  # nearly parallel eigenvectors
-    lam = np.linspace(0.2, 1.3, n)
+    # no eigenvalue exactly on the circle: with cond(V) ~ 1e7 an unclipped lambda = 1 comes back
+    # from eigvals as 1 + 2e-8 (rounding, not clipping; seen with numpy 2.4's LAPACK)
+    lam = np.linspace(0.25, 1.35, n)
     A = V @ np.diag(lam) @ np.linalg.inv(V)
     Ac, rep = spectral_clip(A)
     assert rep.eigvec_condition > 1e4
