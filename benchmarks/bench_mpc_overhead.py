@@ -7,7 +7,8 @@ for 0..200 obstacles at H = 12: p50 of the whole ``solve_mpc`` call and of the t
 QP backend (``MPCResult.timings["solver"]``), each the minimum over ``--repeats`` solves of a
 problem and then the median over problems, and their ratio; the goals of issue 16 are the
 ratio at H = 12 with 40 obstacles (<= 5) and se2_koopman's whole call over the Koopman model's
-(<= 2). Both sides of every ratio come from the same run.
+(<= 2, measured interleaved: both models problem by problem in one loop). Both sides of every
+ratio come from the same run.
 
 Usage: python benchmarks/bench_mpc_overhead.py benchmarks/results/mpc_overhead.json
        [--problems 10] [--repeats 5]   (writes the PNG next to the JSON)
@@ -103,8 +104,18 @@ def main() -> None:
     report: dict[str, Any] = {"machine": {"python": platform.python_version(),
                                           "platform": platform.platform(),
                                           "cpus": os.cpu_count()}, "solver": "daqp"}
-    for kind in ("koopman", "se2_koopman"):
-        model = fit(kind)
+    models = {kind: fit(kind) for kind in ("koopman", "se2_koopman")}
+    # the structured model against the lifted one, interleaved problem by problem (the same
+    # moments of the shared machine for both), least disturbed of the repeats, then the median
+    pair = {k: requests(m, args.problems, H=12, n_obstacles=40) for k, m in models.items()}
+    best = {k: np.full(args.problems, np.inf) for k in pair}
+    for _ in range(args.repeats + 1):  # the first round warms the caches
+        for i in range(args.problems):
+            for k in pair:
+                best[k][i] = min(best[k][i], solve_mpc(pair[k][i]).timings["total"])
+    interleaved = {k: float(np.median(v)) for k, v in best.items()}
+    report["interleaved_H12_40_obstacles_p50_ms"] = interleaved
+    for kind, model in models.items():
         report[kind] = {
             "lift_dim": model.lift_dim,
             "vs_horizon": [measure(model, H, 40, args.problems, args.repeats)
@@ -125,8 +136,8 @@ def main() -> None:
             at["koopman"]["ratio_total_to_solver"],
         "se2_koopman solve_mpc / DAQP at H=12, 40 obstacles":
             at["se2_koopman"]["ratio_total_to_solver"],
-        "se2_koopman solve_mpc / koopman solve_mpc at H=12 (goal <= 2)":
-            at["se2_koopman"]["total_p50_ms"] / at["koopman"]["total_p50_ms"],
+        "se2_koopman solve_mpc / koopman solve_mpc at H=12, interleaved (goal <= 2)":
+            interleaved["se2_koopman"] / interleaved["koopman"],
     }
     report["wall_s"] = time.perf_counter() - t0
     for k, v in report["goals"].items():
