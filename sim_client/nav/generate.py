@@ -25,9 +25,10 @@ the way out of the start room.
 
 A generated map is kept only when it validates and is **solvable**: :func:`grid_path_length`
 finds a path on an occupancy grid whose free cells are at least ``clearance`` from every
-obstacle and from the bounds (default :data:`SOLVE_CLEARANCE`: the measured footprint's half
-width plus the 0.03 m safety margin, so the MPC can keep its margin along it; the session's A*
-uses the half width alone). Otherwise the generator draws again from the same stream (bounded,
+obstacle and from the bounds (default :data:`SOLVE_CLEARANCE`: the default footprint's half
+width plus the default safety margin, ``sim_client.g1.constants.DEFAULT_FOOTPRINT`` /
+``DEFAULT_MARGIN``, so the MPC can keep its margin along it; the session's A* uses the half
+width alone). Otherwise the generator draws again from the same stream (bounded,
 :data:`MAX_TRIES`). The time limit is ``2 x path length / speed + 10 s``.
 
 Deterministic: map ``seed`` of a family is a function of (family, seed) only
@@ -48,6 +49,7 @@ from typing import Any
 
 import numpy as np
 
+from sim_client.g1 import constants as C
 from sim_client.nav.scenarios import (
     FOOTPRINTS,
     Scenario,
@@ -62,10 +64,10 @@ FAMILIES: tuple[str, ...] = ("pillars", "slalom", "lz", "maze", "doors")
 WALL = 0.1
 #: the narrowest passage any family makes (m): the paper's 55 cm corridor
 MIN_WIDTH = 0.55
-#: the footprint a generated map names (its start/goal regions are clear of it)
-FOOTPRINT = "g1_measured"
-#: safety margin (m) the solvability check adds to the footprint's half width
-SOLVE_MARGIN = 0.03
+#: the footprint a generated map names (its start/goal regions are clear of it): the CLIs'
+FOOTPRINT = C.DEFAULT_FOOTPRINT
+#: safety margin (m) the solvability check adds to the footprint's half width: the CLIs'
+SOLVE_MARGIN = C.DEFAULT_MARGIN
 #: occupancy grid cell (m) of the solvability check
 GRID = 0.025
 #: draws per map before giving up (a family's ranges make almost every draw solvable)
