@@ -6,7 +6,8 @@ A path figure shows, in metres on both axes: the walls (dark grey), each episode
 robot's footprint (the circles the MPC and the violation metric use) outlined at
 :data:`FOOTPRINT_POSES` poses evenly spaced along the path, and the ticks with a MuJoCo
 robot-wall contact as red crosses at the wall point nearest to the footprint then (the
-contact's place on the wall, to the accuracy of the footprint).
+contact's place on the wall, to the accuracy of the footprint). A figure of one episode has its
+verdict (:mod:`sim_client.nav.verdict`) in the title.
 """
 
 from __future__ import annotations
@@ -128,7 +129,10 @@ def plot_paths(scenario: str, footprint: str, episodes: list[dict[str, Any]], pa
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)", fontsize=7)
     ax.set_ylabel("y (m)", fontsize=7)
-    ax.set_title(f"{sc.name}, footprint {sc.footprint_name} (dotted: failed)", fontsize=8)
+    # one episode (a generated map's figure): its verdict in the title
+    said = f": {episodes[0]['verdict']}" if len(episodes) == 1 and episodes[0].get("verdict") \
+        else " (dotted: failed)"
+    ax.set_title(f"{sc.name}, footprint {sc.footprint_name}{said}", fontsize=8)
     ax.tick_params(labelsize=7)
     ax.legend(fontsize=6, loc="upper right")
     fig.tight_layout()
