@@ -713,7 +713,7 @@ def build_request(
     # A sweep without model fields passes base=None so the core picks its own grid defaults.
     stored_model = model_spec.to_dict() if (model or kind == "fit") else None
     return {"logs": list(logs), "model": stored_model, "dataset": dataset_spec.to_dict(),
-            "robot": robot.to_dict()}
+            "robot": robot.stored()}
 
 
 def submit_job(
@@ -754,7 +754,7 @@ def submit_job(
             # uploads in a fit request were recorded on the fit's robot
             new_ids = [m["id"] for m in ingest_logs(
                 store, uploads, max_samples=max_samples,
-                robot=None if robot is None else robot.to_dict())]
+                robot=None if robot is None else robot.stored())]
         try:
             return jobs.submit(
                 kind, lambda: build_request(store, logs=[*logs, *new_ids], **args),

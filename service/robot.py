@@ -56,8 +56,16 @@ class RobotProfile:
     u_min: Bounds
     u_max: Bounds
 
+    def stored(self) -> dict[str, Any]:
+        """The JSON stored with a log or model: a built-in profile by its name alone (so that
+        a record reads the built-in of the version reading it: a re-measured footprint reaches
+        every g1 model), anything else in full."""
+        if BUILTIN.get(self.name) == self:
+            return {"name": self.name}
+        return self.to_dict()
+
     def to_dict(self) -> dict[str, Any]:
-        """The JSON stored with a log or model (and shown by the API)."""
+        """The profile in full, as the API shows it."""
         return {
             "name": self.name,
             "footprint": [{"offset": list(c.offset), "radius": c.radius} for c in self.footprint],

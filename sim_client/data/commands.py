@@ -45,9 +45,9 @@ class CommandConfig:
         randomize_offset: draw the first change tick uniformly in 1..PHASE_PERIOD/POLICY_DT.
     """
 
-    vx: tuple[float, float] = C.G1_COMMAND_BOUNDS[0]
-    vy: tuple[float, float] = C.G1_COMMAND_BOUNDS[1]
-    wz: tuple[float, float] = C.G1_COMMAND_BOUNDS[2]
+    vx: tuple[float, float] = (-0.8, 0.8)
+    vy: tuple[float, float] = (-0.3, 0.3)
+    wz: tuple[float, float] = (-0.8, 0.8)
     interval_s: float = 0.5
     linear_step: float = 0.2
     normal_sigma: float = 0.1

@@ -102,6 +102,26 @@ G1_MEASURED_FOOTPRINT: tuple[tuple[float, float, float], ...] = (
 #: same walk (the forward one is 0.0074 m): what the MPC, predicting the smoothed motion,
 #: cannot see, so the default margin (DEFAULT_MARGIN) must be larger.
 G1_GAIT_SWAY = 0.0124
+#: The body-frame commands [vx, vy, wz] of the gait survey (``measure_footprint(gaits=...)``):
+#: straight, turning (also in place), lateral steps at 0.2 m/s and combinations.
+G1_SURVEY_GAITS: tuple[tuple[float, float, float], ...] = (
+    (0.5, 0.0, 0.0), (0.8, 0.0, 0.0), (0.3, 0.0, 0.6), (0.3, 0.0, -0.6), (0.5, 0.0, 0.8),
+    (0.5, 0.0, -0.8), (0.0, 0.0, 0.8), (0.0, 0.0, -0.8), (0.0, 0.2, 0.0), (0.0, -0.2, 0.0),
+    (0.5, 0.2, 0.0), (0.5, -0.2, 0.0), (0.3, 0.2, 0.5), (0.3, -0.2, -0.5),
+)
+#: The union over G1_SURVEY_GAITS, 3 s each, 5 fitted circles, geometry only (sway 0.0154 m):
+#: extent x -0.266..0.374, y -0.205..0.220 m; half width 0.220 m. Turning and lateral steps
+#: reach 2.6 cm further to the side than the straight walk; walking sideways at 0.3 m/s
+#: (not in the survey) reaches y 0.221. Named ``g1_all_gaits``: wider than corridor_46 allows
+#: with any margin over 0.01 m. The default footprint plus the default margin (0.194 + 0.03 m)
+#: covers its half width; that is what the margin is for (docs/navigation.md).
+G1_ALL_GAITS_FOOTPRINT: tuple[tuple[float, float, float], ...] = (
+    (-0.218, 0.0, 0.217),
+    (-0.11, 0.0, 0.218),
+    (-0.002, 0.0, 0.22),
+    (0.106, 0.0, 0.21),
+    (0.214, 0.0, 0.213),
+)
 #: The earlier cover (before issue 13): 3 equal circles, ``measure_footprint(k=3)``, half width
 #: 0.213 m. Named ``g1_measured_k3``; the tables in docs/navigation.md before issue 13 used it.
 G1_MEASURED_FOOTPRINT_K3: tuple[tuple[float, float, float], ...] = (
@@ -121,7 +141,8 @@ G1_COMMAND_BOUNDS: tuple[tuple[float, float], ...] = ((-0.8, 0.8), (-0.3, 0.3), 
 #: The footprint a run uses unless told otherwise: the measured one (the paper's circles do not
 #: contain the G1's arms; docs/navigation.md). "paper" (each map's own) stays available by name.
 DEFAULT_FOOTPRINT = "g1_measured"
-#: The MPC's safety margin (m) beyond the footprint: gait sway (G1_GAIT_SWAY) and prediction
+#: The MPC's safety margin (m) beyond the footprint: gait sway (G1_GAIT_SWAY), the wider
+#: turning and lateral gaits (G1_ALL_GAITS_FOOTPRINT: 0.220 - 0.194 = 0.026 m) and prediction
 #: error; chosen by the margin sweep of issue 13 (docs/navigation.md, "The safety margin"):
 #: 0.02 m touched the maze walls in 10 of 10 maze episodes (the footprint is measured walking
 #: straight; turning steps reach further), 0.03 m in 1 of 10; 0.03 m leaves corridor_46 mostly
@@ -129,6 +150,8 @@ DEFAULT_FOOTPRINT = "g1_measured"
 DEFAULT_MARGIN = 0.03
 
 assert DEFAULT_MARGIN > G1_GAIT_SWAY
+assert max(r for _, _, r in G1_ALL_GAITS_FOOTPRINT) - max(
+    r for _, _, r in G1_MEASURED_FOOTPRINT) <= DEFAULT_MARGIN
 
 assert PHASE_PERIOD_STEPS * SIM_DT == PHASE_PERIOD
 assert len(JOINT_NAMES) == NUM_ACTIONS == KP.size == KD.size == DEFAULT_ANGLES.size

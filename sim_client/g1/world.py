@@ -166,6 +166,17 @@ def _cover(points: np.ndarray, k: int) -> tuple[np.ndarray, float]:
     return best[1], best[0]
 
 
+def _extremes(points: np.ndarray) -> np.ndarray:
+    """The points that matter to a cover with centres on the x axis: per 1 mm column of x the
+    one of largest |y|, and the two x extremes (a few hundred of millions)."""
+    col = np.floor(points[:, 0] / 0.001).astype(np.int64)
+    order = np.lexsort((-np.abs(points[:, 1]), col))
+    first = np.r_[True, col[order][1:] != col[order][:-1]]
+    ends = points[[int(points[:, 0].argmin()), int(points[:, 0].argmax())]]
+    out: np.ndarray = np.concatenate([points[order][first], ends])
+    return out
+
+
 def _round_up(r: float) -> float:
     """``r`` rounded up to the millimetre (a cover must not shrink by rounding)."""
     return math.ceil(r * 1000.0 - 1e-9) / 1000.0
@@ -266,6 +277,7 @@ def measure_footprint(
     settle_s: float = 1.0,
     fitted: bool = False,
     with_sway: bool = True,
+    gaits: tuple[tuple[float, float, float], ...] | None = None,
 ) -> dict[str, Any]:
     """Circles covering the G1's planar extent while walking (see the module docstring).
 
@@ -275,11 +287,25 @@ def measure_footprint(
     its smoothed path, still returned in ``sway``, is left to the MPC's safety margin, which
     must then exceed it (``g1_measured`` is measured so; see docs/navigation.md).
 
+    ``gaits``: body-frame commands [vx, vy, wz] to walk ``walk_s`` each instead of the straight
+    walk at ``vx``; the cover is of the union of their points (turns and lateral steps reach
+    further than the straight walk), the sway the largest of the straight ones (wz = 0).
+
     Returns ``{"circles": [(dx, dy, r), ...], "sway": (sx, sy), "extent": [xmin, xmax, ymin,
     ymax]}`` with the circles in the pelvis heading frame (x forward), radius = cover + sway.
     """
-    pts, pelvis = _walk(assets_dir, walk_s, vx, settle_s)
-    lon, lat = _sway(pelvis)
+    if gaits is None:
+        pts, pelvis = _walk(assets_dir, walk_s, vx, settle_s)
+        lon, lat = _sway(pelvis)
+    else:
+        parts, lon, lat = [], 0.0, 0.0
+        for g in gaits:
+            p, pelvis = _walk(assets_dir, walk_s, vx, settle_s, command=g)
+            parts.append(_extremes(p))
+            if g[2] == 0.0:
+                s_lon, s_lat = _sway(pelvis)
+                lon, lat = max(lon, s_lon), max(lat, s_lat)
+        pts = np.concatenate(parts)
     sway = max(lat, lon) if with_sway else 0.0
     if fitted:
         cx, radii = _cover_fitted(pts, k)

@@ -192,6 +192,7 @@ class _Loop:
         self.last_ok = 0.0  # robot time of the last answer of the service (any status)
         self.spent = 0.0  # robot time already simulated in this pass (latency mode)
         self.recoveries = 0
+        self.failing = False  # the last request failed (transport or HTTP error)
         self.recovered_at = -math.inf  # robot time the last recovery ended
         self.t0 = math.inf  # robot time of the first state read
         #: (robot time, path_remaining) of every answer since the last recovery
@@ -239,8 +240,12 @@ class _Loop:
         left. Progress is the service's ``path_remaining`` (arc length to the goal along the
         A* path) going down: it also catches a robot that oscillates at an entrance without
         moving on, which the distance moved does not; before any answer, the distance moved.
-        Off for a client-given path (tracking: no walls, and the goal is the path's end)."""
+        Off for a client-given path (tracking: no walls, and the goal is the path's end), and
+        while the service is not answering (the robot stands on the failure rules instead:
+        backing off blind on a stale plan is no recovery)."""
         if self.body is not None or self.recoveries >= self.cfg.max_recoveries:
+            return False
+        if self.failing or s.t - self.last_ok > 2.0 / self.cfg.replan_hz + 1e-9:
             return False
         since = max(self.recovered_at, self.t0)
         if s.t - since < self.cfg.recover_s - 1e-9:
@@ -293,10 +298,12 @@ class _Loop:
         end (``rejected``), else ``None``. Sets :attr:`cmd` and :attr:`spent`."""
         self.spent = 0.0
         held = self.cmd
+        self.failing = True
         try:
             resp, rtt = self.request(s)
             self.walk_during_answer(held, rtt)
             self.take_answer(s, resp, rtt)
+            self.failing = False
         except ServiceUnavailable as exc:
             self.incident(s.t, "unavailable", str(exc))
             self.cmd = ZERO

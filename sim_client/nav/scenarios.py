@@ -60,6 +60,7 @@ FOOTPRINTS: dict[str, Any] = {
     "paper_two_circles": lambda: PAPER_TWO_CIRCLES,
     "g1_measured": lambda: _circles(C.G1_MEASURED_FOOTPRINT),
     "g1_measured_k3": lambda: _circles(C.G1_MEASURED_FOOTPRINT_K3),
+    "g1_all_gaits": lambda: _circles(C.G1_ALL_GAITS_FOOTPRINT),
 }
 
 SHAPES = ("circle", "box", "polygon", "segment")

@@ -33,6 +33,8 @@ def test_a_built_in_name_alone_is_the_built_in_and_fields_override() -> None:
     p = profile_from_dict({"name": "g1", "u_max": [0.5, 0.3, 0.8]})
     assert p.u_max == (0.5, 0.3, 0.8) and p.footprint == G1.footprint
     assert profile_from_dict(p.to_dict()) == p  # the stored JSON reads back the same
+    assert p.stored() == p.to_dict() and G1.stored() == {"name": "g1"}
+    assert profile_from_dict(G1.stored()) == G1
 
 
 def test_records_without_a_profile_are_g1() -> None:

@@ -62,7 +62,7 @@ def upload_log(
     given = [n for n, v in (("odom_topic", odom_topic), ("cmd_topic", cmd_topic),
                             ("phase_topic", phase_topic), ("rate_hz", rate_hz)) if v is not None]
     profile = None if robot is None else profile_from_dict(parse_json(robot, "robot"), "robot")
-    stored_robot = None if profile is None else profile.to_dict()
+    stored_robot = None if profile is None else profile.stored()
     with slots.slot():
         data = file.file.read()
         if bag_storage(data) is not None:

@@ -19,6 +19,7 @@ from sim_client.cli import main
 from sim_client.experiments.bench_nav import aggregate, markdown, tables
 from sim_client.experiments.common import MODELS, fit_body
 from sim_client.experiments.demo import local_service
+from sim_client.g1 import constants as C
 from tests.helpers import integrator_logs
 
 
@@ -65,8 +66,8 @@ def test_bench_nav_smoke_one_pair_integrator(assets_dir: Path, tmp_path: Path,
         rc = main([*argv, "--server", url])
         first = capsys.readouterr()
         assert rc == 0, first.err
-        summary = out / "episodes" / "paper_m0" / "corridor_70" / "seed0_integrator" / \
-            "summary.json"
+        summary = out / "episodes" / f"paper_m{C.DEFAULT_MARGIN:g}" / "corridor_70" / \
+            "seed0_integrator" / "summary.json"
         stamp = summary.stat().st_mtime_ns
         # Run again: the model (models.json) and the finished episode are reused, not redone.
         assert main([*argv, "--server", url]) == 0
@@ -76,13 +77,14 @@ def test_bench_nav_smoke_one_pair_integrator(assets_dir: Path, tmp_path: Path,
     assert summary.stat().st_mtime_ns == stamp
     assert again.out == first.out
     total = json.loads(first.out.strip().splitlines()[-1])
-    assert total["paper m0"]["integrator"]["n"] == 1
+    assert total[f"paper m{C.DEFAULT_MARGIN:g}"]["integrator"]["n"] == 1
     report = json.loads((out / "table2.json").read_text())
     (ep,) = report["episodes"]
     assert ep["scenario"] == "corridor_70" and ep["model_key"] == "integrator"
     assert (out / "table2.md").read_text().count("| Integrator |") == 1
-    assert (out / "paths_paper_m0_corridor_70.png").stat().st_size > 1000
-    ep_dir = out / "episodes" / "paper_m0" / "corridor_70" / "seed0_integrator"
+    m = f"m{C.DEFAULT_MARGIN:g}"  # the default margin
+    assert (out / f"paths_paper_{m}_corridor_70.png").stat().st_size > 1000
+    ep_dir = out / "episodes" / f"paper_{m}" / "corridor_70" / "seed0_integrator"
     assert (ep_dir / "trajectory.csv").is_file() and (ep_dir / "summary.json").is_file()
 
 

@@ -18,6 +18,7 @@ import pytest
 
 from sim_client.cli import main
 from sim_client.client import ServiceClient
+from sim_client.g1 import constants as C
 from sim_client.nav import scenarios as S
 from sim_client.nav.loop import Command, NavConfig, run_episode, summarize
 from sim_client.nav.sim_robot import SimRobot
@@ -55,7 +56,10 @@ def test_corridor_episode_end_to_end(assets_dir: Path, live: Live, tmp_path: Pat
     assert rc == 0 and summary["success"] and not summary["fell"]
     assert summary["time_s"] <= 10.0 and summary["contacts"] == 0
     saved = json.loads((out / "summary.json").read_text())
-    assert saved["success"] and saved["incident_log"] == []
+    # with the defaults (measured footprint, 0.03 m margin) the MPC may stand the robot for a
+    # tick when a constraint binds; nothing else may happen
+    assert saved["success"] and {i["kind"] for i in saved["incident_log"]} <= {"status"}
+    assert saved["footprint"] == C.DEFAULT_FOOTPRINT and saved["margin"] == C.DEFAULT_MARGIN
     traj = np.genfromtxt(out / "trajectory.csv", delimiter=",", names=True)
     assert len(traj) >= 100 and np.all(np.diff(traj["t"]) > 0)
     # the recording, opened by the viewer's own reader (Foxglove's mcap + its ROS 2 decoder)
