@@ -80,7 +80,8 @@ def footprint_centres(X: FloatArray, footprint: tuple[FootprintCircle, ...]) -> 
     c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
     rx = c * off[None, :, 0] - s * off[None, :, 1]
     ry = s * off[None, :, 0] + c * off[None, :, 1]
-    return poses[:, None, :2] + np.stack([rx, ry], axis=-1)
+    centres: FloatArray = poses[:, None, :2] + np.stack([rx, ry], axis=-1)
+    return centres
 
 
 def centre_jacobian(X: FloatArray, J: FloatArray, footprint: tuple[FootprintCircle, ...]

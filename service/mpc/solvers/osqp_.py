@@ -16,7 +16,7 @@ import numpy as np
 import osqp
 import scipy.sparse as sp
 
-from service.arrays import FloatArray
+from service.arrays import FloatArray, IndexArray
 from service.mpc.qp import QP, Solution, refine_active_set
 
 _MAJOR = int(str(getattr(osqp, "__version__", "0.6")).split(".")[0])
@@ -33,10 +33,12 @@ SETTINGS: dict[str, Any] = {
 
 
 @lru_cache(maxsize=64)
-def _triu_pattern(n: int) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+def _triu_pattern(n: int) -> tuple[IndexArray, IndexArray, IndexArray, IndexArray]:
     """CSC indices/indptr of a dense upper triangle, and the (row, col) to gather its data."""
-    rows = np.concatenate([np.arange(j + 1) for j in range(n)]) if n else np.zeros(0, int)
-    cols = np.concatenate([np.full(j + 1, j) for j in range(n)]) if n else np.zeros(0, int)
+    rows: IndexArray = (np.concatenate([np.arange(j + 1) for j in range(n)]) if n
+                        else np.zeros(0, np.int64))
+    cols: IndexArray = (np.concatenate([np.full(j + 1, j) for j in range(n)]) if n
+                        else np.zeros(0, np.int64))
     indptr = np.concatenate([[0], np.cumsum(np.arange(1, n + 1))])
     return rows, cols, rows.astype(np.int64), indptr.astype(np.int64)
 
