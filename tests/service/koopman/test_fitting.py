@@ -161,11 +161,13 @@ def test_sweep_covers_the_grid_sorted_and_matches_single_fits(trajs) -> None:
         single = run_fit(trajs, spec, DS)
         swept = next(r for r in results if r.label == label(spec))
         # Same regression, summed in another order: K agrees to the Gram's conditioning and
-        # the predictions (what the metrics measure) agree much more tightly.
+        # the predictions (what the metrics measure) more tightly: 1e-4 relative with the
+        # polynomial lift under numpy 2.4's OpenBLAS (1e-7 before); another regression (wrong
+        # sums, a missing observable) moves rmse_phys by percents.
         assert isinstance(swept.model, LiftedLinearModel)
         assert isinstance(single.model, LiftedLinearModel)
         np.testing.assert_allclose(swept.model.A, single.model.A, rtol=1e-3, atol=1e-2)
-        assert swept.metrics["rmse_phys"] == pytest.approx(single.metrics["rmse_phys"], rel=1e-6)
+        assert swept.metrics["rmse_phys"] == pytest.approx(single.metrics["rmse_phys"], rel=1e-3)
     rows = leaderboard(results)
     assert rows[0]["rmse_phys"] == phys[0] and "rmse_yaw" in rows[0]
 

@@ -152,7 +152,7 @@ def test_bench_nav_family_smoke_one_generated_map(assets_dir: Path, tmp_path: Pa
     md = (out / "family.md").read_text()
     assert "| doors | g1_measured | 0.03 | Integrator | 1 | 1 |" in md
     assert ep["seed"] == 7  # the map's own start draw: seed0 + map seed x pairs
-    assert (out / "paths_paper_m0.03_doors_0007.png").stat().st_size > 1000
+    assert (out / f"paths_{C.DEFAULT_FOOTPRINT}_m0.03_doors_0007.png").stat().st_size > 1000
     assert json.loads(cap.out.strip().splitlines()[-1])["doors g1_measured m0.03"][
         "integrator"]["n"] == 1
 
