@@ -89,6 +89,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     r.add_argument("--solver", default="daqp", help="MPC QP backend")
     r.add_argument("--margin", type=float, default=C.DEFAULT_MARGIN,
                    help=f"MPC safety margin, m (default {C.DEFAULT_MARGIN:g})")
+    r.add_argument("--footprint", default=C.DEFAULT_FOOTPRINT,
+                   help="footprint: a built-in name or paper (the scenario's own); default "
+                   f"{C.DEFAULT_FOOTPRINT} (the G1 measured in MuJoCo)")
     r.add_argument("--record", metavar="FILE.mcap",
                    help="write an episode recording (ROS 2 bag, MCAP: pose, commands, walls, "
                    "footprint, A* path, MPC predictions) for Foxglove (default: none)")
@@ -169,7 +172,8 @@ def run(args: argparse.Namespace) -> int:
         args.parser.error("--model and --server are required")
     rr = _robot(args, model_id=args.model, request_deadline_s=args.request_deadline,
                 replan_hz=args.replan_hz, goal=args.goal, seed=args.seed, solver=args.solver,
-                margin=args.margin, record=args.record)
+                margin=args.margin, footprint=args.footprint,
+                record=args.record)
     try:
         s = relay(rr)
     except KeyboardInterrupt:

@@ -47,6 +47,9 @@ class RelayRun:
     seed: int = 0
     solver: str = "daqp"
     margin: float = C.DEFAULT_MARGIN
+    #: a built-in footprint name, or "paper" (the scenario's own); the MPC and the A* clearance
+    #: use it, as in the simulator's episodes
+    footprint: str = C.DEFAULT_FOOTPRINT
     domain: int = 0
     interface: str | None = None
     peers: list[str] | None = None
@@ -127,6 +130,8 @@ def open_robot(run: RelayRun, stack: ExitStack) -> Watchdog:
 def relay(run: RelayRun) -> dict[str, Any]:
     """One episode on the robot; returns the summary (outcome, incidents, sent commands)."""
     sc = load(run.scenario)
+    if run.footprint != "paper":
+        sc = sc.with_footprint(run.footprint)
     goal = run.goal if run.goal is not None else sc.sample(run.seed)[1]
     cfg = NavConfig(model_id=run.model_id, solver=run.solver, margin=run.margin,
                     replan_hz=run.replan_hz, deadline_s=run.request_deadline_s)
