@@ -73,7 +73,9 @@ def test_relay_drives_the_fake_g1_and_stops_it(tmp_path: Path) -> None:
         time.sleep(0.5)
         t = time.monotonic()
         relay.send_signal(signal.SIGINT)
-        assert relay.wait(10) == 130
+        # the robot must stop within the deadline (next line); the process's exit (DDS
+        # teardown, interpreter exit) took over 10 s once on a machine at load 7
+        assert relay.wait(30) == 130
         assert first_stop(log, t) <= DEADLINE + SLACK
         last = [e for e in events(log) if e.get("api") == 7105][-1]
         assert last["v"] == [0.0, 0.0, 0.0]
