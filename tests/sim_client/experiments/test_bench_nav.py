@@ -97,7 +97,7 @@ def test_bench_nav_smoke_one_pair_integrator(assets_dir: Path, tmp_path: Path,
     logs = integrator_logs(tmp_path / "logs")
     out = tmp_path / "bench"
     argv = ["bench-nav", "--out", str(out), "--models", "integrator", "--maps", "corridor_70",
-            "--pairs-corridor", "1", "--footprints", "paper", "--logs", str(logs),
+            "--pairs-corridor", "1", "--footprints", "paper", "--margin", "0", "--logs", str(logs),
             "--assets", str(assets_dir), "--no-progress"]
     with local_service(tmp_path / "store") as url:
         rc = main([*argv, "--server", url])
@@ -150,7 +150,8 @@ def test_bench_nav_family_smoke_one_generated_map(assets_dir: Path, tmp_path: Pa
     md = (out / "family.md").read_text()
     assert "| doors | g1_measured | 0.03 | Integrator | 1 | 1 |" in md
     assert ep["seed"] == 7  # the map's own start draw: seed0 + map seed x pairs
-    assert (out / "paths_paper_m0.03_doors_0007.png").stat().st_size > 1000
+    # the default footprint names the figure (a generated map's own is the same)
+    assert (out / "paths_g1_measured_m0.03_doors_0007.png").stat().st_size > 1000
     assert json.loads(cap.out.strip().splitlines()[-1])["doors g1_measured m0.03"][
         "integrator"]["n"] == 1
 
