@@ -26,7 +26,6 @@ from sim_client.experiments.bench_nav import (
 )
 from sim_client.experiments.common import MODELS, fit_body
 from sim_client.experiments.demo import local_service
-from sim_client.g1 import constants as C
 from tests.helpers import integrator_logs
 
 
@@ -98,14 +97,14 @@ def test_bench_nav_smoke_one_pair_integrator(assets_dir: Path, tmp_path: Path,
     logs = integrator_logs(tmp_path / "logs")
     out = tmp_path / "bench"
     argv = ["bench-nav", "--out", str(out), "--models", "integrator", "--maps", "corridor_70",
-            "--pairs-corridor", "1", "--footprints", "paper", "--logs", str(logs),
+            "--pairs-corridor", "1", "--footprints", "paper", "--margin", "0", "--logs", str(logs),
             "--assets", str(assets_dir), "--no-progress"]
     with local_service(tmp_path / "store") as url:
         rc = main([*argv, "--server", url])
         first = capsys.readouterr()
         assert rc == 0, first.err
-        summary = out / "episodes" / f"paper_m{C.DEFAULT_MARGIN:g}" / "corridor_70" / \
-            "seed0_integrator" / "summary.json"
+        summary = out / "episodes" / "paper_m0" / "corridor_70" / "seed0_integrator" / \
+            "summary.json"
         stamp = summary.stat().st_mtime_ns
         # Run again: the model (models.json) and the finished episode are reused, not redone.
         assert main([*argv, "--server", url]) == 0
@@ -115,14 +114,13 @@ def test_bench_nav_smoke_one_pair_integrator(assets_dir: Path, tmp_path: Path,
     assert summary.stat().st_mtime_ns == stamp
     assert again.out == first.out
     total = json.loads(first.out.strip().splitlines()[-1])
-    assert total[f"paper m{C.DEFAULT_MARGIN:g}"]["integrator"]["n"] == 1
+    assert total["paper m0"]["integrator"]["n"] == 1
     report = json.loads((out / "table2.json").read_text())
     (ep,) = report["episodes"]
     assert ep["scenario"] == "corridor_70" and ep["model_key"] == "integrator"
     assert (out / "table2.md").read_text().count("| Integrator |") == 1
-    m = f"m{C.DEFAULT_MARGIN:g}"  # the default margin
-    assert (out / f"paths_paper_{m}_corridor_70.png").stat().st_size > 1000
-    ep_dir = out / "episodes" / f"paper_{m}" / "corridor_70" / "seed0_integrator"
+    assert (out / "paths_paper_m0_corridor_70.png").stat().st_size > 1000
+    ep_dir = out / "episodes" / "paper_m0" / "corridor_70" / "seed0_integrator"
     assert (ep_dir / "trajectory.csv").is_file() and (ep_dir / "summary.json").is_file()
 
 
@@ -152,7 +150,8 @@ def test_bench_nav_family_smoke_one_generated_map(assets_dir: Path, tmp_path: Pa
     md = (out / "family.md").read_text()
     assert "| doors | g1_measured | 0.03 | Integrator | 1 | 1 |" in md
     assert ep["seed"] == 7  # the map's own start draw: seed0 + map seed x pairs
-    assert (out / f"paths_{C.DEFAULT_FOOTPRINT}_m0.03_doors_0007.png").stat().st_size > 1000
+    # the default footprint names the figure (a generated map's own is the same)
+    assert (out / "paths_g1_measured_m0.03_doors_0007.png").stat().st_size > 1000
     assert json.loads(cap.out.strip().splitlines()[-1])["doors g1_measured m0.03"][
         "integrator"]["n"] == 1
 
