@@ -5,10 +5,19 @@ Compares, in one process and on one core:
     psi over every transition (full (p+m) x (p+m) K including the command rows), K = X pinv(Y);
   * ``paper_dense``: the same formula with the whole lifted data matrix materialised and the sums
     done as two matrix products (memory grows with the data);
-  * ``koopnav``: the service's streaming path (chunked lifting, state rows only, equilibrated
-    pinv), whose memory does not depend on the number of transitions.
+  * ``koopnav``: the service's streaming path (chunked lifting into one reused buffer, the sums
+    formed in place, state rows only, equilibrated pinv), whose memory does not depend on the
+    number of transitions;
+  * ``koopnav_compact``: the previous streaming path (each chunk's transitions copied into a
+    compact psi and target before the products), the baseline of the speed-up.
+
+Growth (same process, one BLAS thread via threadpoolctl): ``curve_transitions`` is the lift + fit
+time and the tracemalloc peak against the number of transitions (1x..8x of 236,250 at 72 dims),
+``curve_dim`` the time against the lifted dimension (dictionaries of section V-C) at 1x; the PNG
+next to the JSON plots both.
 
 Usage: python benchmarks/bench_fit.py [--out bench-results/fit.json] [--repeats 3]
+       [--multipliers 1,2,4,8] [--skip-loop]
 """
 
 from __future__ import annotations
@@ -27,9 +36,11 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
+from threadpoolctl import threadpool_info, threadpool_limits
 
+from service.koopman.edmd import GramAccumulator
 from service.koopman.models.lifted import accumulate_lifted
-from service.koopman.observables import paper_lifting
+from service.koopman.observables import Lifting, paper_lifting
 
 N_STATE, WINDOW = 8, 16
 PAPER_TRANSITIONS = 236_250
@@ -54,6 +65,29 @@ def koopnav(data: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
     lift = paper_lifting(3, True, True)
     acc = accumulate_lifted(lift, N_STATE, windows(data))
     return acc.solve()
+
+
+def koopnav_compact(data: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """The streaming path before issue 16: compact copies of psi and the targets per chunk."""
+    lift = paper_lifting(3, True, True)
+    p = lift.dim(N_STATE)
+    acc = GramAccumulator(p + 3, p)
+    for x, u in windows(data):
+        w, L = x.shape[:2]
+        xt = np.ascontiguousarray(np.moveaxis(x, 2, 0)).reshape(N_STATE, w * L)
+        phi = lift.transform_t(xt).reshape(p, w, L)
+        psi = np.empty((p + 3, w, L - 1))
+        psi[:p] = phi[:, :, :-1]
+        psi[p:] = np.moveaxis(u, 2, 0)
+        acc.update_t(psi.reshape(p + 3, -1), phi[:, :, 1:].reshape(p, -1))
+    return acc.solve()
+
+
+def fit_with(lift: Lifting):
+    def fit(data: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+        return accumulate_lifted(lift, N_STATE, windows(data)).solve()
+
+    return fit
 
 
 def _dense_rows(data: tuple[np.ndarray, np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
@@ -106,38 +140,105 @@ def measure(fn, data: tuple[np.ndarray, np.ndarray], repeats: int) -> dict[str, 
     }
 
 
+def plot(res: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    ct, cd = res["curve_transitions"], res["curve_dim"]
+    a.plot([r["transitions"] for r in ct], [r["seconds_best"] for r in ct], "o-", label="time [s]")
+    a.set_xlabel("transitions (72 dims)")
+    a.set_ylabel("lift + fit [s], one core")
+    a2 = a.twinx()
+    a2.plot([r["transitions"] for r in ct], [r["peak_mib"] for r in ct], "s--", color="C1")
+    a2.set_ylabel("tracemalloc peak [MiB]", color="C1")
+    a2.set_ylim(bottom=0)
+    a.set_ylim(bottom=0)
+    a.set_title("fit time and memory against data")
+    b.plot([r["lift_dim"] for r in cd], [r["seconds_best"] for r in cd], "o-")
+    b.set_xlabel("lift dimension (features incl. 3 commands)")
+    b.set_ylabel("lift + fit [s], 236,250 transitions")
+    b.set_ylim(bottom=0)
+    b.set_title("fit time against lift dimension")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+
+
+DIM_CURVE = [(1, False, False), (2, False, False), (3, False, False), (3, True, False),
+             (3, True, True), (4, True, True), (5, True, True), (6, True, True)]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--out", default="bench-results/fit.json")
     ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--multipliers", default="1,2,3,4,5,6,7,8")
     ap.add_argument("--skip-loop", action="store_true", help="skip the slow literal loop")
     args = ap.parse_args()
     n_windows = PAPER_TRANSITIONS // (WINDOW - 1)
     assert n_windows * (WINDOW - 1) == PAPER_TRANSITIONS
     lift_dim = paper_lifting(3, True, True).dim(N_STATE) + 3
-    res: dict[str, object] = {
-        "transitions": PAPER_TRANSITIONS,
-        "lift_dim": lift_dim,
-        "threads": os.environ["OPENBLAS_NUM_THREADS"],
-    }
-    data = make_data(n_windows)
-    res["koopnav"] = measure(koopnav, data, args.repeats)
-    res["koopnav_2x_data"] = measure(koopnav, make_data(2 * n_windows, seed=1), 1)
-    res["paper_dense"] = measure(paper_dense, data, args.repeats)
-    if not args.skip_loop:
-        res["paper_loop"] = measure(paper_loop, data, 1)
-    # Same answer (state rows): the methods solve the same least-squares problem.
-    K_ours, K_dense = koopnav(data), paper_dense(data)
-    p = lift_dim - 3
-    res["max_abs_diff_state_rows"] = float(np.max(np.abs(K_ours - K_dense[:p])))
-    base = res["koopnav"]["seconds_best"]  # type: ignore[index]
-    res["ratio_paper_dense_over_koopnav"] = res["paper_dense"]["seconds_best"] / base  # type: ignore[index]
-    if "paper_loop" in res:
-        res["ratio_paper_loop_over_koopnav"] = res["paper_loop"]["seconds_best"] / base  # type: ignore[index]
+    with threadpool_limits(limits=1):
+        res: dict[str, object] = {
+            "transitions": PAPER_TRANSITIONS,
+            "lift_dim": lift_dim,
+            "threads": 1,
+            "blas": [(i["internal_api"], i["num_threads"]) for i in threadpool_info()],
+        }
+        data = make_data(n_windows)
+        res["koopnav"] = measure(koopnav, data, args.repeats)
+        res["koopnav_compact"] = measure(koopnav_compact, data, args.repeats)
+        res["paper_dense"] = measure(paper_dense, data, args.repeats)
+        if not args.skip_loop:
+            res["paper_loop"] = measure(paper_loop, data, 1)
+        # Same answer (state rows): the methods solve the same least-squares problem.
+        K_ours, K_dense = koopnav(data), paper_dense(data)
+        p = lift_dim - 3
+        res["max_abs_diff_state_rows"] = float(np.max(np.abs(K_ours - K_dense[:p])))
+        res["max_abs_diff_vs_compact"] = float(np.max(np.abs(K_ours - koopnav_compact(data))))
+        # Y is ill-conditioned (cond ~4e10 here), so K differs in its last digits between
+        # summation orders; the least-squares cost J(K) each K reaches is the sharp comparison.
+        psi, nxt = _dense_rows(data)
+        Y, X = psi.T @ psi, nxt[:, :p].T @ psi
+        cyy, T = float(np.sum(nxt[:, :p] ** 2)), psi.shape[0]
+        del psi, nxt
+
+        def cost(K: np.ndarray) -> float:
+            return float((np.trace(K @ Y @ K.T) - 2 * np.trace(X @ K.T) + cyy) / T)
+
+        res["cond_Y"] = float(np.linalg.cond(Y))
+        res["rel_cost_diff_vs_dense"] = abs(cost(K_ours) - cost(K_dense[:p])) / cost(K_dense[:p])
+        base = res["koopnav"]["seconds_best"]  # type: ignore[index]
+        res["ratio_paper_dense_over_koopnav"] = res["paper_dense"]["seconds_best"] / base  # type: ignore[index]
+        res["ratio_compact_over_koopnav"] = res["koopnav_compact"]["seconds_best"] / base  # type: ignore[index]
+        if "paper_loop" in res:
+            res["ratio_paper_loop_over_koopnav"] = res["paper_loop"]["seconds_best"] / base  # type: ignore[index]
+        del data
+        curve = []
+        for k in (int(v) for v in args.multipliers.split(",")):
+            d = make_data(k * n_windows, seed=k)
+            r = measure(koopnav, d, max(1, args.repeats - 1))
+            del d
+            curve.append({"multiplier": k, "transitions": k * PAPER_TRANSITIONS, **r})
+            print(curve[-1], flush=True)
+        res["curve_transitions"] = curve
+        data = make_data(n_windows)
+        dims = []
+        for deg, cross, trig in DIM_CURVE:
+            lift = paper_lifting(deg, cross, trig)
+            r = measure(fit_with(lift), data, args.repeats)
+            dims.append({"poly_degree": deg, "cross": cross, "trig": trig,
+                         "lift_dim": lift.dim(N_STATE) + 3, **r})
+            print(dims[-1], flush=True)
+        res["curve_dim"] = dims
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(res, indent=2) + "\n")
-    print(json.dumps(res, indent=2))
+    plot(res, out.with_suffix(".png"))
+    print(json.dumps({k: v for k, v in res.items() if not k.startswith("curve")}, indent=2))
 
 
 if __name__ == "__main__":

@@ -56,6 +56,39 @@ class GramAccumulator:
         self.H += target_t @ psi_t.T
         self.count += int(psi_t.shape[1])
 
+    def update_windows(self, F: FloatArray, L: int) -> None:
+        """Add the transitions inside windows of ``L`` consecutive columns of ``F``.
+
+        ``F`` (n_features, w L) is feature-major, window after window; column k of a window
+        holds psi_k = [phi(x_k); u_k], and the targets are the next column's first
+        ``n_targets`` rows, phi(x_{k+1}). The last column of each window has no successor:
+        its command rows must be zero (it then adds nothing to the command part of the sums).
+        Both sums are formed on the whole buffer, without copying it, and the terms that do not
+        belong to a transition are taken back out:
+
+            G = F F^T - F_last F_last^T           (F_last: the w last columns),
+            H = F'[:, 1:] F[:, :-1]^T - (the w - 1 pairs across a window boundary).
+
+        This costs one product more per 1/L of the data than :meth:`update_t` with a compacted
+        copy, and saves the two copies of the data, which took as long as the products here.
+        """
+        f, N = F.shape
+        if f != self.n_features or N % L:
+            raise ValueError("F must be (n_features, w * L)")
+        if N == 0 or L < 2:
+            return
+        p = self.n_targets
+        last = F[:, L - 1 :: L]
+        # numpy runs A @ A.T as BLAS syrk and fills in the other triangle itself.
+        self.G += F @ F.T
+        self.G -= last @ last.T
+        # H^T = F[:, :-1] F[:p, 1:]^T is the orientation BLAS reads fastest from the shifted view.
+        h_t = F[:, :-1] @ F[:p, 1:].T
+        if N > L:
+            h_t -= F[:, L - 1 : -1 : L] @ F[:p, L::L].T
+        self.H += h_t.T
+        self.count += (N // L) * (L - 1)
+
     def update(self, psi: FloatArray, target: FloatArray) -> None:
         """Add transitions: ``psi`` (N, n_features) regressors, ``target`` (N, n_targets)."""
         if psi.shape[0] != target.shape[0]:

@@ -231,18 +231,28 @@ def accumulate_lifted(
     lifting: Lifting, n: int, chunks: Iterable[tuple[FloatArray, FloatArray]],
     acc: GramAccumulator | None = None,
 ) -> GramAccumulator:
-    """Sums for EDMD over window chunks: features [phi(x_k); u_k], targets phi(x_{k+1})."""
+    """Sums for EDMD over window chunks: features [phi(x_k); u_k], targets phi(x_{k+1}).
+
+    Each chunk is lifted straight into one feature-major buffer [phi(x_k); u_k] for all k of
+    its windows (u = 0 at the last step, which has no command), reused while the chunk size
+    stays the same, and :meth:`GramAccumulator.update_windows` forms both sums from it in place.
+    """
     p = lifting.dim(n)
     acc = acc or GramAccumulator(p + 3, p)
+    buf: FloatArray | None = None
     for x, u in chunks:
         w, L = x.shape[:2]
-        # feature-major: (n, w, L) states -> (p, w, L) features, contiguous per feature
+        if w == 0:
+            continue
+        if buf is None or buf.shape[1] != w * L:
+            buf = np.empty((p + 3, w * L))
+        # feature-major: (n, w, L) states -> (p, w * L) features, contiguous per feature
         xt = np.ascontiguousarray(np.moveaxis(x[:, :, :n], 2, 0)).reshape(n, w * L)
-        phi = lifting.transform_t(xt).reshape(p, w, L)
-        psi = np.empty((p + 3, w, L - 1))
-        psi[:p] = phi[:, :, :-1]
-        psi[p:] = np.moveaxis(u, 2, 0)
-        acc.update_t(psi.reshape(p + 3, -1), phi[:, :, 1:].reshape(p, -1))
+        lifting.transform_t(xt, out=buf[:p])
+        cmd = buf[p:].reshape(3, w, L)
+        cmd[:, :, :-1] = np.moveaxis(u, 2, 0)
+        cmd[:, :, -1] = 0.0
+        acc.update_windows(buf, L)
     return acc
 
 

@@ -92,3 +92,44 @@ def test_rank_deficient_gram_gives_finite_min_norm_fit_and_ridge_shrinks() -> No
 def test_empty_accumulator_is_a_fit_error() -> None:
     with pytest.raises(FitError):
         GramAccumulator(3, 2).solve()
+
+
+@pytest.mark.parametrize(("w", "L"), [(1, 2), (1, 7), (5, 2), (13, 9)])
+def test_update_windows_equals_the_sums_over_compacted_transitions(w: int, L: int) -> None:
+    # The in-place window sums (whole-buffer products minus the non-transition terms) must equal
+    # the plain sums over psi_k = F[:, k] and targets F[:p, k + 1] inside each window.
+    rng = np.random.default_rng(11)
+    p, m = 5, 2
+    scale = np.array([1.0, 3.0, 0.1, 10.0, 1.0, 2.0, 0.5])[:, None, None]
+    F = rng.normal(size=(p + m, w, L)) * scale
+    F[p:, :, -1] = 0.0  # the last step of a window has no command
+    psi = F[:, :, :-1].reshape(p + m, -1)
+    target = F[:p, :, 1:].reshape(p, -1)
+    ref = GramAccumulator(p + m, p)
+    ref.update(psi.T, target.T)
+    got = GramAccumulator(p + m, p)
+    got.update_windows(np.ascontiguousarray(F.reshape(p + m, -1)), L)
+    assert got.count == ref.count == w * (L - 1)
+    np.testing.assert_allclose(got.G, ref.G, rtol=1e-12, atol=1e-11)
+    np.testing.assert_allclose(got.H, ref.H, rtol=1e-12, atol=1e-11)
+    np.testing.assert_array_equal(got.G, got.G.T)
+
+
+def test_update_windows_rejects_a_buffer_that_is_not_whole_windows() -> None:
+    with pytest.raises(ValueError, match="n_features"):
+        GramAccumulator(3, 2).update_windows(np.zeros((3, 10)), 4)
+
+
+def test_accumulate_lifted_matches_the_dense_lifted_sums() -> None:
+    # The streaming path against the formula with the whole lifted data materialised.
+    rng = np.random.default_rng(12)
+    W, L, n = 40, 6, 3
+    x = rng.normal(size=(W, L, n + 1))  # an extra column the lifting must ignore
+    u = rng.normal(size=(W, L - 1, 3))
+    lift = paper_lifting(3, True, True)
+    acc = accumulate_lifted(lift, n, _chunks(x, u, 7))
+    phi = lift.transform(x[:, :, :n].reshape(-1, n)).reshape(W, L, -1)
+    psi = np.concatenate([phi[:, :-1], u], axis=2).reshape(W * (L - 1), -1)
+    target = phi[:, 1:].reshape(W * (L - 1), -1)
+    np.testing.assert_allclose(acc.G, psi.T @ psi, rtol=1e-11, atol=1e-9)
+    np.testing.assert_allclose(acc.H, target.T @ psi, rtol=1e-11, atol=1e-9)
