@@ -8,6 +8,14 @@ MLP baseline through IPOPT. Each problem is one robot state along the path; ever
 solved ``--repeats`` times. Reported: median and p99 of the whole ``solve_mpc`` wall time and of
 the time spent inside the solver, and the ratios IPOPT / QP.
 
+IPOPT three ways (issue 16: a ratio means something only against the best version of the other
+side): ``+ipopt`` the cached parametric NLP with its structure already built (each problem
+solved once untimed first: what a session pays while its constraint rows keep their structure),
+``+ipopt_cold`` the same with the cache emptied before every call (build + solve: a structure
+seen for the first time), ``+ipopt_rebuild`` the former path that builds the NLP on every call.
+The paper's claim (section V-B, Fig. 6(c)): MLP through IPOPT averages > 1.2 s per solve, more
+than 25x the 72-dim Koopman model's solver time.
+
 Usage: python benchmarks/bench_mpc.py bench-results/mpc.json [--problems 20] [--repeats 5]
        [--ipopt-problems 8] [--mlp-problems 3] [--mlp-epochs 30]
 """
@@ -37,6 +45,7 @@ from service.geometry import Box, Circle, Obstacle, min_signed_distance
 from service.koopman.fitting import run_fit
 from service.koopman.models.base import DynamicsModel
 from service.koopman.spec import DatasetSpec, ModelSpec
+from service.mpc import controller, nlp
 from service.mpc.controller import solve_mpc
 from service.mpc.problem import FootprintCircle, MPCRequest
 from service.mpc.solvers import available
@@ -89,19 +98,27 @@ def stats(ms: list[float]) -> dict[str, float]:
             "mean_ms": float(a.mean()), "max_ms": float(a.max()), "n": int(a.size)}
 
 
-def run_case(base: MPCRequest, starts: list[np.ndarray], solver: str, repeats: int
-             ) -> dict[str, Any]:
+def run_case(base: MPCRequest, starts: list[np.ndarray], solver: str, repeats: int,
+             ipopt: str = "cached") -> dict[str, Any]:
+    """``ipopt``: "cached" (warm cache), "cold" (cache emptied per call), "rebuild" (old)."""
     total, inner, iters = [], [], []
     statuses: dict[str, int] = {}
+    # the controller's IPOPT step function, swapped for the former build-per-call path
+    setattr(controller, "nlp_step", nlp.nlp_step_rebuild if ipopt == "rebuild" else nlp.nlp_step)  # noqa: B010
     for st in starts:
         req = replace(base, state=st, solver=solver,
                       last_command=np.array([st[3], st[4], st[5]]))
+        if solver == "ipopt" and ipopt == "cached":
+            solve_mpc(req)  # builds this problem's structures (untimed)
         for _ in range(repeats):
+            if ipopt == "cold":
+                nlp.clear_cache()
             res = solve_mpc(req)
             total.append(res.solve_ms)
             inner.append(res.timings.get("solver", float("nan")))
             iters.append(res.iterations)
             statuses[res.status] = statuses.get(res.status, 0) + 1
+    setattr(controller, "nlp_step", nlp.nlp_step)  # noqa: B010
     return {"solve_mpc": stats(total), "solver_only": stats(inner),
             "iterations_mean": float(np.mean(iters)), "statuses": statuses}
 
@@ -125,6 +142,9 @@ def main() -> None:
                     "cpus": os.cpu_count()},
         "koopman_lift_dim": koop.lift_dim, "obstacles": len(obs), "qp_backends": available(),
         "fit_s": time.perf_counter() - t0, "horizons": {},
+        "paper_claim": {"source": "section V-B, Fig. 6(c) (open trajectory; horizon not stated)",
+                        "mlp_ipopt_solver_mean_ms": "> 1200",
+                        "mlp_ipopt / koopman_72dim solver time": "> 25"},
     }
     for H in (4, 12):
         base = MPCRequest(model=koop, state=starts[0], reference=PATH, obstacles=obs,
@@ -135,16 +155,29 @@ def main() -> None:
         res: dict[str, Any] = {}
         for s in available():
             res[f"koopman+{s}"] = run_case(base, starts, s, args.repeats)
-        res["koopman+ipopt"] = run_case(base, starts[: args.ipopt_problems], "ipopt", 1)
-        res["mlp+ipopt"] = run_case(replace(base, model=mlp), starts[: args.mlp_problems],
-                                    "ipopt", 1)
-        ip = res["koopman+ipopt"]["solve_mpc"]["p50_ms"]
+        for mode in ("cached", "cold", "rebuild"):
+            tag = "" if mode == "cached" else f"_{mode}"
+            res[f"koopman+ipopt{tag}"] = run_case(base, starts[: args.ipopt_problems], "ipopt",
+                                                  1, mode)
+            if mode != "cold":
+                res[f"mlp+ipopt{tag}"] = run_case(replace(base, model=mlp),
+                                                  starts[: args.mlp_problems], "ipopt", 1, mode)
+
+        def p50(name: str, part: str = "solve_mpc", res: dict[str, Any] = res) -> float:
+            return float(res[name][part]["p50_ms"])
+
         ratios = {}
-        for name, r in res.items():
-            if name.startswith("koopman+") and name != "koopman+ipopt":
-                ratios[f"koopman+ipopt / {name} (p50, solve_mpc)"] = ip / r["solve_mpc"]["p50_ms"]
-        ratios["mlp+ipopt / koopman+ipopt (p50)"] = (res["mlp+ipopt"]["solve_mpc"]["p50_ms"]
-                                                      / ip)
+        for name in list(res):
+            if name.startswith("koopman+") and "ipopt" not in name:
+                for ip in ("koopman+ipopt", "koopman+ipopt_rebuild"):
+                    ratios[f"{ip} / {name} (p50, solve_mpc)"] = p50(ip) / p50(name)
+                    ratios[f"{ip} / {name} (p50, solver_only)"] = (
+                        p50(ip, "solver_only") / p50(name, "solver_only"))
+        for part in ("solve_mpc", "solver_only"):
+            ratios[f"mlp+ipopt / koopman+ipopt (p50, {part})"] = (
+                p50("mlp+ipopt", part) / p50("koopman+ipopt", part))
+        ratios["koopman+ipopt_rebuild / koopman+ipopt (p50, solve_mpc)"] = (
+            p50("koopman+ipopt_rebuild") / p50("koopman+ipopt"))
         res["ratios"] = ratios
         report["horizons"][str(H)] = res
         print(f"H={H}")

@@ -21,11 +21,34 @@ tangent half-planes as the QP path, linearised around the previous iterate's pre
 controller's outer loop re-linearises until the true prediction is consistent. Only the
 (k, i, j) within ``prune_distance`` of that prediction get constraints, as in the QP path.
 Infeasible problems are re-solved with slacks (rho_2 s^2 + rho_1 s) as in the QP path.
+
+Built once, solved many times (:func:`nlp_step`): the NLP's symbolic structure depends only on
+the model, the horizon, the footprint offsets, whether slacks are on, and the constraint rows'
+structure (which (k, footprint circle) each row couples and whether its obstacle is a circle);
+everything else enters as parameters p of one CasADi ``nlpsol`` function, which is cached per
+structure. Each row is  h_k - gamma h_{k-1}  with, per term,
+
+    circle:      h = sqrt(|c_{k,i}(S_k) - a|^2 + eps) - b,  a = centre, b = R + r_i + margin,
+    half-plane:  h = a . c_{k,i}(S_k) + b,  a = g, b = sd - g . c_bar - r_i - margin,
+
+(the same numbers as the expressions built directly, regrouped) and the k = 0 term is the
+number h_0. The state S_0, the reference, the weights P and R, u_{-1}, gamma and the slack
+weights are parameters too. A structure met for the first time is solved by the direct build
+(building the parametric function measured ~1.3x dearer) and built for the cache when it comes
+back. IPOPT's wall-time limit is an option fixed when the function is
+built, so the remaining budget is rounded down to a grid of 2^(1/4) steps (the limit is never
+above the remaining budget, at most 16 % below it). The primal start is the controller's
+previous commands and their rollout (the warm start of every outer iteration and, through
+the controller's shifted previous solution, of the next call). :func:`nlp_step_rebuild` is the
+former build-per-call path, kept as the reference for tests and benchmarks.
 """
 
 from __future__ import annotations
 
+import math
+import threading
 import time
+from collections import OrderedDict
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -247,9 +270,9 @@ def _solve(ctx: Context, problem: _Problem, x0: FloatArray, t_build: float) -> S
     return StepOutcome(True, status, np.clip(Uo, ctx.lo, ctx.hi), solve_s=solve_s)
 
 
-def nlp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, relaxed: bool,
-             ws: dict[str, Any]) -> StepOutcome:
-    """One IPOPT solve of the paper's NLP, linearising non-circle obstacles around X_bar."""
+def nlp_step_rebuild(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near,
+                     relaxed: bool, ws: dict[str, Any]) -> StepOutcome:
+    """One IPOPT solve with the NLP built from scratch (the path before caching; reference)."""
     t_build = time.perf_counter()
     sh = _shooting(ctx, ws)
     problem, sk = _multiple_shooting(ctx, sh)
@@ -258,3 +281,227 @@ def nlp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, rel
     x0 = np.concatenate([U_bar, sh.rollout(U_bar.reshape(ctx.H, 3)).reshape(-1),
                          np.zeros(problem.n_slack)])
     return _solve(ctx, problem, x0, t_build)
+
+
+# ---------------------------------------------------------------- cached, parametric NLP
+
+#: built NLPs kept (least recently used first out); one entry is a few hundred kB of CasADi
+_CACHE_SIZE = 64
+_cache: OrderedDict[tuple[Any, ...], _Template] = OrderedDict()
+#: structures met once and not built (a parametric build costs ~1.3x the direct one measured
+#: here, so a structure is built for the cache only when it comes back)
+_SEEN_SIZE = 1024
+_seen: OrderedDict[tuple[Any, ...], None] = OrderedDict()
+_cache_lock = threading.Lock()
+#: IPOPT's wall-time limit: the remaining budget rounded down to 2^(k/4) ms (k integer)
+_WALL_STEPS_PER_OCTAVE = 4
+_N_ROW_PARAMS = 6  # a_k (2), b_k, a_{k-1} (2), b_{k-1}
+
+
+def _wall_limit(remaining: float | None) -> float | None:
+    """The largest grid value 1e-3 * 2^(k/4) s <= ``remaining`` (None: no limit)."""
+    if remaining is None:
+        return None
+    ms = max(remaining * 1e3, 1.0)
+    k = math.floor(math.log2(ms) * _WALL_STEPS_PER_OCTAVE + 1e-9)
+    return float(1e-3 * 2.0 ** (k / _WALL_STEPS_PER_OCTAVE))
+
+
+@dataclass
+class _Template:
+    """One built NLP: the solver, its parameter layout, and a lock (CasADi functions keep
+    per-call memory: one solve at a time per entry; a busy entry is never waited for)."""
+
+    model: DynamicsModel  # held so that the id in the key stays this model's
+    solver: Any
+    n_x: int
+    n_slack: int
+    lock: threading.Lock = field(default_factory=threading.Lock)
+
+
+def _row_structure(ctx: Context, near: Near) -> tuple[tuple[int, int, int, bool], ...]:
+    """(k, i, col, circle) of each active row, in the order of :meth:`_Barriers.rows`."""
+    if near.empty:
+        return ()
+    act = ctx.field.active(near)
+    return tuple((int(k) + 1, int(i), int(col),
+                  isinstance(ctx.field.local(int(near.idx[col])), Circle))
+                 for k, i, col in zip(*np.nonzero(act), strict=True))
+
+
+def _build_template(ctx: Context, sh: Shooting, kinds: tuple[tuple[int, int, bool], ...],
+                    relaxed: bool, wall: float | None) -> _Template:
+    """The NLP with parameters p = [S_0; xref; w; R; u_prev; gamma; rho_2, rho_1; rows]."""
+    import casadi as ca
+
+    H, ns, m = ctx.H, sh.ns, len(kinds)
+    U = ca.SX.sym("U", 3 * H)
+    S = ca.SX.sym("S", ns * H)
+    s0, xref = ca.SX.sym("s0", ns), ca.SX.sym("xref", 6 * H)
+    w, R, u_prev = ca.SX.sym("w", 6), ca.SX.sym("R", 3), ca.SX.sym("u_prev", 3)
+    gamma, rho = ca.SX.sym("gamma"), ca.SX.sym("rho", 2)
+    rp = ca.SX.sym("rows", _N_ROW_PARAMS * m)
+    uk = [U[3 * k : 3 * k + 3] for k in range(H)]
+    sk = [S[ns * k : ns * (k + 1)] for k in range(H)]
+    g: list[Any] = []
+    prev: Any = s0
+    for k in range(H):
+        g.append(sk[k] - sh.step(prev, uk[k]))
+        prev = sk[k]
+    cost: Any = 0
+    up: Any = u_prev
+    for k in range(H):
+        e = sh.readout(sk[k]) - xref[6 * k : 6 * k + 6]
+        cost += ca.dot(w * e, e)
+        du = uk[k] - up
+        cost += ca.dot(R * du, du)
+        up = uk[k]
+
+    def term(k: int, i: int, circle: bool, a: Any, b: Any) -> Any:
+        st = sk[k - 1]
+        c = st[:2] + rotate_sx(st[2], ca.DM(ctx.field.footprint[i].offset))
+        if circle:
+            d = c - a
+            return ca.sqrt(ca.dot(d, d) + 1e-12) - b
+        return ca.dot(a, c) + b
+
+    rows: list[Any] = []
+    for r, (k, i, circle) in enumerate(kinds):
+        q = rp[_N_ROW_PARAMS * r : _N_ROW_PARAMS * (r + 1)]
+        h_prev = q[5] if k == 1 else term(k - 1, i, circle, q[3:5], q[5])
+        rows.append(term(k, i, circle, q[0:2], q[2]) - gamma * h_prev)
+    x: list[Any] = [U, S]
+    n_slack = 0
+    if relaxed and m:
+        s_var = ca.SX.sym("s", m)
+        x.append(s_var)
+        cost += rho[0] * ca.dot(s_var, s_var) + rho[1] * ca.sum1(s_var)
+        rows = [rows[r] + s_var[r] for r in range(m)]
+        n_slack = m
+    g.extend(rows)
+    opts = dict(_IPOPT_OPTIONS)
+    if wall is not None:
+        opts["ipopt.max_wall_time"] = wall
+    p = ca.vertcat(s0, xref, w, R, u_prev, gamma, rho, rp)
+    solver = ca.nlpsol("mpc", "ipopt", {"x": ca.vertcat(*x), "f": cost, "g": ca.vertcat(*g),
+                                        "p": p}, opts)
+    return _Template(ctx.req.model, solver, int(3 * H + ns * H + n_slack), n_slack)
+
+
+def _row_params(ctx: Context, near: Near, X_bar: FloatArray,
+                struct: tuple[tuple[int, int, int, bool], ...]) -> FloatArray:
+    """Per row [a_k, b_k, a_{k-1}, b_{k-1}] (see the module docstring); k - 1 = 0: b = h_0."""
+    fld = ctx.field
+    out = np.zeros((len(struct), _N_ROW_PARAMS))
+
+    def ab(k: int, i: int, col: int, circle: bool) -> tuple[FloatArray, float]:
+        fp = fld.footprint[i]
+        if circle:
+            obs = fld.local(int(near.idx[col]))
+            assert isinstance(obs, Circle)
+            return np.asarray(obs.center, dtype=float), obs.radius + fp.radius + fld.margin
+        yaw = X_bar[k - 1, 2]
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        c_bar = X_bar[k - 1, :2] + np.array([cy * fp.offset[0] - sy * fp.offset[1],
+                                             sy * fp.offset[0] + cy * fp.offset[1]])
+        gk = np.asarray(near.g[k, i, col], dtype=float)
+        return gk, float(near.sd[k, i, col]) - float(gk @ c_bar) - fp.radius - fld.margin
+
+    for r, (k, i, col, circle) in enumerate(struct):
+        out[r, 0:2], out[r, 2] = ab(k, i, col, circle)
+        if k == 1:
+            out[r, 5] = float(near.h[0, i, col])
+        else:
+            out[r, 3:5], out[r, 5] = ab(k - 1, i, col, circle)
+    return out.reshape(-1)
+
+
+def _key(ctx: Context, sh: Shooting, kinds: tuple[tuple[int, int, bool], ...], relaxed: bool,
+         wall: float | None) -> tuple[Any, ...]:
+    offsets = tuple(tuple(fp.offset) for fp in ctx.field.footprint)
+    return (id(ctx.req.model), sh.ns, ctx.H, offsets, relaxed and bool(kinds), kinds, wall)
+
+
+def _lookup(key: tuple[Any, ...], model: DynamicsModel) -> tuple[_Template | None, bool]:
+    """The built NLP for ``key``, or (None, whether this structure was seen before)."""
+    with _cache_lock:
+        tpl = _cache.get(key)
+        if tpl is not None and tpl.model is model:
+            _cache.move_to_end(key)
+            return tpl, True
+        seen = key in _seen
+        _seen[key] = None
+        _seen.move_to_end(key)
+        while len(_seen) > _SEEN_SIZE:
+            _seen.popitem(last=False)
+        return None, seen
+
+
+def _store(key: tuple[Any, ...], tpl: _Template) -> None:
+    with _cache_lock:
+        _cache[key] = tpl
+        _cache.move_to_end(key)
+        while len(_cache) > _CACHE_SIZE:
+            _cache.popitem(last=False)
+
+
+def clear_cache() -> None:
+    """Forget every built NLP (tests and benchmarks measure the build this way)."""
+    with _cache_lock:
+        _cache.clear()
+        _seen.clear()
+
+
+def nlp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, relaxed: bool,
+             ws: dict[str, Any]) -> StepOutcome:
+    """One IPOPT solve of the paper's NLP, linearising non-circle obstacles around X_bar.
+
+    The NLP comes from the cache of built structures (module docstring); only its parameters
+    and the primal start are computed here.
+    """
+    t_build = time.perf_counter()
+    sh = _shooting(ctx, ws)
+    struct = _row_structure(ctx, near)
+    kinds = tuple((k, i, circle) for k, i, _, circle in struct)
+    wall = _wall_limit(ctx.remaining())
+    key = _key(ctx, sh, kinds, relaxed, wall)
+    tpl, seen = _lookup(key, ctx.req.model)
+    if tpl is None and not seen:  # first sighting: the cheaper direct build, not cached
+        return nlp_step_rebuild(ctx, U_bar, X_bar, near, relaxed, ws)
+    if tpl is None:
+        try:
+            tpl = _build_template(ctx, sh, kinds, relaxed, wall)
+        except RuntimeError:
+            return StepOutcome(False, "error")
+        _store(key, tpl)
+    if not tpl.lock.acquire(blocking=False):  # another thread is solving it: build directly
+        return nlp_step_rebuild(ctx, U_bar, X_bar, near, relaxed, ws)
+    try:
+        params = np.concatenate([
+            np.asarray(sh.s0, dtype=float).reshape(-1), ctx.xref.reshape(-1), ctx.w, ctx.R,
+            ctx.u_prev, [ctx.field.gamma], [ctx.req.slack_l2, ctx.req.slack_l1],
+            _row_params(ctx, near, X_bar, struct)])
+        x0 = np.concatenate([U_bar, sh.rollout(U_bar.reshape(ctx.H, 3)).reshape(-1),
+                             np.zeros(tpl.n_slack)])
+        m = len(struct)
+        n_dyn = sh.ns * ctx.H
+        lbx = np.concatenate([ctx.lo, np.full(n_dyn, -np.inf), np.zeros(tpl.n_slack)])
+        ubx = np.concatenate([ctx.hi, np.full(n_dyn, np.inf), np.full(tpl.n_slack, np.inf)])
+        lbg = np.zeros(n_dyn + m)
+        ubg = np.concatenate([np.zeros(n_dyn), np.full(m, np.inf)])
+        ctx.add_time("build", time.perf_counter() - t_build)
+        t_solve = time.perf_counter()
+        try:
+            res = tpl.solver(x0=x0, p=params, lbx=lbx, ubx=ubx, lbg=lbg, ubg=ubg)
+            stats = tpl.solver.stats()
+        except RuntimeError:
+            return StepOutcome(False, "error")
+    finally:
+        tpl.lock.release()
+    solve_s = time.perf_counter() - t_solve
+    ctx.add_time("solver", solve_s)
+    status = _STATUS.get(str(stats.get("return_status")), "error")
+    Uo = np.asarray(res["x"]).reshape(-1)[: 3 * ctx.H]
+    if status not in _USABLE or not bool(np.all(np.isfinite(Uo))):
+        return StepOutcome(False, status, solve_s=solve_s)
+    return StepOutcome(True, status, np.clip(Uo, ctx.lo, ctx.hi), solve_s=solve_s)
