@@ -44,7 +44,13 @@ from service.errors import KoopnavError, LimitExceeded, NotFound, PlanningError,
 from service.geometry import Obstacle
 from service.koopman.models import DynamicsModel
 from service.mpc.controller import solve_mpc
-from service.mpc.problem import DEFAULT_FOOTPRINT, FootprintCircle, MPCRequest, MPCResult
+from service.mpc.problem import (
+    DEFAULT_FOOTPRINT,
+    DEFAULT_SOLVER,
+    FootprintCircle,
+    MPCRequest,
+    MPCResult,
+)
 from service.mpc.solvers import get_solver
 from service.planning import plan_path
 
@@ -92,7 +98,7 @@ class SessionConfig:
     horizon: int = 4
     speed: float = 0.4
     cbf_gamma: float | None = None
-    solver: str = "osqp"
+    solver: str = DEFAULT_SOLVER
     margin: float = 0.0
     #: A* inflation; None = the footprint's half width across its heading (max |dy| + r):
     #: the robot walks along the path, and the MPC keeps the whole footprint + margin clear

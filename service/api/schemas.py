@@ -11,6 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from service.geometry import MAX_COORDINATE
 from service.koopman.spec import ModelKind
+from service.mpc.problem import DEFAULT_SOLVER
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 #: a world coordinate, heading or length (m, rad): finite and within +-MAX_COORDINATE, so that
@@ -380,8 +381,10 @@ class _ControllerFields(Body):
         description="discrete CBF h(x_{k+1}) >= gamma h(x_k), gamma in [0, 1); null: plain "
         "distance constraints"
     )
-    solver: str = Field(default="osqp", min_length=1, max_length=64,
-                        description='"osqp" (default), "ipopt" or another registered backend')
+    solver: str = Field(default=DEFAULT_SOLVER, min_length=1, max_length=64,
+                        description=f'"{DEFAULT_SOLVER}" (default, dense active-set QP), "osqp", '
+                        '"piqp", "clarabel", "ipopt" (the paper\'s NLP) or another registered '
+                        'backend')
     margin: NonNegLength = Field(default=0.0, description="extra clearance (m)")
 
 

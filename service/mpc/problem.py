@@ -38,6 +38,11 @@ class FootprintCircle:
     radius: float
 
 
+#: the QP backend used when a request names none: DAQP (dense active set). Issue 16 measured
+#: the same status, feasibility and cost as OSQP on 48 fixed problem pairs and about half of
+#: OSQP's server CPU per session step; it honours the time budget like every backend.
+DEFAULT_SOLVER = "daqp"
+
 #: the footprint of a request that gives none: one 20 cm circle at the base
 DEFAULT_FOOTPRINT: tuple[FootprintCircle, ...] = (FootprintCircle((0.0, 0.0), 0.2),)
 
@@ -79,7 +84,7 @@ class MPCRequest:
     horizon: int = 4
     speed: float = 0.4
     cbf_gamma: float | None = None
-    solver: str = "osqp"
+    solver: str = DEFAULT_SOLVER
     last_command: FloatArray = field(default_factory=_zeros3)
     margin: float = 0.0
     u_min: FloatArray = field(default_factory=_u_min)

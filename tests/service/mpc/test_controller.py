@@ -58,7 +58,7 @@ def test_unconstrained_qp_is_the_least_squares_solution(koopman, solver: str) ->
     np.testing.assert_allclose(res.commands.reshape(-1), U, atol=1e-5)
 
 
-@pytest.mark.parametrize("solver", ["osqp", "ipopt"])
+@pytest.mark.parametrize("solver", ["daqp", "osqp", "ipopt"])
 def test_a_circle_in_the_way_is_avoided_with_bounds_kept(koopman, solver: str) -> None:
     fp = (FootprintCircle((0.15, 0.0), 0.2), FootprintCircle((-0.15, 0.0), 0.2))
     yaw = 0.6
@@ -100,7 +100,27 @@ def test_osqp_and_ipopt_agree_on_a_convex_instance(koopman) -> None:
     np.testing.assert_allclose(a.predicted, b.predicted, atol=1e-3)
 
 
-@pytest.mark.parametrize("solver", ["osqp", "ipopt"])
+def test_daqp_and_osqp_agree_when_boxed_in_and_on_a_cbf_instance(koopman) -> None:
+    # The API's default solver (DAQP) against OSQP where the slacks and the CBF rows act.
+    d = 0.1
+    walls = (Segment((-d, -d), (d, -d)), Segment((d, -d), (d, d)), Segment((d, d), (-d, d)),
+             Segment((-d, d), (-d, -d)))
+    boxed = MPCRequest(model=koopman, state=np.array([0, 0, 0, 0, 0, 0, 0.5]),
+                       reference=np.array([[0.0, 0.0], [2.0, 0.0]]), obstacles=walls,
+                       horizon=4)
+    cbf = MPCRequest(model=koopman, state=np.array([0.0, 0.0, 0.0, 0.3, 0.0, 0.0, 0.1]),
+                     reference=np.array([[0.0, 0.0], [3.0, 0.0]]),
+                     obstacles=(Circle((1.0, 0.0), 0.3),), horizon=8, cbf_gamma=0.5,
+                     margin=0.05)
+    for req in (boxed, cbf):
+        a, b = solve_mpc(replace(req, solver="daqp")), solve_mpc(replace(req, solver="osqp"))
+        assert a.status == b.status
+        assert a.violation == pytest.approx(b.violation, abs=1e-4)
+        assert a.min_clearance == pytest.approx(b.min_clearance, abs=1e-4)
+        np.testing.assert_allclose(a.commands, b.commands, atol=1e-3)
+
+
+@pytest.mark.parametrize("solver", ["daqp", "osqp", "ipopt"])
 def test_boxed_in_is_relaxed_or_stopped_never_raised(koopman, solver: str) -> None:
     d = 0.1  # walls closer than the footprint radius (0.2)
     walls = (Segment((-d, -d), (d, -d)), Segment((d, -d), (d, d)), Segment((d, d), (-d, d)),
