@@ -35,7 +35,7 @@ structure. Each row is  h_k - gamma h_{k-1}  with, per term,
 number h_0. The state S_0, the reference, the weights P and R, u_{-1}, gamma and the slack
 weights are parameters too. A structure met for the first time is solved by the direct build
 (building the parametric function measured ~1.3x dearer) and built for the cache when it comes
-back. IPOPT's wall-time limit is an option fixed when the function is
+back in a later MPC call. IPOPT's wall-time limit is an option fixed when the function is
 built, so the remaining budget is rounded down to a grid of 2^(1/4) steps (the limit is never
 above the remaining budget, at most 16 % below it). The primal start is the controller's
 previous commands and their rollout (the warm start of every outer iteration and, through
@@ -466,7 +466,12 @@ def nlp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, rel
     wall = _wall_limit(ctx.remaining())
     key = _key(ctx, sh, kinds, relaxed, wall)
     tpl, seen = _lookup(key, ctx.req.model)
-    if tpl is None and not seen:  # first sighting: the cheaper direct build, not cached
+    # Only a structure that comes back in another MPC call is worth building: the outer
+    # iterations of one call often repeat it, and a one-off call would pay the dearer build.
+    new_here: set[tuple[Any, ...]] = ws.setdefault("nlp_new_structures", set())
+    if not seen:
+        new_here.add(key)
+    if tpl is None and (not seen or key in new_here):  # the cheaper direct build, not cached
         return nlp_step_rebuild(ctx, U_bar, X_bar, near, relaxed, ws)
     if tpl is None:
         try:
