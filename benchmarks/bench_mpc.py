@@ -10,9 +10,10 @@ the time spent inside the solver, and the ratios IPOPT / QP.
 
 IPOPT three ways (issue 16: a ratio means something only against the best version of the other
 side): ``+ipopt`` the cached parametric NLP with its structure already built (each problem
-solved once untimed first: what a session pays while its constraint rows keep their structure),
-``+ipopt_cold`` the same with the cache emptied before every call (build + solve: a structure
-seen for the first time), ``+ipopt_rebuild`` the former path that builds the NLP on every call.
+solved twice untimed first: what a session pays while its constraint rows keep their
+structure), ``+ipopt_cold`` with the cache emptied before every call (a structure seen for the
+first time: the direct build), ``+ipopt_rebuild`` the former path that builds the NLP on every
+call.
 The paper's claim (section V-B, Fig. 6(c)): MLP through IPOPT averages > 1.2 s per solve, more
 than 25x the 72-dim Koopman model's solver time.
 
@@ -109,7 +110,8 @@ def run_case(base: MPCRequest, starts: list[np.ndarray], solver: str, repeats: i
         req = replace(base, state=st, solver=solver,
                       last_command=np.array([st[3], st[4], st[5]]))
         if solver == "ipopt" and ipopt == "cached":
-            solve_mpc(req)  # builds this problem's structures (untimed)
+            solve_mpc(req)  # first sighting of its structures: direct build (untimed)
+            solve_mpc(req)  # second: built for the cache (untimed)
         for _ in range(repeats):
             if ipopt == "cold":
                 nlp.clear_cache()
