@@ -141,17 +141,24 @@ G1_COMMAND_BOUNDS: tuple[tuple[float, float], ...] = ((-0.8, 0.8), (-0.3, 0.3), 
 #: The footprint a run uses unless told otherwise: the measured one (the paper's circles do not
 #: contain the G1's arms; docs/navigation.md). "paper" (each map's own) stays available by name.
 DEFAULT_FOOTPRINT = "g1_measured"
-#: The MPC's safety margin (m) beyond the footprint: gait sway (G1_GAIT_SWAY), the wider
-#: turning and lateral gaits (G1_ALL_GAITS_FOOTPRINT: 0.220 - 0.194 = 0.026 m) and prediction
-#: error; chosen by the margin sweep of issue 13 (docs/navigation.md, "The safety margin"):
-#: 0.02 m touched the maze walls in 10 of 10 maze episodes (the footprint is measured walking
-#: straight; turning steps reach further), 0.03 m in 1 of 10; 0.03 m leaves corridor_46 mostly
-#: impassable (1 of 5; 5 of 5 at --margin 0.02), and a safe default comes first.
-DEFAULT_MARGIN = 0.03
+#: The MPC's safety margin (m) beyond the footprint: the gait sway (G1_GAIT_SWAY, 0.012 m) and
+#: the turning gaits (up to 0.201 m half width against 0.194 m walking straight: 0.007 m).
+#: It does not cover stepping sideways at 0.3 m/s (0.221 m; G1_ALL_GAITS_FOOTPRINT's 0.220 m):
+#: with the path kept off the walls where there is room (PATH_CLEARANCE_EXTRA) the robot
+#: does not step sideways along a wall. Chosen by the sweeps of issue 13 (docs/navigation.md,
+#: "The safety margin"): with PATH_CLEARANCE_EXTRA, 0.02 m is collision-free on the five
+#: paper maps x 5 seeds and passes corridor_46 (0.46 m: 0.194 + 0.02 leaves 1.6 cm a side);
+#: 0.03 m leaves 6 mm a side there, which the robot rarely passes (1 of 5).
+DEFAULT_MARGIN = 0.02
+#: How much wider than the footprint's half width the session's A* path keeps from the walls,
+#: tried in this order, the first that leaves a path winning (the half width itself, extra 0,
+#: is always the last try): the path is the MPC's reference, and one that hugs corners at the
+#: half width makes the MPC ride its margin through every turn, where the turning gait is
+#: widest (issue 13 part C: maze episodes at margin 0.02 touched the walls in 10 of 10 with a
+#: half-width path, 0 of 10 with +0.1 m; docs/navigation.md, "The A* clearance").
+PATH_CLEARANCE_EXTRA: tuple[float, ...] = (0.1, 0.05)
 
 assert DEFAULT_MARGIN > G1_GAIT_SWAY
-assert max(r for _, _, r in G1_ALL_GAITS_FOOTPRINT) - max(
-    r for _, _, r in G1_MEASURED_FOOTPRINT) <= DEFAULT_MARGIN
 
 assert PHASE_PERIOD_STEPS * SIM_DT == PHASE_PERIOD
 assert len(JOINT_NAMES) == NUM_ACTIONS == KP.size == KD.size == DEFAULT_ANGLES.size

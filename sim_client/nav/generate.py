@@ -26,10 +26,11 @@ the way out of the start room.
 A generated map is kept only when it validates and is **solvable**: :func:`grid_path_length`
 finds a path on an occupancy grid whose free cells are at least ``clearance`` from every
 obstacle and from the bounds (default :data:`SOLVE_CLEARANCE`: the default footprint's half
-width plus the default safety margin, ``sim_client.g1.constants.DEFAULT_FOOTPRINT`` /
-``DEFAULT_MARGIN``, so the MPC can keep its margin along it; the session's A* uses the half
-width alone). Otherwise the generator draws again from the same stream (bounded,
-:data:`MAX_TRIES`). The time limit is ``2 x path length / speed + 10 s``.
+width plus :data:`SOLVE_MARGIN` = 0.03 m, at least the default safety margin
+``sim_client.g1.constants.DEFAULT_MARGIN``, so the MPC can keep its margin along it; the
+session's A* tries wider clearances first and the half width last, ``PATH_CLEARANCE_EXTRA``).
+Otherwise the generator draws again from the same stream (bounded, :data:`MAX_TRIES`). The
+time limit is ``2 x path length / speed + 10 s``.
 
 Deterministic: map ``seed`` of a family is a function of (family, seed) only
 (``numpy.random.default_rng([family index, seed])``). Pure: numpy and the scenario module, no
@@ -66,8 +67,11 @@ WALL = 0.1
 MIN_WIDTH = 0.55
 #: the footprint a generated map names (its start/goal regions are clear of it): the CLIs'
 FOOTPRINT = C.DEFAULT_FOOTPRINT
-#: safety margin (m) the solvability check adds to the footprint's half width: the CLIs'
-SOLVE_MARGIN = C.DEFAULT_MARGIN
+#: safety margin (m) the solvability check adds to the footprint's half width: 0.03 m, the CLIs'
+#: default when the families were drawn (issue 13), kept so that a family's maps stay the same
+#: maps; it is at least the CLIs' default margin (checked below), so every map stays solvable
+SOLVE_MARGIN = 0.03
+assert SOLVE_MARGIN >= C.DEFAULT_MARGIN
 #: occupancy grid cell (m) of the solvability check
 GRID = 0.025
 #: draws per map before giving up (a family's ranges make almost every draw solvable)

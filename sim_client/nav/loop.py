@@ -128,6 +128,13 @@ class NavConfig:
     back_off_m: float = 0.15
     back_off_speed: float = 0.2
     cbf_gamma: float | None = None
+    #: A* clearances beyond the footprint's half width tried first (see :meth:`_Loop.open`);
+    #: () plans at the half width only (the behaviour before issue 13 part C)
+    path_clearance_extra: tuple[float, ...] = C.PATH_CLEARANCE_EXTRA
+    #: body-frame command bounds [vx, vy, wz] sent with the session; None: the model's robot
+    #: profile's (the service's built-in g1: C.G1_COMMAND_BOUNDS)
+    u_min: tuple[float, float, float] | None = None
+    u_max: tuple[float, float, float] | None = None
     #: latency-faithful simulation: the robot keeps walking on the previous command for as
     #: long as each answer took (wall time), instead of the physics waiting for it
     latency: bool = False
@@ -152,20 +159,27 @@ TRACE_FIELDS = ("t", "px", "py", "yaw", "vx", "vy", "wz", "phase", "cmd_vx", "cm
 
 
 def session_body(sc: Scenario, cfg: NavConfig, start: tuple[float, float],
-                 goal: tuple[float, float]) -> dict[str, Any]:
-    """The ``POST /v1/sessions`` body for a scenario (docs/planning.md)."""
+                 goal: tuple[float, float], extra: float = 0.0) -> dict[str, Any]:
+    """The ``POST /v1/sessions`` body for a scenario (docs/planning.md); the A* clearance is
+    the footprint's half width plus ``extra``."""
     # A* clearance: the footprint's half *width*, not its circumscribed radius (the robot moves
     # along the path heading, and the measured footprint is long: 0.45 m circumscribed would
     # close the 70 cm corridors to the planner), and without the margin: the path is only a
     # reference, the MPC enforces the margin, and a margin on the path would close the 46 cm
     # corridor to the planner (0.23 m clearance in a 0.23 m half-gap).
-    return {
+    body: dict[str, Any] = {
         "model_id": cfg.model_id, "bounds": list(sc.bounds), "obstacles": sc.obstacles,
         "goal": list(goal), "footprint": sc.footprint, "horizon": sc.horizon,
         "solver": cfg.solver, "cbf_gamma": cfg.cbf_gamma, "speed": sc.speed,
-        "start": list(start), "clearance": half_width(sc.footprint), "margin": cfg.margin,
+        "start": list(start), "clearance": half_width(sc.footprint) + extra, "margin": cfg.margin,
         "goal_tolerance": sc.goal_tolerance,
     }
+    # Command bounds only when given: left out, the service uses the model's robot profile.
+    if cfg.u_min is not None:
+        body["u_min"] = list(cfg.u_min)
+    if cfg.u_max is not None:
+        body["u_max"] = list(cfg.u_max)
+    return body
 
 
 class _Loop:
@@ -186,6 +200,8 @@ class _Loop:
         self.history: list[tuple[float, float, float]] = []
         self.cmd = ZERO
         self.session: str | None = None
+        #: the A* clearance of the last session opened (None: a given ``body``)
+        self.path_clearance: float | None = None
         self.first_step = True
         self.next_try = 0.0
         self.backoff = cfg.backoff_s[0]
@@ -322,15 +338,41 @@ class _Loop:
     def request(self, s: RobotState) -> tuple[dict[str, Any], float]:
         """(Open the session if needed and) POST one step; the answer and its round trip (ms)."""
         if self.session is None:
-            self.session = self.client.create_session(
-                self.body if self.body is not None
-                else session_body(self.sc, self.cfg, (s.px, s.py), self.goal))
+            self.session = self.open(s)
             self.first_step = True
         t0 = self.clock()
         deadline = max(self.cfg.deadline_s, self.cfg.first_deadline_s) if self.first_step \
             else self.cfg.deadline_s
         resp = self.client.step(self.session, s.as_service_state(), deadline)
         return resp, (self.clock() - t0) * 1e3
+
+    def open(self, s: RobotState) -> str:
+        """Open the session from the robot's position: ``body`` as given, else the scenario's
+        with the widest A* clearance that leaves a path: half width + each of
+        ``cfg.path_clearance_extra`` (positive ones, in order), then the half width itself.
+
+        Why: the path is the MPC's reference. At the half width it touches every corner it
+        turns around, so the MPC rides its margin through the turns, where the G1's gait is
+        widest; a wider path keeps the robot off the walls wherever the map has room, and
+        narrow passages (corridor_46) still get the half-width path. Only ``no_path`` answers
+        move on to the next clearance; any other error is the caller's.
+        """
+        if self.body is not None:
+            return self.client.create_session(self.body)
+        for extra in [e for e in self.cfg.path_clearance_extra if e > 0.0]:
+            try:
+                body = session_body(self.sc, self.cfg, (s.px, s.py), self.goal, extra)
+                sid = self.client.create_session(body)
+            except ServiceError as exc:
+                if exc.code != "no_path":
+                    raise
+                continue
+            self.path_clearance = body["clearance"]
+            return sid
+        body = session_body(self.sc, self.cfg, (s.px, s.py), self.goal)
+        sid = self.client.create_session(body)
+        self.path_clearance = body["clearance"]
+        return sid
 
     def walk_during_answer(self, held: Command, rtt_ms: float) -> None:
         """Latency mode: a real robot walks on while the service computes, so the old command
@@ -415,7 +457,8 @@ def run_episode(sc: Scenario, cfg: NavConfig, client: SessionAPI, source: StateS
         client.delete_session(loop.session)
     final = source.read()
     return Episode(summary={"outcome": outcome, "t_end": round(final.t, 3),
-                            "recoveries": loop.recoveries},
+                            "recoveries": loop.recoveries,
+                            "path_clearance": loop.path_clearance},
                    incidents=loop.incidents, replans=loop.replans, plans=loop.plans,
                    trace=loop.trace)
 
@@ -462,6 +505,9 @@ def summarize(sc: Scenario, ep: Episode, rows: list[dict[str, float]]) -> dict[s
         #: recoveries from no progress (back off, re-plan); ``stuck``: the outcome was stuck
         "recoveries": int(ep.summary.get("recoveries", 0)),
         "stuck": ep.summary["outcome"] == "stuck",
+        #: the A* clearance (m) of the last session (:meth:`_Loop.open`)
+        "path_clearance": None if ep.summary.get("path_clearance") is None
+        else round(float(ep.summary["path_clearance"]), 4),
     }
 
 

@@ -49,6 +49,11 @@ class NavRun:
     #: a built-in footprint name, or "paper" (the scenario's own)
     footprint: str = C.DEFAULT_FOOTPRINT
     margin: float = C.DEFAULT_MARGIN
+    #: body-frame command bounds [vx, vy, wz]; None: the model's robot profile's
+    u_min: tuple[float, float, float] | None = None
+    u_max: tuple[float, float, float] | None = None
+    #: A* clearances beyond the footprint's half width tried first (NavConfig's)
+    path_clearance_extra: tuple[float, ...] = C.PATH_CLEARANCE_EXTRA
     solver: str = "daqp"
     replan_hz: float = 10.0
     deadline_s: float = 0.25
@@ -67,7 +72,9 @@ def navigate(run: NavRun) -> dict[str, Any]:
         sc = sc.with_footprint(run.footprint)
     start, goal = sc.sample(run.seed, run.sample_clearance)
     cfg = NavConfig(model_id=run.model_id, solver=run.solver, margin=run.margin,
-                    replan_hz=run.replan_hz, deadline_s=run.deadline_s, latency=run.latency)
+                    u_min=run.u_min, u_max=run.u_max,
+                    path_clearance_extra=run.path_clearance_extra, replan_hz=run.replan_hz,
+                    deadline_s=run.deadline_s, latency=run.latency)
     ep, rows = drive(sc, cfg, run.server, start, goal, run.seed, run.assets)
     summary = summarize(sc, ep, rows)
     summary.update({"seed": run.seed, "start": [round(v, 3) for v in start],

@@ -177,3 +177,56 @@ def test_no_back_off_where_the_map_leaves_no_room() -> None:
     [rec] = [i for i in ep.incidents if i["kind"] == "recovery"]
     assert rec["action"].startswith("no room behind")
     assert all(c[0] >= 0 for c in robot.applied) and len(client.created) == 2
+
+
+class _Narrow(_Sessions):
+    """Sessions that answer ``no_path`` above a clearance (a map this narrow), or always
+    ``other`` when given (an error that is not about the clearance)."""
+
+    def __init__(self, widest: float, other: ServiceError | None = None) -> None:
+        super().__init__(lambda s: {"status": "optimal", "commands": [[0.5, 0.0, 0.0]],
+                                    "solve_ms": 1.0})
+        self.widest, self.other = widest, other
+        self.tried: list[float] = []
+
+    def create_session(self, body: dict[str, Any], timeout: float = 10.0) -> str:
+        self.tried.append(body["clearance"])
+        if self.other is not None:
+            raise self.other
+        if body["clearance"] > self.widest + 1e-9:
+            raise ServiceError("no collision-free path", 422, "no_path", "goal")
+        return super().create_session(body, timeout)
+
+
+@pytest.mark.parametrize(("widest_extra", "used_extra", "tries"),
+                         [(1.0, 0.1, 1), (0.07, 0.05, 2), (0.02, 0.0, 3)])
+def test_session_takes_the_widest_path_clearance_that_has_a_path(
+        widest_extra: float, used_extra: float, tries: int) -> None:
+    """The A* clearance is the half width + 0.1, else + 0.05, else the half width: the first
+    that the service can plan with; the summary says which one the episode used."""
+    sc = S.load("corridor_70").with_footprint("g1_measured")
+    hw = S.half_width(sc.footprint)
+    assert hw == pytest.approx(0.194)
+    client = _Narrow(hw + widest_extra)
+    robot = _Point()
+    ep = run_episode(sc, NavConfig(model_id="m"), client, robot, robot, (1.5, 1.5))
+    assert ep.summary["outcome"] == "goal_reached"
+    assert client.tried == pytest.approx([hw + e for e in (0.1, 0.05, 0.0)][:tries])
+    assert ep.summary["path_clearance"] == pytest.approx(hw + used_extra)
+
+
+def test_path_clearance_fallback_only_on_no_path() -> None:
+    """Another error (a bad model id) is not retried at a narrower clearance; () plans at the
+    half width only."""
+    sc = S.load("corridor_70").with_footprint("g1_measured")
+    client = _Narrow(1.0, ServiceError("no such model", 404, "not_found", "model_id"))
+    robot = _Point()
+    run_episode(sc, NavConfig(model_id="m", max_recoveries=0, give_up_s=0.5), client, robot,
+                robot, (3.0, 1.5))
+    assert client.tried and all(c == pytest.approx(client.tried[0]) for c in client.tried)
+    assert client.tried[0] == pytest.approx(S.half_width(sc.footprint) + 0.1)
+    client = _Narrow(1.0)
+    robot = _Point()
+    run_episode(sc, NavConfig(model_id="m", path_clearance_extra=()), client, robot, robot,
+                (1.5, 1.5))
+    assert client.tried == [pytest.approx(S.half_width(sc.footprint))]
