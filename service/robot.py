@@ -13,7 +13,7 @@ profile of every model stored before profiles existed (their records have no ``r
   Unitree G1 over a steady straight walk at 0.5 m/s (measured on the MuJoCo model by
   ``sim_client.g1.world.measure_footprint(k=5, fitted=True, with_sway=False)``; extent
   x -0.19..0.37 m, y +-0.19 m; half width 0.194 m). The geometry only: the pelvis' gait sway
-  (0.012 m) is for the MPC's ``margin`` to cover, and clients default to 0.03 m;
+  (0.012 m) is for the MPC's ``margin`` to cover, and clients default to 0.02 m;
 * command bounds vx +-0.8 m/s, vy +-0.3 m/s, wz +-0.8 rad/s: the ranges the data collection
   draws (``sim_client.data.commands.CommandConfig``), inside the policy's training ranges
   (+-1 each), i.e. where the policy tracks its command and where a fitted model has data.

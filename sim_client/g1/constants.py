@@ -113,8 +113,8 @@ G1_SURVEY_GAITS: tuple[tuple[float, float, float], ...] = (
 #: extent x -0.266..0.374, y -0.205..0.220 m; half width 0.220 m. Turning and lateral steps
 #: reach 2.6 cm further to the side than the straight walk; walking sideways at 0.3 m/s
 #: (not in the survey) reaches y 0.221. Named ``g1_all_gaits``: wider than corridor_46 allows
-#: with any margin over 0.01 m. The default footprint plus the default margin (0.194 + 0.03 m)
-#: covers its half width; that is what the margin is for (docs/navigation.md).
+#: with any margin over 0.01 m. The default margin (0.02 m) does not cover it: see
+#: DEFAULT_MARGIN and PATH_CLEARANCE_EXTRA (docs/navigation.md).
 G1_ALL_GAITS_FOOTPRINT: tuple[tuple[float, float, float], ...] = (
     (-0.218, 0.0, 0.217),
     (-0.11, 0.0, 0.218),
