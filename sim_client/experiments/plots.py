@@ -94,7 +94,8 @@ def plot_paths(scenario: str, footprint: str, episodes: list[dict[str, Any]], pa
     x0, y0, x1, y1 = sc.bounds
     # same figure proportions as scenarios.plot
     w, h = figure_size(sc.bounds)
-    fig, ax = plt.subplots(figsize=(w + 0.4, h + 0.4), dpi=80)
+    # 160 dpi: a 3 m map is ~550 px wide; the legend sits right of the axes (not on a wall)
+    fig, ax = plt.subplots(figsize=(w + 1.8, h + 0.4), dpi=160)
     draw_obstacles(ax, sc.obstacles)
     colours = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     keys = list(dict.fromkeys(e["model_key"] for e in episodes))
@@ -134,7 +135,7 @@ def plot_paths(scenario: str, footprint: str, episodes: list[dict[str, Any]], pa
         else " (dotted: failed)"
     ax.set_title(f"{sc.name}, footprint {sc.footprint_name}{said}", fontsize=8)
     ax.tick_params(labelsize=7)
-    ax.legend(fontsize=6, loc="upper right")
+    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

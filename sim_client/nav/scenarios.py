@@ -484,7 +484,9 @@ def plot(scenario: Scenario, path: str | os.PathLike[str], trajectories: list[An
     from matplotlib.patches import Rectangle
 
     x0, y0, x1, y1 = scenario.bounds
-    fig, ax = plt.subplots(figsize=figure_size(scenario.bounds), dpi=80)
+    w, h = figure_size(scenario.bounds)
+    # legend right of the axes, off the walls
+    fig, ax = plt.subplots(figsize=(w + 1.0, h), dpi=160)
     ax.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, fill=False, ls="--", ec="0.6"))
     draw_obstacles(ax, scenario.obstacles)
     for key, colour in (("start", "tab:green"), ("goal", "tab:purple")):
@@ -504,8 +506,10 @@ def plot(scenario: Scenario, path: str | os.PathLike[str], trajectories: list[An
     ax.set_ylim(y0 - 0.1, y1 + 0.1)
     ax.set_aspect("equal")
     ax.set_title(scenario.name, fontsize=9)
+    ax.set_xlabel("x (m)", fontsize=7)
+    ax.set_ylabel("y (m)", fontsize=7)
     ax.tick_params(labelsize=7)
-    ax.legend(fontsize=6, loc="upper right")
+    ax.legend(fontsize=6, loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)
