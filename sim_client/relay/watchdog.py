@@ -236,7 +236,12 @@ class Watchdog:
 @contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """Make SIGTERM raise :class:`KeyboardInterrupt` like SIGINT does, so one ``finally`` stops
-    the robot on both (only possible in the main thread; elsewhere a no-op)."""
+    the robot on both (only possible in the main thread; elsewhere a no-op).
+
+    SIGINT gets Python's own handler back too: a process started in the background by a
+    non-interactive shell (``cmd &`` in a script, nohup) inherits SIGINT *ignored*, and Python
+    then installs no KeyboardInterrupt for it, so the operator's Ctrl-C / ``kill -INT`` would
+    be silently dropped while the robot walks on (seen in a backgrounded CI run)."""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
@@ -245,7 +250,9 @@ def sigterm_as_interrupt() -> Iterator[None]:
         raise KeyboardInterrupt(f"signal {signum}")
 
     old = signal.signal(signal.SIGTERM, handler)
+    old_int = signal.signal(signal.SIGINT, signal.default_int_handler)
     try:
         yield
     finally:
         signal.signal(signal.SIGTERM, old)
+        signal.signal(signal.SIGINT, old_int)

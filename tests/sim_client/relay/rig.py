@@ -110,9 +110,16 @@ class Rig:
                  "unitree", "--pose", "odom", "--domain", str(self.domain), "--interface",
                  "lo", "--peer", "127.0.0.1", "--deadline", str(DEADLINE), *flags],
                 cwd=REPO, stdout=subprocess.PIPE, stderr=err, text=True,
-                env={**os.environ, "OMP_NUM_THREADS": "1"})
+                env={**os.environ, "OMP_NUM_THREADS": "1"}, preexec_fn=_ignore_sigint)
         self.procs.append(p)
         return p
+
+
+def _ignore_sigint() -> None:
+    """Start the relay as ``cmd &`` in a script (or nohup) would: SIGINT inherited *ignored*.
+    The operator's SIGINT must still stop it (the relay installs its own handler); before
+    that fix a backgrounded relay walked on to its goal after a SIGINT."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 @contextmanager

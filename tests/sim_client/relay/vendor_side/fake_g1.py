@@ -137,9 +137,12 @@ def main() -> int:
     odom = channel.ChannelPublisher("rt/odommodestate", go.SportModeState_)
     odom.Init()
 
+    stopping = threading.Event()
+
     def term(signum: int, frame: object) -> None:
-        robot.event(event="exit", velocity_requests=robot.velocity_requests)
-        sys.exit(0)
+        # only a flag: the handler runs in the main thread, which may hold robot.lock (a plain
+        # Lock) at that moment, so logging from here could deadlock the process
+        stopping.set()
 
     signal.signal(signal.SIGTERM, term)
     x, y, yaw = map(float, a.start.split(","))
@@ -149,7 +152,7 @@ def main() -> int:
     last = time.monotonic()
     tick = 0
     print("ready", flush=True)
-    while time.monotonic() < t_end:
+    while time.monotonic() < t_end and not stopping.is_set():
         now = time.monotonic()
         with robot.lock:
             if any(robot.target) and now >= robot.until:
@@ -176,7 +179,10 @@ def main() -> int:
             msg.mode = 1 if any(target) else 0
             odom.Write(msg)
         time.sleep(max(0.0, dt - (time.monotonic() - now)))
-    robot.event(event="exit", velocity_requests=robot.velocity_requests, why="--seconds")
+    if stopping.is_set():
+        robot.event(event="exit", velocity_requests=robot.velocity_requests)
+    else:
+        robot.event(event="exit", velocity_requests=robot.velocity_requests, why="--seconds")
     return 0
 
 
