@@ -28,8 +28,8 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 import httpx  # noqa: E402
-from bench_http_step import cpu_s  # noqa: E402
-from bench_load import P99_TARGET_MS, PERIOD_S, STATE, _run_point, wait_for_model  # noqa: E402
+from bench_http_step import cpu_s, fit_synthetic  # noqa: E402
+from bench_load import P99_TARGET_MS, PERIOD_S, STATE, _run_point  # noqa: E402
 
 
 def plot(points: list[dict[str, Any]], path: Path, title: str) -> None:
@@ -54,7 +54,7 @@ def plot(points: list[dict[str, Any]], path: Path, title: str) -> None:
 
 
 def main() -> None:
-    from tests.helpers import npz_bytes, spawn_server, stop_server, synthetic_trajectory
+    from tests.helpers import spawn_server, stop_server
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)
@@ -71,15 +71,7 @@ def main() -> None:
         port = int(base.rsplit(":", 1)[1])
         try:
             with httpx.Client(base_url=base, timeout=60) as c:
-                ids = []
-                for s in range(3):
-                    r = c.post("/v1/logs", files={"file": (f"l{s}.npz", npz_bytes(
-                        synthetic_trajectory(s, duration=120.0)))})
-                    r.raise_for_status()
-                    ids.append(r.json()["id"])
-                r = c.post("/v1/fits", json={"logs": ids, "model": {"kind": "se2_koopman"}})
-                r.raise_for_status()
-                model_id = wait_for_model(c, r.json()["job_id"])
+                model_id = fit_synthetic(c, "se2_koopman")
                 body = json.dumps({"state": STATE}).encode()
                 for n in counts:
                     paths = []

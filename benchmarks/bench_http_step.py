@@ -94,11 +94,26 @@ def timed(f: Any, n: int) -> list[float]:
     return out
 
 
-def main() -> None:
+def fit_synthetic(c: httpx.Client, kind: str) -> str:
+    """Upload 3 synthetic 120 s logs, fit ``kind`` on them, return the model id."""
     from bench_load import wait_for_model
 
+    from tests.helpers import npz_bytes, synthetic_trajectory
+
+    ids = []
+    for s in range(3):
+        r = c.post("/v1/logs", files={"file": (f"l{s}.npz", npz_bytes(
+            synthetic_trajectory(s, duration=120.0)))})
+        r.raise_for_status()
+        ids.append(r.json()["id"])
+    r = c.post("/v1/fits", json={"logs": ids, "model": {"kind": kind}})
+    r.raise_for_status()
+    return wait_for_model(c, r.json()["job_id"])
+
+
+def main() -> None:
     from service.api.schemas import StepBody, StepOut
-    from tests.helpers import npz_bytes, spawn_server, stop_server, synthetic_trajectory
+    from tests.helpers import spawn_server, stop_server
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)
@@ -114,15 +129,7 @@ def main() -> None:
         port = int(base.rsplit(":", 1)[1])
         try:
             with httpx.Client(base_url=base, timeout=60) as c:
-                ids = []
-                for s in range(3):
-                    r = c.post("/v1/logs", files={"file": (f"l{s}.npz", npz_bytes(
-                        synthetic_trajectory(s, duration=120.0)))})
-                    r.raise_for_status()
-                    ids.append(r.json()["id"])
-                r = c.post("/v1/fits", json={"logs": ids, "model": {"kind": args.kind}})
-                r.raise_for_status()
-                model_id = wait_for_model(c, r.json()["job_id"])
+                model_id = fit_synthetic(c, args.kind)
                 sids: dict[str, str] = {}
                 for solver in args.solvers.split(","):
                     create: dict[str, Any] = {"model_id": model_id, "bounds": [0, 0, 10, 10],

@@ -261,13 +261,7 @@ def _solve(ctx: Context, problem: _Problem, x0: FloatArray, t_build: float) -> S
         stats = solver.stats()
     except RuntimeError:
         return StepOutcome(False, "error")
-    solve_s = time.perf_counter() - t_solve
-    ctx.add_time("solver", solve_s)
-    status = _STATUS.get(str(stats.get("return_status")), "error")
-    Uo = np.asarray(res["x"]).reshape(-1)[: 3 * ctx.H]
-    if status not in _USABLE or not bool(np.all(np.isfinite(Uo))):
-        return StepOutcome(False, status, solve_s=solve_s)
-    return StepOutcome(True, status, np.clip(Uo, ctx.lo, ctx.hi), solve_s=solve_s)
+    return _outcome(ctx, res, stats, time.perf_counter() - t_solve)
 
 
 def nlp_step_rebuild(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near,
@@ -503,7 +497,13 @@ def nlp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, rel
             return StepOutcome(False, "error")
     finally:
         tpl.lock.release()
-    solve_s = time.perf_counter() - t_solve
+    return _outcome(ctx, res, stats, time.perf_counter() - t_solve)
+
+
+def _outcome(ctx: Context, res: dict[str, Any], stats: dict[str, Any], solve_s: float
+             ) -> StepOutcome:
+    """IPOPT's answer as a step outcome: its status mapped, the first 3H entries of x (the
+    commands) clipped to the bounds, usable only when the status is and they are finite."""
     ctx.add_time("solver", solve_s)
     status = _STATUS.get(str(stats.get("return_status")), "error")
     Uo = np.asarray(res["x"]).reshape(-1)[: 3 * ctx.H]
