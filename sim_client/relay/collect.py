@@ -46,9 +46,9 @@ from sim_client.data.logformat import LOG_COLUMNS, LOG_FORMAT_VERSION, format_cs
 from sim_client.g1 import constants as C
 from sim_client.nav.loop import RobotState
 from sim_client.nav.scenarios import Scenario, load, min_signed_distance
-from sim_client.relay.base import BackendFailed, RelayError
+from sim_client.relay.base import RelayError
 from sim_client.relay.run import RelayRun, open_robot
-from sim_client.relay.watchdog import Limits, Watchdog, sigterm_as_interrupt
+from sim_client.relay.watchdog import Limits, Watchdog, stopping_the_robot
 
 log = logging.getLogger("koopnav.relay")
 
@@ -170,40 +170,29 @@ def collect(run: CollectRun) -> dict[str, Any]:
     ticks = round(run.duration_s / C.POLICY_DT)
     settle = round(run.settle_s / C.POLICY_DT)
     written: list[str] = []
-    outcome = "completed"
     with ExitStack() as stack:
         wd = open_robot(run.robot, stack)
-        try:
-            with sigterm_as_interrupt():
-                for i in range(run.trajectories):
-                    strategy = check_strategy(STRATEGIES[i % 3] if run.strategy == "all"
-                                              else run.strategy)
-                    rng = np.random.default_rng(np.random.SeedSequence(run.seed,
-                                                                       spawn_key=(i,)))
-                    sch = make_schedule(strategy, ticks, run.commands, rng)
-                    rows: list[list[float]] = []
-                    meta: dict[str, Any] = {}
-                    try:
-                        _trajectory(run, wd, fence, sch.commands, settle, rows, meta)
-                    except _Stop as stop:
-                        outcome = stop.outcome
-                        meta["ended"] = str(stop)
-                    finally:
-                        name = _write(out, i, rows, meta, run, strategy, sch.offset_ticks)
-                        if name:
-                            written.append(name)
-                    if outcome != "completed":
-                        break
-        except BackendFailed:
-            outcome = "robot_error"  # the watchdog logged it; the trajectory is written
-        except KeyboardInterrupt as exc:
-            wd.close(f"interrupted ({exc or 'SIGINT'})")
-            raise
-        except BaseException as exc:
-            wd.close(f"exception: {exc!r}")
-            raise
-        finally:
-            wd.close(f"collection ended: {outcome}")
+        with stopping_the_robot(wd, "collection", "completed") as run_state:
+            for i in range(run.trajectories):
+                strategy = check_strategy(STRATEGIES[i % 3] if run.strategy == "all"
+                                          else run.strategy)
+                rng = np.random.default_rng(np.random.SeedSequence(run.seed,
+                                                                   spawn_key=(i,)))
+                sch = make_schedule(strategy, ticks, run.commands, rng)
+                rows: list[list[float]] = []
+                meta: dict[str, Any] = {}
+                try:
+                    _trajectory(run, wd, fence, sch.commands, settle, rows, meta)
+                except _Stop as stop:
+                    run_state.outcome = stop.outcome
+                    meta["ended"] = str(stop)
+                finally:
+                    name = _write(out, i, rows, meta, run, strategy, sch.offset_ticks)
+                    if name:
+                        written.append(name)
+                if run_state.outcome != "completed":
+                    break
+    outcome = run_state.outcome
     uploaded = _upload(run, out, written) if run.upload and written else []
     fitted = _fit(run, uploaded) if run.fit and uploaded else {}
     summary = {"outcome": outcome, "trajectories": len(written), "logs": written,

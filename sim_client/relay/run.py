@@ -18,10 +18,10 @@ from sim_client.client import ServiceClient
 from sim_client.g1 import constants as C
 from sim_client.nav.loop import Episode, NavConfig, run_episode
 from sim_client.nav.scenarios import load
-from sim_client.relay.base import Backend, BackendFailed, PoseSource, RelayError
+from sim_client.relay.base import Backend, PoseSource, RelayError
 from sim_client.relay.homie import DEFAULT_MEMBER, HomieBackend
 from sim_client.relay.mocap import MocapSource
-from sim_client.relay.watchdog import DryRunBackend, Limits, Watchdog, sigterm_as_interrupt
+from sim_client.relay.watchdog import DryRunBackend, Limits, Watchdog, stopping_the_robot
 
 if TYPE_CHECKING:
     from sim_client.relay.unitree import DdsDomain
@@ -139,22 +139,11 @@ def relay(run: RelayRun) -> dict[str, Any]:
         wd = open_robot(run, stack)
         backend = wd.backend
         client = stack.enter_context(ServiceClient(run.server))
-        outcome = "interrupted"
         ep: Episode | None = None
-        try:
-            with sigterm_as_interrupt():
-                ep = run_episode(sc, cfg, client, wd, wd, goal)
-                outcome = ep.summary["outcome"]
-        except BackendFailed:
-            outcome = "robot_error"  # the watchdog logged it and stopped the robot
-        except KeyboardInterrupt as exc:
-            wd.close(f"interrupted ({exc or 'SIGINT'})")
-            raise
-        except BaseException as exc:
-            wd.close(f"exception: {exc!r}")
-            raise
-        finally:
-            wd.close(f"episode ended: {outcome}")
+        with stopping_the_robot(wd, "episode", "interrupted") as run_state:
+            ep = run_episode(sc, cfg, client, wd, wd, goal)
+            run_state.outcome = ep.summary["outcome"]
+    outcome = run_state.outcome
     if run.record is not None and ep is not None and ep.trace:
         write_episode(run.record, loop_trace(ep.trace, ep.plans, sc.obstacles, sc.footprint,
                                              goal, sc.wall_height))

@@ -233,6 +233,39 @@ class Watchdog:
             self._thread.join(1.0)
 
 
+@dataclass
+class RunOutcome:
+    """The outcome of a guarded run, set by its body (read by the final stop's reason)."""
+
+    outcome: str
+
+
+@contextmanager
+def stopping_the_robot(wd: Watchdog, what: str, outcome: str) -> Iterator[RunOutcome]:
+    """Run a body on the robot and stop the robot when it ends, however it ends.
+
+    SIGINT/SIGTERM raise :class:`KeyboardInterrupt` inside the body
+    (:func:`sigterm_as_interrupt`); a :class:`BackendFailed` (already logged, the robot already
+    stopped by the watchdog) ends the body with outcome ``robot_error`` and is not re-raised;
+    any other exception stops the robot with its reason logged first, then propagates. The
+    final stop's reason is ``"<what> ended: <outcome>"`` (``wd.close`` is idempotent, so the
+    first reason logged is the one the operator reads)."""
+    state = RunOutcome(outcome)
+    try:
+        with sigterm_as_interrupt():
+            yield state
+    except BackendFailed:
+        state.outcome = "robot_error"
+    except KeyboardInterrupt as exc:
+        wd.close(f"interrupted ({exc or 'SIGINT'})")
+        raise
+    except BaseException as exc:
+        wd.close(f"exception: {exc!r}")
+        raise
+    finally:
+        wd.close(f"{what} ended: {state.outcome}")
+
+
 @contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """Make SIGTERM raise :class:`KeyboardInterrupt` like SIGINT does, so one ``finally`` stops

@@ -8,9 +8,9 @@ import math
 import numpy as np
 import pytest
 
-from sim_client.relay.base import PoseSample, RelayError, world_to_body
+from sim_client.relay.base import BackendFailed, PoseSample, RelayError, world_to_body
 from sim_client.relay.mocap import VelocityFilter, yaw_from_quaternion
-from sim_client.relay.watchdog import DryRunBackend, Limits, Watchdog
+from sim_client.relay.watchdog import DryRunBackend, Limits, Watchdog, stopping_the_robot
 
 
 class Clock:
@@ -124,6 +124,35 @@ def test_close_stops_once_and_read_waits_for_the_first_pose(rig) -> None:
                    guard=False)
     with pytest.raises(RelayError, match="no pose received"):
         wd2.read()
+
+
+def _shutdowns(wd: Watchdog) -> list[str]:
+    return [i["message"] for i in wd.incidents if i["kind"] == "shutdown"]
+
+
+def test_stopping_the_robot_stops_once_on_every_way_out(rig) -> None:
+    """Normal end, robot failure, Ctrl-C and a bug each stop the robot exactly once, with the
+    reason the operator reads; only the robot failure is absorbed into the outcome."""
+    clock, src, be, wd = rig
+    with stopping_the_robot(wd, "episode", "interrupted") as st:
+        st.outcome = "goal_reached"
+    assert (st.outcome, be.calls, _shutdowns(wd)) == (
+        "goal_reached", [("stop",)], ["episode ended: goal_reached"])
+
+    be2 = Backend()
+    wd2 = Watchdog(src, be2, clock=clock, sleep=clock.sleep, guard=False)
+    with stopping_the_robot(wd2, "collection", "completed") as st2:
+        raise BackendFailed("lost the robot")
+    assert st2.outcome == "robot_error" and be2.calls == [("stop",)]
+    assert _shutdowns(wd2) == ["collection ended: robot_error"]
+
+    for exc, first in ((KeyboardInterrupt("signal 15"), "interrupted (signal 15)"),
+                       (ValueError("bug"), "exception: ValueError('bug')")):
+        be3 = Backend()
+        wd3 = Watchdog(src, be3, clock=clock, sleep=clock.sleep, guard=False)
+        with pytest.raises(type(exc)), stopping_the_robot(wd3, "episode", "interrupted"):
+            raise exc
+        assert be3.calls == [("stop",)] and _shutdowns(wd3) == [first]
 
 
 def test_dry_run_prints_instead_of_sending() -> None:
