@@ -23,6 +23,8 @@ from service.cluster.sessions import RedisSessions
 from service.core.config import Settings, get_settings
 from service.jobs import JobManager, JobQueue
 from service.logs import ParseSlots
+from service.mpc.problem import DEFAULT_SOLVER
+from service.mpc.solvers import INSTALL_HINT, available
 from service.sessions import SessionManager
 
 log = logging.getLogger("koopnav")
@@ -41,6 +43,10 @@ def create_app(settings: Settings | None = None) -> FastAPI:
         model_cache = ModelCache(settings.model_cache_size)
         jobs, sessions = (_cluster(settings, store, model_cache) if settings.redis_url
                           else _single_machine(settings, store))
+        if DEFAULT_SOLVER not in available():  # a broken install, not a request's fault
+            log.error("the default QP solver %r is not installed: /v1/mpc and sessions that "
+                      "name no solver will answer 422; install it with %s", DEFAULT_SOLVER,
+                      INSTALL_HINT)
         if not settings.tokens:
             log.warning("auth is off (KOOPNAV_TOKEN unset): every client on %s can use the "
                         "API; see docs/security.md", settings.host)

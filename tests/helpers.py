@@ -335,19 +335,23 @@ BOMB_AS_LIMIT = 1_600_000_000
 
 
 def spawn_server(
-    store: Path, env: dict[str, str] | None = None, prefix: Sequence[str] = ()
+    store: Path, env: dict[str, str] | None = None, prefix: Sequence[str] = (),
+    python: str | None = None, cwd: Path | None = None,
 ) -> tuple[subprocess.Popen[bytes], str]:
     """Start ``python -m service`` on 127.0.0.1 and wait for ``/healthz``; returns the process
     and its base URL. The server leads its own process group (``start_new_session``), so a
     crash test can SIGKILL it together with its fit workers (``os.killpg``). ``prefix`` runs it
-    under another command (``prlimit --as=... --``).
+    under another command (``prlimit --as=... --``). ``python``: another interpreter, running
+    the package installed in its own environment (no PYTHONPATH to the checkout; ``cwd``
+    should then be outside the repository, which ``-m`` would otherwise import first).
     """
     port = free_port()
+    base_env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     proc = subprocess.Popen(
-        [*prefix, sys.executable, "-m", "service", "--host", "127.0.0.1", "--port", str(port),
-         "--store", str(store), "--log-level", "warning"],
-        cwd=ROOT,
-        env={**os.environ, "PYTHONPATH": str(ROOT), **(env or {})},
+        [*prefix, python or sys.executable, "-m", "service", "--host", "127.0.0.1", "--port",
+         str(port), "--store", str(store), "--log-level", "warning"],
+        cwd=cwd or ROOT,
+        env={**base_env, **({} if python else {"PYTHONPATH": str(ROOT)}), **(env or {})},
         start_new_session=True,
     )
     base = f"http://127.0.0.1:{port}"

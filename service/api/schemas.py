@@ -55,6 +55,10 @@ class CorruptItem(BaseModel):
 class Health(BaseModel):
     status: Literal["ok"] = "ok"
     version: str
+    solvers: list[str] = Field(
+        default_factory=list,
+        description="QP backends installed on this server (the default, "
+        f'"{DEFAULT_SOLVER}", is a core dependency); "ipopt" is listed when CasADi is installed')
 
 
 # ---------------------------------------------------------------- robot profiles

@@ -85,6 +85,12 @@ def available() -> list[str]:
     return sorted(SOLVERS)
 
 
+def installed() -> list[str]:
+    """Every solver a request may name here: the QP backends, then ``ipopt`` if CasADi is
+    installed (found without importing it)."""
+    return [*available(), *(["ipopt"] if importlib.util.find_spec("casadi") else [])]
+
+
 def get_solver(name: str) -> SolveFn:
     """The backend called ``name``, or InvalidInput(field="solver") listing the valid names
     (and, for a known backend whose package is missing, the command that installs it)."""
@@ -114,4 +120,5 @@ def check_ipopt() -> None:
             f"{', '.join(available()) or 'none'}", field="solver")
 
 
-__all__ = ["INSTALL_HINT", "SOLVERS", "SolveFn", "available", "check_ipopt", "get_solver"]
+__all__ = ["INSTALL_HINT", "SOLVERS", "SolveFn", "available", "check_ipopt", "get_solver",
+           "installed"]

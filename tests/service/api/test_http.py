@@ -27,6 +27,8 @@ def test_health(client: httpx.Client) -> None:
     r = client.get("/healthz")
     assert r.status_code == 200
     assert r.json()["status"] == "ok" and r.json()["version"]
+    # dev installs every backend and CasADi; the default one is what a bare install has
+    assert {"daqp", "osqp", "ipopt"} <= set(r.json()["solvers"])
 
 
 def test_curl_flow(client: httpx.Client) -> None:

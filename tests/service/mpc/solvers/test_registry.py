@@ -1,4 +1,7 @@
+import re
+import tomllib
 from itertools import combinations
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -6,11 +9,23 @@ import osqp
 import pytest
 
 from service.errors import InvalidInput
+from service.mpc.problem import DEFAULT_SOLVER
 from service.mpc.qp import QP
-from service.mpc.solvers import SOLVERS, available, get_solver
+from service.mpc.solvers import SOLVERS, available, get_solver, installed
 
 #: every backend the package advertises (docs/mpc.md, the ``mpc`` and ``dev`` extras)
 ADVERTISED = ["clarabel", "daqp", "osqp", "piqp"]
+
+
+def test_the_default_solver_is_a_core_dependency() -> None:
+    """A plain ``pip install koopnav`` (no extras) must answer /v1/mpc and sessions that name no
+    solver: the default backend's distribution (each backend is named after its PyPI package)
+    is in ``project.dependencies``, not only in an extra, and it runs here."""
+    pyproject = tomllib.loads((Path(__file__).parents[4] / "pyproject.toml").read_text())
+    core = {re.split(r"[<>=!~\[; ]", d, maxsplit=1)[0].lower()
+            for d in pyproject["project"]["dependencies"]}
+    assert DEFAULT_SOLVER in ADVERTISED and DEFAULT_SOLVER in core
+    assert DEFAULT_SOLVER in available() and installed()[: len(available())] == available()
 
 
 def _qp() -> QP:
