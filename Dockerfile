@@ -45,7 +45,7 @@ COPY models_store ./models_store
 # the service only (sim_client is not copied); checked: the solvers import, torch does not
 # unless the mlp extra was asked for
 RUN pip install ".${EXTRAS:+[$EXTRAS]}" \
-    && python -c "import service.main, osqp, casadi" \
+    && python -c "import service.main, daqp, osqp, casadi" \
     && if [ "${EXTRAS#*mlp}" = "$EXTRAS" ]; then ! python -c "import torch" 2>/dev/null; fi
 
 USER koopnav
