@@ -47,6 +47,7 @@ from service.mpc.controller import solve_mpc
 from service.mpc.problem import (
     DEFAULT_FOOTPRINT,
     DEFAULT_SOLVER,
+    DEFAULT_SUBSTEPS,
     FootprintCircle,
     MPCRequest,
     MPCResult,
@@ -98,6 +99,8 @@ class SessionConfig:
     horizon: int = 4
     speed: float = 0.4
     cbf_gamma: float | None = None
+    #: sub-knots per MPC segment (MPCRequest.substeps)
+    substeps: int = DEFAULT_SUBSTEPS
     solver: str = DEFAULT_SOLVER
     margin: float = 0.0
     #: A* inflation; None = the footprint's half width across its heading (max |dy| + r):
@@ -325,6 +328,7 @@ class SessionManager:
             "horizon": cfg.horizon,
             "speed": cfg.speed,
             "cbf_gamma": cfg.cbf_gamma,
+            "substeps": cfg.substeps,
             "solver": cfg.solver,
             "last_command": session.last_command.copy(),
             "margin": cfg.margin,

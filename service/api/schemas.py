@@ -11,7 +11,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from service.geometry import MAX_COORDINATE
 from service.koopman.spec import ModelKind
-from service.mpc.problem import DEFAULT_SOLVER
+from service.mpc.problem import DEFAULT_SOLVER, DEFAULT_SUBSTEPS, MAX_SUBSTEPS
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 #: a world coordinate, heading or length (m, rad): finite and within +-MAX_COORDINATE, so that
@@ -381,6 +381,14 @@ class _ControllerFields(Body):
         description="discrete CBF h(x_{k+1}) >= gamma h(x_k), gamma in [0, 1); null: plain "
         "distance constraints"
     )
+    substeps: int = Field(
+        default=DEFAULT_SUBSTEPS, ge=0, le=MAX_SUBSTEPS,
+        description="footprint positions interpolated on each segment of the prediction (current "
+        "pose -> step 1, step k -> k + 1) that get the obstacle constraint too, linearised like "
+        "the steps'; 0 = the paper's constraint at the steps only. The steps are the model's dt "
+        "(0.5 s) apart, and between them the footprint can cut a wall corner that both steps "
+        f"clear. Default {DEFAULT_SUBSTEPS}. With cbf_gamma the sub-steps get the plain "
+        "constraint (the decay stays between steps); the IPOPT solver constrains the steps only")
     solver: str = Field(default=DEFAULT_SOLVER, min_length=1, max_length=64,
                         description=f'"{DEFAULT_SOLVER}" (default, dense active-set QP), "osqp", '
                         '"piqp", "clarabel", "ipopt" (the paper\'s NLP) or another registered '

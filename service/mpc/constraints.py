@@ -15,6 +15,21 @@ commands, so around the predicted trajectory U_bar of the previous iterate
 which for a convex obstacle is the tangent half-plane of the inflated shape: feasible for the
 linearisation implies feasible for the obstacle (up to the change of c through the heading).
 
+Sub-knots (``substeps`` S >= 1, not in the paper). The knots are dt = 0.5 s apart, and a
+footprint whose centres clear a convex wall corner at k and k + 1 can still cut it between
+them -- above all on segment 0 (current pose -> knot 1), the part the robot executes before the
+next re-plan. So the centres interpolated on every segment,
+
+    c_{k+s} = (1 - s) c_k + s c_{k+1},    s = j / (S + 1),  j = 1..S,  k = 0..H-1
+
+(on segment 0, c_0 is the current pose's, a constant), get the plain constraint
+h(c_{k+s}) >= 0 too, linearised the same way with the Jacobian (1 - s) dc_k/dU + s dc_{k+1}/dU
+(a point on the chord, so for a convex obstacle the tangent half-plane at its linearisation
+point is still conservative). With a CBF (gamma > 0) the decay h_k >= gamma h_{k-1} stays
+between knots, and the sub-knots get the plain h >= 0: a decay per sub-step would change what
+gamma means. S = 0 is the paper's constraint at the knots only, row for row. The points are
+ordered knot 0, its S sub-knots, knot 1, ..., knot H: index p = k (S + 1) + j.
+
 Pruning, for speed: an obstacle's bounding circle gives the lower bound |c - centre| - R <= sd
 for all centres in one vectorised operation; only obstacles whose bound comes within
 ``prune_distance`` of some centre are evaluated exactly, and only (k, i, j) with
@@ -85,6 +100,19 @@ def footprint_centres(X: FloatArray, footprint: tuple[FootprintCircle, ...]) -> 
     return centres
 
 
+def interpolate_knots(A: FloatArray, substeps: int) -> FloatArray:
+    """Knot values A (H + 1, ...) -> (H (S + 1) + 1, ...): after each knot k < H the S points
+    (1 - s) A_k + s A_{k+1}, s = j / (S + 1), j = 1..S (linear in A, so it interpolates the
+    centres and their Jacobians alike). S = 0 returns A itself."""
+    if substeps <= 0:
+        return A
+    s = np.arange(substeps + 1, dtype=np.float64) / (substeps + 1)  # 0 (the knot), 1/(S+1), ..
+    s = s.reshape((1, -1, *([1] * (A.ndim - 1))))
+    seg = (1.0 - s) * A[:-1, None] + s * A[1:, None]  # (H, S + 1, ...)
+    out: FloatArray = np.concatenate([seg.reshape((-1, *A.shape[1:])), A[-1:]], axis=0)
+    return out
+
+
 def centre_jacobian(X: FloatArray, J: FloatArray, footprint: tuple[FootprintCircle, ...]
                     ) -> FloatArray:
     """d c_{k,i} / dU (H + 1, nc, 2, 3H): dp_k + dR(yaw_k) o_i dyaw_k (zero at k = 0)."""
@@ -124,7 +152,7 @@ class ObstacleField:
 
     def __init__(self, obstacles: tuple[Obstacle, ...], footprint: tuple[FootprintCircle, ...],
                  margin: float, prune_distance: float, gamma: float,
-                 origin: FloatArray | None = None) -> None:
+                 origin: FloatArray | None = None, substeps: int = 0) -> None:
         self.world = obstacles
         self.origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
         c, s = np.cos(self.origin[2]), np.sin(self.origin[2])
@@ -135,6 +163,7 @@ class ObstacleField:
         self.margin = float(margin)
         self.prune = float(prune_distance)
         self.gamma = float(gamma)
+        self.substeps = int(substeps)
         # packed (and validated) once per obstacle tuple: vectorised distance queries
         self.packed = obstacle_set(obstacles)
         self.br = self.packed.br
@@ -161,6 +190,26 @@ class ObstacleField:
         d, g = self.packed.distance_and_gradient(idx, pts @ self._R.T + self.origin[:2])
         return d, g @ self._R
 
+    def centres(self, X: FloatArray) -> FloatArray:
+        """The constrained centres (H (S + 1) + 1, nc, 2) of the predicted local states X: the
+        knots' (:func:`footprint_centres`) with the sub-knots between them."""
+        return interpolate_knots(footprint_centres(X, self.footprint), self.substeps)
+
+    def centre_jacobian(self, X: FloatArray, J: FloatArray) -> FloatArray:
+        """d c / dU (H (S + 1) + 1, nc, 2, 3H) at the points of :meth:`centres`."""
+        return interpolate_knots(centre_jacobian(X, J, self.footprint), self.substeps)
+
+    def _pairs(self, n_points: int) -> tuple[IndexArray, FloatArray]:
+        """For the points p = 1..P of a sequence of ``n_points`` = P + 1: the index of the
+        point their CBF refers back to and its gamma (the previous knot and ``gamma`` at a
+        knot, 0 at a sub-knot: the plain constraint). S = 0: p - 1 and gamma everywhere."""
+        step = self.substeps + 1
+        p = np.arange(1, n_points)
+        knot = p % step == 0
+        prev = np.where(knot, p - step, 0)
+        gam = np.where(knot, self.gamma, 0.0)
+        return prev, gam
+
     def lower_bounds(self, centres: FloatArray) -> FloatArray:
         """Lower bound (J,) of min over centres of sd_j - r_i - margin."""
         if not self.obstacles:
@@ -185,35 +234,44 @@ class ObstacleField:
         return Near(idx, sd, g, h)
 
     def active(self, near: Near) -> BoolArray:
-        """Mask (H, nc, m) of the (k = 1..H, i, j) that get a constraint row."""
+        """Mask (P, nc, m) of the (point p = 1..P, i, j) that get a constraint row (P = H with
+        no sub-knots)."""
         act = near.h[1:] < self.prune
         if self.gamma > 0:
-            act |= near.h[:-1] < self.prune
+            prev, gam = self._pairs(near.h.shape[0])
+            act |= (gam > 0)[:, None, None] & (near.h[prev] < self.prune)
         return act
 
     def violation(self, near: Near) -> float:
-        """Largest violation of the imposed constraints (h_k >= gamma h_{k-1}) at ``near``."""
+        """Largest violation of the imposed constraints (h_k >= gamma h_{k-1} at the knots,
+        h >= 0 at the sub-knots) at ``near``."""
         if near.empty:
             return 0.0
-        v = self.gamma * near.h[:-1] - near.h[1:]
+        prev, gam = self._pairs(near.h.shape[0])
+        v = gam[:, None, None] * near.h[prev] - near.h[1:]
         act = self.active(near)
         return float(max(0.0, np.max(np.where(act, v, -np.inf)))) if np.any(act) else 0.0
 
     def rows(self, near: Near, Jc: FloatArray, U_bar: FloatArray
              ) -> tuple[FloatArray, FloatArray]:
-        """Linearised constraints G U >= b (one row per active (k, i, j))."""
+        """Linearised constraints G U >= b (one row per active (p, i, j)); ``Jc`` from
+        :meth:`centre_jacobian`, at the points ``near`` was computed at."""
         N = Jc.shape[-1]
         if near.empty:
             return np.zeros((0, N)), np.zeros(0)
-        a = np.einsum("kimd,kidn->kimn", near.g, Jc)  # dh/dU (H+1, nc, m, 3H)
+        a = np.einsum("kimd,kidn->kimn", near.g, Jc)  # dh/dU (P+1, nc, m, 3H)
         const = near.h - a @ U_bar  # h ~ const + a U
-        coef = a[1:] - self.gamma * a[:-1]
-        rhs = -const[1:] + self.gamma * const[:-1]
+        coef, rhs = a[1:], -const[1:]
+        if self.gamma > 0:
+            prev, gam = self._pairs(near.h.shape[0])
+            coef = coef - gam[:, None, None, None] * a[prev]
+            rhs = rhs + gam[:, None, None] * const[prev]
         act = self.active(near)
         return coef[act], rhs[act]
 
     def min_clearance(self, centres: FloatArray, near: Near | None = None) -> float:
-        """Exact min over steps 1..H, circles and *all* obstacles of sd - r_i.
+        """Exact min over the points 1..P (the steps 1..H and their sub-knots), circles and
+        *all* obstacles of sd - r_i.
 
         ``near`` (computed at these ``centres``) holds the exact sd of every obstacle whose
         bound came within ``prune`` of them; every other obstacle is at least prune + margin

@@ -14,7 +14,8 @@ X(U) ~ X_bar + J (U - U_bar) (exact, X = c + G U, for the lifted-linear kinds, s
 (u_{-1} = last command) is the quadratic 1/2 U^T Hq U + f^T U with
 Hq = 2 (J^T W J + D^T R D), f = 2 (J^T W (X_bar - J U_bar - Xhat) - D^T R e), D the first
 difference matrix and e = [u_{-1}; 0 ...]. The distance constraints are the half-planes of
-:mod:`service.mpc.constraints`, the command box is the variable box.
+:mod:`service.mpc.constraints` (at the knots k = 1..H and, with ``substeps``, at points
+interpolated between them; the IPOPT path: the knots only), the command box is the variable box.
 
 Sequential QPs. The half-planes (and, for se2_koopman / integrator, the dynamics) are
 linearised around the previous iterate's prediction (first iterate: the warm start, or the
@@ -45,17 +46,12 @@ from service.errors import InvalidInput, KoopnavError
 from service.geometry import Obstacle
 from service.koopman.frames import to_local, to_world
 from service.koopman.models.base import DynamicsModel
-from service.mpc.constraints import (
-    Near,
-    ObstacleField,
-    centre_jacobian,
-    footprint_centres,
-)
+from service.mpc.constraints import Near, ObstacleField
 from service.mpc.dynamics import Predictor
 from service.mpc.loop import Context, StepFn, StepOutcome
 from service.mpc.nlp import nlp_step
 from service.mpc.obstacle_set import obstacle_set
-from service.mpc.problem import NO_OBSTACLE_CLEARANCE, MPCRequest, MPCResult
+from service.mpc.problem import MAX_SUBSTEPS, NO_OBSTACLE_CLEARANCE, MPCRequest, MPCResult
 from service.mpc.qp import QP, dense_solve_seconds
 from service.mpc.reference import build_reference
 from service.mpc.solvers import available, check_ipopt, get_solver
@@ -109,6 +105,10 @@ def _check_horizon_and_speed(req: MPCRequest) -> None:
         raise InvalidInput("speed must be >= 0", field="speed")
     if req.cbf_gamma is not None and not 0.0 <= req.cbf_gamma < 1.0:
         raise InvalidInput("cbf_gamma must be in [0, 1)", field="cbf_gamma")
+    if (not isinstance(req.substeps, int | np.integer)
+            or not 0 <= req.substeps <= MAX_SUBSTEPS):
+        raise InvalidInput(f"substeps must be an integer in [0, {MAX_SUBSTEPS}]",
+                           field="substeps")
 
 
 def _check_footprint_and_obstacles(req: MPCRequest) -> None:
@@ -216,8 +216,10 @@ def build_context(req: MPCRequest, t0: float) -> Context:
                                 float(origin[2]), float(req.speed), req.model.dt, H)[1:]
     xref = to_local(ref_world, origin)  # positions and heading into the frame; velocities kept
     gamma = 0.0 if req.cbf_gamma is None else float(req.cbf_gamma)
+    # the IPOPT path (nlp.py) builds its barrier rows at the knots only: no sub-knots there
+    substeps = 0 if req.solver == "ipopt" else int(req.substeps)
     fld = ObstacleField(_obstacles(req), tuple(req.footprint), req.margin,
-                        req.prune_distance, gamma, origin)
+                        req.prune_distance, gamma, origin, substeps)
     w = np.array([req.weight_pos, req.weight_pos, req.weight_yaw,
                   req.weight_vel, req.weight_vel, req.weight_vel], dtype=np.float64)
     lo = np.tile(np.asarray(req.u_min, dtype=np.float64), H)
@@ -292,7 +294,7 @@ def qp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, rela
     assert ctx.predictor is not None
     t = time.perf_counter()
     Xl, J = ctx.predictor.linearize(U_bar)
-    Jc = centre_jacobian(Xl, J, ctx.field.footprint)
+    Jc = ctx.field.centre_jacobian(Xl, J)
     G, b = ctx.field.rows(near, Jc, U_bar)
     remaining = ctx.remaining()
     n = 3 * ctx.H + (G.shape[0] if relaxed else 0)
@@ -335,7 +337,7 @@ def run_iterations(ctx: Context, step: StepFn) -> tuple[Iterate | None, int, str
     req, tol = ctx.req, ctx.req.tolerance
     U_bar = _initial_commands(req, ctx.H, ctx.lo, ctx.hi)
     X_bar = _true_prediction(ctx, U_bar)
-    near = ctx.field.near(footprint_centres(X_bar, ctx.field.footprint))
+    near = ctx.field.near(ctx.field.centres(X_bar))
     relaxed, best, message = False, None, ""
     ws: dict[str, Any] = {}
     it = 0
@@ -365,7 +367,7 @@ def run_iterations(ctx: Context, step: StepFn) -> tuple[Iterate | None, int, str
 
         U = out.U
         X = _true_prediction(ctx, U)
-        near_new = ctx.field.near(footprint_centres(X, ctx.field.footprint))
+        near_new = ctx.field.near(ctx.field.centres(X))
         viol = ctx.field.violation(near_new)
         cand = Iterate(U, X, near_new, viol, ctx.tracking_cost(X, U), relaxed)
         if _better(cand, best, tol):
@@ -409,7 +411,7 @@ def _result(ctx: Context, best: Iterate | None, iterations: int, message: str,
         status = "infeasible"
         U = np.zeros(3 * H)
         X = _true_prediction(ctx, U)
-        near = ctx.field.near(footprint_centres(X, ctx.field.footprint))
+        near = ctx.field.near(ctx.field.centres(X))
         violation = ctx.field.violation(near)
         cost = ctx.tracking_cost(X, U)
         message = f"no solution ({message}); stop command"
@@ -419,7 +421,7 @@ def _result(ctx: Context, best: Iterate | None, iterations: int, message: str,
         status = "optimal" if violation <= tol else "relaxed"
         if relaxed:
             message = f"hard constraints infeasible, slack-relaxed problem solved; {message}"
-    centres = footprint_centres(X, ctx.field.footprint)
+    centres = ctx.field.centres(X)
     clearance = ctx.field.min_clearance(centres, near)  # near: the sd already computed at X
     predicted = to_world(X[:, :3], ctx.origin)
     ctx.timings["total"] = ctx.elapsed()

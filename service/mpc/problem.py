@@ -47,6 +47,14 @@ DEFAULT_SOLVER = "daqp"
 DEFAULT_FOOTPRINT: tuple[FootprintCircle, ...] = (FootprintCircle((0.0, 0.0), 0.2),)
 
 
+#: the most sub-knots per segment a request may ask for (each multiplies the distance rows)
+MAX_SUBSTEPS = 8
+
+#: sub-knots per segment whose interpolated footprint centres are constrained too
+#: (:mod:`service.mpc.constraints`); 0 = the paper's constraint at the knots only
+DEFAULT_SUBSTEPS = 0
+
+
 def _zeros3() -> FloatArray:
     return np.zeros(3)
 
@@ -68,7 +76,8 @@ class MPCRequest:
         min_U  sum_{k=1..H} ||x_k - xhat_k||^2_P + sum_{k=0..H-1} ||u_k - u_{k-1}||^2_R
                + slack penalty (relaxed problem only)
         s.t.   x_k = model prediction from the current state under u_0..u_{k-1}
-               sd(c_{k,i}, obstacle_j) >= r_i + margin      (every step, circle, obstacle)
+               sd(c_{k,i}, obstacle_j) >= r_i + margin      (every step, circle, obstacle;
+                                           with ``substeps``, also between the steps)
                or, with ``cbf_gamma``,  h(x_{k+1}) >= gamma h(x_k),  h = sd - r_i - margin
                u_min <= u_k <= u_max
 
@@ -84,6 +93,9 @@ class MPCRequest:
     horizon: int = 4
     speed: float = 0.4
     cbf_gamma: float | None = None
+    #: sub-knots per segment (between the current pose and step 1, and between steps) whose
+    #: interpolated footprint centres get the distance constraint too
+    substeps: int = DEFAULT_SUBSTEPS
     solver: str = DEFAULT_SOLVER
     last_command: FloatArray = field(default_factory=_zeros3)
     margin: float = 0.0
@@ -119,9 +131,10 @@ class MPCResult:
     ``commands`` (H, 3) body-frame [vx, vy, wz] for steps 0..H-1 (apply ``commands[0]`` now);
     ``predicted`` (H, 3) world [x, y, yaw] for steps 1..H, from the model's own (nonlinear)
     rollout of ``commands``, not from the linearisation. ``min_clearance`` is the minimum over
-    steps 1..H, footprint circles and obstacles of (signed distance - circle radius) of that
-    prediction (:data:`NO_OBSTACLE_CLEARANCE` without obstacles); ``violation`` is the largest
-    amount by which a constraint (margin included) is missed, 0 when all hold.
+    steps 1..H (and the sub-knots between them, with ``substeps``), footprint circles and
+    obstacles of (signed distance - circle radius) of that prediction
+    (:data:`NO_OBSTACLE_CLEARANCE` without obstacles); ``violation`` is the largest amount by
+    which a constraint (margin included) is missed, 0 when all hold.
     """
 
     status: str

@@ -62,6 +62,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    f"(default {C.DEFAULT_FOOTPRINT}; paper,{C.DEFAULT_FOOTPRINT} for Table II "
                    "beside the paper's footprints; a generated map's own is "
                    f"{C.DEFAULT_FOOTPRINT} too)")
+    b.add_argument("--substeps", type=int, default=None,
+                   help="MPC sub-knots per segment (the sessions API's substeps); default: the "
+                   "service's")
     b.add_argument("--margin", type=float, nargs="+", default=[C.DEFAULT_MARGIN],
                    help="MPC safety margin(s), m; several values give one table each "
                    f"(default {C.DEFAULT_MARGIN:g})")
@@ -97,7 +100,8 @@ def run(args: argparse.Namespace) -> int:
         server=args.server, out=Path(args.out), models=tuple(models), model_ids=given,
         maps=tuple(maps), pairs_corridor=args.pairs_corridor, pairs_maze=args.pairs_maze,
         seed0=args.seed, footprints=tuple(footprints), margins=tuple(args.margin),
-        solver=args.solver, replan_hz=args.replan_hz, logs=optional_path(args.logs),
+        solver=args.solver, substeps=args.substeps, replan_hz=args.replan_hz,
+        logs=optional_path(args.logs),
         trajectories=args.trajectories, duration_s=args.duration,
         collect_seed=args.collect_seed, workers=args.workers, assets=args.assets,
         progress=not args.no_progress, jobs=args.jobs, fresh=args.fresh, record=args.record,

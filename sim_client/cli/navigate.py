@@ -28,6 +28,9 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     n.add_argument("--footprint", default=C.DEFAULT_FOOTPRINT,
                    help=f"a built-in footprint name, or paper (the scenario's own, the paper's "
                    f"circles); default {C.DEFAULT_FOOTPRINT} (the G1 measured in MuJoCo)")
+    n.add_argument("--substeps", type=int, default=None,
+                   help="MPC sub-knots per segment (the sessions API's substeps); default: the "
+                   "service's")
     n.add_argument("--margin", type=float, default=C.DEFAULT_MARGIN,
                    help=f"MPC safety margin, m (default {C.DEFAULT_MARGIN:g}, "
                    "docs/navigation.md)")
@@ -48,6 +51,7 @@ def run(args: argparse.Namespace) -> int:
     s = navigate(NavRun(
         server=args.server, model_id=args.model, scenario=args.scenario, seed=args.seed,
         out=optional_path(args.out), footprint=args.footprint, margin=args.margin,
+        substeps=args.substeps,
         solver=args.solver, replan_hz=args.replan_hz, deadline_s=args.deadline,
         assets=args.assets, latency=args.latency, record=optional_path(args.record),
     ))

@@ -86,6 +86,8 @@ class BenchNavConfig:
     footprints: tuple[str, ...] = ("paper", "g1_measured")
     margins: tuple[float, ...] = (0.0,)
     solver: str = "daqp"
+    #: MPC sub-knots per segment; None: the service's default
+    substeps: int | None = None
     replan_hz: float = 10.0
     logs: Path | None = None
     trajectories: int = 30
@@ -162,6 +164,7 @@ def _finished(run: NavRun) -> dict[str, Any] | None:
     same = (s.get("model_id") == run.model_id and s.get("seed") == run.seed
             and s.get("margin") == run.margin and s.get("solver") == run.solver
             and (s.get("config") or {}).get("replan_hz") == run.replan_hz
+            and (s.get("config") or {}).get("substeps") == run.substeps
             and s.get("sample_clearance") == run.sample_clearance
             and (out / "trajectory.csv").exists()
             # a generated map file rewritten since (another generator version) is run again
@@ -338,7 +341,8 @@ def _plan(cfg: BenchNavConfig, ids: dict[str, str]
                    out=_episode_dir(cfg, fp, mg, sc, seed, key), footprint=fp, margin=mg,
                    record=(_episode_dir(cfg, fp, mg, sc, seed, key) / "episode.mcap"
                            if cfg.record else None),
-                   solver=cfg.solver, replan_hz=cfg.replan_hz, assets=cfg.assets,
+                   solver=cfg.solver, substeps=cfg.substeps, replan_hz=cfg.replan_hz,
+                   assets=cfg.assets,
                    sample_clearance=clearance[sc]) for fp, mg, sc, seed, key in plan]
     return plan, runs
 

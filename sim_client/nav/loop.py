@@ -128,6 +128,8 @@ class NavConfig:
     back_off_m: float = 0.15
     back_off_speed: float = 0.2
     cbf_gamma: float | None = None
+    #: MPC sub-knots per segment (the sessions API's ``substeps``); None: the service's default
+    substeps: int | None = None
     #: A* clearances beyond the footprint's half width tried first (see :meth:`_Loop.open`);
     #: () plans at the half width only (the behaviour before issue 13 part C)
     path_clearance_extra: tuple[float, ...] = C.PATH_CLEARANCE_EXTRA
@@ -175,6 +177,8 @@ def session_body(sc: Scenario, cfg: NavConfig, start: tuple[float, float],
         "goal_tolerance": sc.goal_tolerance,
     }
     # Command bounds only when given: left out, the service uses the model's robot profile.
+    if cfg.substeps is not None:
+        body["substeps"] = cfg.substeps
     if cfg.u_min is not None:
         body["u_min"] = list(cfg.u_min)
     if cfg.u_max is not None:

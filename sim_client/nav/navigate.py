@@ -55,6 +55,8 @@ class NavRun:
     #: A* clearances beyond the footprint's half width tried first (NavConfig's)
     path_clearance_extra: tuple[float, ...] = C.PATH_CLEARANCE_EXTRA
     solver: str = "daqp"
+    #: MPC sub-knots per segment; None: the service's default
+    substeps: int | None = None
     replan_hz: float = 10.0
     deadline_s: float = 0.25
     assets: str | None = None
@@ -74,7 +76,7 @@ def navigate(run: NavRun) -> dict[str, Any]:
     cfg = NavConfig(model_id=run.model_id, solver=run.solver, margin=run.margin,
                     u_min=run.u_min, u_max=run.u_max,
                     path_clearance_extra=run.path_clearance_extra, replan_hz=run.replan_hz,
-                    deadline_s=run.deadline_s, latency=run.latency)
+                    deadline_s=run.deadline_s, latency=run.latency, substeps=run.substeps)
     ep, rows = drive(sc, cfg, run.server, start, goal, run.seed, run.assets)
     summary = summarize(sc, ep, rows)
     summary.update({"seed": run.seed, "start": [round(v, 3) for v in start],

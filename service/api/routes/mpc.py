@@ -47,6 +47,7 @@ def mpc(body: MPCBody, store: StoreDep, cache: ModelCacheDep, settings: Settings
         "horizon": body.horizon,
         "speed": body.speed,
         "cbf_gamma": body.cbf_gamma,
+        "substeps": body.substeps,
         "solver": body.solver,
         "last_command": np.asarray(body.last_command, dtype=np.float64),
         "margin": body.margin,

@@ -94,6 +94,7 @@ def create_session(
         horizon=body.horizon,
         speed=body.speed,
         cbf_gamma=body.cbf_gamma,
+        substeps=body.substeps,
         solver=body.solver,
         margin=body.margin,
         clearance=body.clearance,

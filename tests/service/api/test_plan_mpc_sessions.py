@@ -13,7 +13,7 @@ import httpx
 import numpy as np
 import pytest
 
-from service.geometry import Box, Circle
+from service.geometry import Box, Circle, signed_distance
 from tests.helpers import (
     MAZE_BOUNDS,
     MAZE_GOAL,
@@ -156,6 +156,9 @@ def test_mpc_bad_input_is_4xx_naming_the_field(client: httpx.Client, model_id: s
         (_mpc_body(model_id, last_command=[0, 0]), 422, "last_command"),
         (_mpc_body(model_id, solver="nope"), 422, "solver"),
         (_mpc_body(model_id, cbf_gamma=1.0), 422, "cbf_gamma"),
+        (_mpc_body(model_id, substeps=-1), 422, "substeps"),
+        (_mpc_body(model_id, substeps=9), 422, "substeps"),
+        (_mpc_body(model_id, substeps=1.5), 422, "substeps"),
         (_mpc_body(model_id, warm_start=[[0, 0, 0]]), 422, "warm_start"),
         (_mpc_body("mdl_000000000000"), 404, "model_id"),
         (_mpc_body("../etc"), 404, "model_id"),
@@ -164,6 +167,30 @@ def test_mpc_bad_input_is_4xx_naming_the_field(client: httpx.Client, model_id: s
         r = client.post("/v1/mpc", json=body)
         assert r.status_code == code, (body, r.text)
         assert _detail(r)["field"] == field, (body, _detail(r))
+
+
+def test_mpc_substeps_constrain_the_chord_between_steps(client: httpx.Client,
+                                                       model_id: str) -> None:
+    """A 4 cm wall 0.45 m ahead at 0.6 m/s: what each answer reports as its violation is what
+    its constraint points miss: the steps only with ``substeps`` 0, the steps and 3 points on
+    each segment (from the current pose) with 3."""
+    wall = Box((0.45, 0.0), (0.04, 0.3))
+    state = {**STATE0, "vx": 0.6}
+    for S in (0, 3):
+        body = _mpc_body(model_id, obstacles=[obstacle_json(wall)], state=state,
+                         footprint=[{"offset": [0, 0], "radius": 0.05}], horizon=6,
+                         speed=0.8, last_command=[0.6, 0, 0], substeps=S)
+        r = client.post("/v1/mpc", json=body)
+        assert r.status_code == 200, r.text
+        out = r.json()
+        path = np.vstack([[0.0, 0.0], np.asarray(out["predicted"])[:, :2]])
+        s = np.arange(S + 1) / (S + 1)
+        pts = np.vstack([(1 - s)[:, None] * a + s[:, None] * b for a, b in zip(path[:-1],
+                                                                                  path[1:])]
+                        + [path[-1:]])[1:]
+        sd = signed_distance(wall, pts)
+        assert out["violation"] == pytest.approx(max(0.0, 0.05 - float(sd.min())), abs=1e-4)
+        assert out["min_clearance"] == pytest.approx(float(sd.min()) - 0.05, abs=1e-4)
 
 
 def test_mpc_boxed_in_is_200_relaxed_or_stop(client: httpx.Client, model_id: str) -> None:

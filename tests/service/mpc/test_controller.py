@@ -200,3 +200,36 @@ def test_bad_requests_name_the_field(koopman, change: dict, field: str) -> None:
     with pytest.raises(InvalidInput) as e:
         solve_mpc(replace(base, **change))
     assert e.value.field == field
+
+
+@pytest.mark.parametrize("kind", ["koopman", "se2_koopman"])
+def test_sub_knots_refuse_walking_through_a_thin_wall(kind: str) -> None:
+    """A 4 cm wall 0.45 m ahead, a 5 cm circle at 0.6 m/s: the knots (dt = 0.5 s, about 0.35 m
+    apart) straddle the wall, so the paper's constraint (substeps 0) accepts a plan whose
+    segment 0 -> 1 goes through it; with 3 sub-knots per segment the through-plan is refused
+    (the robot cannot stop in time: a relaxed answer whose violation is what the sub-knots
+    miss) and the planned chord's points keep further out of the wall."""
+    from service.geometry import Box
+    from service.mpc.constraints import interpolate_knots
+
+    wall = Box((0.45, 0.0), (0.04, 0.3), 0.0)
+    fp = (FootprintCircle((0.0, 0.0), 0.05),)
+    out = {}
+    for S in (0, 3):
+        req = MPCRequest(model=fitted(kind), state=np.array([0, 0, 0, 0.6, 0, 0, 0.0]),
+                         reference=np.array([[0.0, 0.0], [3.0, 0.0]]), obstacles=(wall,),
+                         footprint=fp, horizon=6, speed=0.8,
+                         last_command=np.array([0.6, 0.0, 0.0]), substeps=S)
+        res = solve_mpc(req)
+        path = np.vstack([np.zeros((1, 2)), res.predicted[:, :2]])  # from the current pose
+        sub = signed_distance(wall, interpolate_knots(path, S))
+        fine = signed_distance(wall, interpolate_knots(path, 50))
+        # what the answer reports is what its own constraint points see
+        assert res.violation == pytest.approx(max(0.0, 0.05 - float(sub.min())), abs=1e-6)
+        out[S] = (res, float(fine.min()),
+                  float(signed_distance(wall, interpolate_knots(path, 3)).min()))
+    (r0, fine0, pts0), (r3, _, pts3) = out[0], out[3]
+    assert r0.status == "optimal" and r0.violation <= 1e-3
+    assert fine0 < 0.0  # the accepted plan walks through the wall between two knots
+    assert r3.status == "relaxed" and r3.violation > 1e-3  # refused as planned
+    assert pts3 > pts0 + 0.01  # and pushed out at the same fractions of the segments
