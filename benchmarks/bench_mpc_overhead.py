@@ -10,8 +10,13 @@ ratio at H = 12 with 40 obstacles (<= 5) and se2_koopman's whole call over the K
 (<= 2, measured interleaved: both models problem by problem in one loop). Both sides of every
 ratio come from the same run.
 
+Sub-knots (issue 13): the whole call with ``substeps`` S against S = 0 on the same problems,
+interleaved (every S problem by problem in one loop), at H = 8 (the navigation scenarios') and
+H = 12 with 40 obstacles and the G1's 5-circle footprint, per model: ``vs_substeps``.
+
 Usage: python benchmarks/bench_mpc_overhead.py benchmarks/results/mpc_overhead.json
-       [--problems 10] [--repeats 5]   (writes the PNG next to the JSON)
+       [--problems 10] [--repeats 5] [--substeps 0,1,2,3] [--only-substeps]
+       (writes the PNG next to the JSON)
 """
 
 from __future__ import annotations
@@ -22,6 +27,7 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import argparse
+import dataclasses
 import json
 import platform
 import sys
@@ -38,6 +44,7 @@ from profile_mpc import fit, requests
 
 from service.koopman.models.base import DynamicsModel
 from service.mpc.controller import solve_mpc
+from service.robot import G1
 
 HORIZONS = (4, 8, 12, 16, 24, 32)
 OBSTACLE_COUNTS = (0, 10, 20, 40, 80, 120, 200)
@@ -66,6 +73,29 @@ def measure(model: DynamicsModel, H: int, n_obs: int, problems: int, repeats: in
             "ratio_total_to_solver": t50 / s50 if s50 > 0 else float("nan"),
             "iterations_mean": float(np.mean(iters)), "problems": len(reqs),
             "repeats": repeats}
+
+
+def measure_substeps(model: DynamicsModel, H: int, n_obs: int, substeps: list[int],
+                     problems: int, repeats: int) -> list[dict[str, Any]]:
+    """p50 over problems of the least disturbed whole call, for each S on the same problems
+    (interleaved), and its ratio to S = substeps[0]."""
+    base = requests(model, problems, H=H, n_obstacles=n_obs)
+    # the G1's 5 circles (the robot profile's): the footprint navigation constrains
+    reqs = {S: [dataclasses.replace(r, substeps=S, footprint=G1.footprint) for r in base]
+            for S in substeps}
+    best = {S: np.full(problems, np.inf) for S in substeps}
+    iters: dict[int, list[int]] = {S: [] for S in substeps}
+    for k in range(repeats + 1):  # the first round warms the caches
+        for i in range(problems):
+            for S in substeps:
+                res = solve_mpc(reqs[S][i])
+                best[S][i] = min(best[S][i], res.timings["total"])
+                if k:
+                    iters[S].append(res.iterations)
+    p50 = {S: float(np.median(v)) for S, v in best.items()}
+    return [{"horizon": H, "obstacles": n_obs, "substeps": S, "total_p50_ms": p50[S],
+             "ratio_to_first": p50[S] / p50[substeps[0]],
+             "iterations_mean": float(np.mean(iters[S]))} for S in substeps]
 
 
 def plot(report: dict[str, Any], path: Path) -> None:
@@ -99,12 +129,30 @@ def main() -> None:
     ap.add_argument("out", type=Path)
     ap.add_argument("--problems", type=int, default=10)
     ap.add_argument("--repeats", type=int, default=9)
+    ap.add_argument("--substeps", default="0,1,2,3",
+                    help="comma-separated sub-knot counts, the first the baseline")
+    ap.add_argument("--only-substeps", action="store_true",
+                    help="measure the sub-knots' cost only (no horizon/obstacle sweeps)")
     args = ap.parse_args()
+    substeps = [int(v) for v in args.substeps.split(",")]
     t0 = time.perf_counter()
     report: dict[str, Any] = {"machine": {"python": platform.python_version(),
                                           "platform": platform.platform(),
                                           "cpus": os.cpu_count()}, "solver": "daqp"}
     models = {kind: fit(kind) for kind in ("koopman", "se2_koopman")}
+    report["vs_substeps"] = {k: [r for H in (8, 12) for r in measure_substeps(
+        m, H, 40, substeps, args.problems, args.repeats)] for k, m in models.items()}
+    for k, rows in report["vs_substeps"].items():
+        for r in rows:
+            print(f"{k} H={r['horizon']} substeps={r['substeps']}: solve_mpc "
+                  f"{r['total_p50_ms']:.3f} ms, x{r['ratio_to_first']:.2f} of "
+                  f"substeps={substeps[0]}, {r['iterations_mean']:.2f} iterations")
+    if args.only_substeps:
+        report["wall_s"] = time.perf_counter() - t0
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(report, indent=2))
+        print(f"wrote {args.out}")
+        return
     # the structured model against the lifted one, interleaved problem by problem (the same
     # moments of the shared machine for both), least disturbed of the repeats, then the median
     pair = {k: requests(m, args.problems, H=12, n_obstacles=40) for k, m in models.items()}

@@ -85,6 +85,15 @@ G1 = RobotProfile(
 )
 
 BUILTIN: dict[str, RobotProfile] = {G1.name: G1}
+
+#: How much wider than the footprint's half width a session's A* path keeps from the walls when
+#: the request gives no ``clearance``: tried in this order, the first that leaves a path
+#: winning, the half width itself last. The path is the MPC's reference; one that hugs corners
+#: at the half width makes the MPC ride its margin through every turn, where the G1's turning
+#: gait is widest (issue 13: maze episodes at margin 0.02 m touched the walls in 10 of 10 with
+#: a half-width path, 0 of 10 with +0.1 m; docs/navigation.md, "The A* clearance"). The client
+#: mirrors it (``sim_client.g1.constants.PATH_CLEARANCE_EXTRA``; a test checks they agree).
+PATH_CLEARANCE_EXTRA: tuple[float, ...] = (0.1, 0.05)
 DEFAULT: RobotProfile = G1
 
 

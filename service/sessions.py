@@ -54,6 +54,7 @@ from service.mpc.problem import (
 )
 from service.mpc.solvers import get_solver
 from service.planning import plan_path
+from service.robot import PATH_CLEARANCE_EXTRA
 
 __all__ = ["TRANSIENT", "Session", "SessionConfig", "SessionManager", "StepResult",
            "check_solver", "new_session_id", "run_mpc"]
@@ -103,8 +104,8 @@ class SessionConfig:
     substeps: int = DEFAULT_SUBSTEPS
     solver: str = DEFAULT_SOLVER
     margin: float = 0.0
-    #: A* inflation; None = the footprint's half width across its heading (max |dy| + r):
-    #: the robot walks along the path, and the MPC keeps the whole footprint + margin clear
+    #: A* inflation; None = the footprint's half width across its heading (max |dy| + r) plus
+    #: PATH_CLEARANCE_EXTRA, the first that plans, the half width last (:meth:`plan_clearances`)
     clearance: float | None = None
     resolution: float = 0.05
     goal_tolerance: float = 0.2
@@ -113,10 +114,21 @@ class SessionConfig:
     path: tuple[tuple[float, float], ...] | None = None
 
     def plan_clearance(self) -> float:
+        """The footprint's half width across its heading (max |dy| + r), or ``clearance``."""
         if self.clearance is not None:
             return self.clearance
         circles = self.footprint or DEFAULT_FOOTPRINT
         return max(abs(fc.offset[1]) + fc.radius for fc in circles)
+
+    def plan_clearances(self) -> tuple[float, ...]:
+        """The A* clearances tried in order, the first that plans winning: ``clearance`` when
+        given, else the half width + each of :data:`service.robot.PATH_CLEARANCE_EXTRA`, then
+        the half width itself (a path off the walls where the map has room, through the
+        narrow passages all the same)."""
+        if self.clearance is not None:
+            return (self.clearance,)
+        hw = self.plan_clearance()
+        return (*(hw + e for e in PATH_CLEARANCE_EXTRA if e > 0.0), hw)
 
 
 @dataclass
@@ -247,9 +259,18 @@ class SessionManager:
 
     def _plan(self, config: SessionConfig, start: tuple[float, float]) -> tuple[FloatArray, float]:
         assert config.bounds is not None  # the API requires bounds unless a path is given
-        return plan_path(config.bounds, config.obstacles, start, config.goal,
-                         config.plan_clearance(), config.resolution,
-                         max_cells=self.max_grid_cells, max_work=self.max_plan_work)
+        # the start is the robot's pose: one closer to a wall than the clearance (a re-plan
+        # after the robot came near one) is led away from it first, not refused (issue 13)
+        tries = config.plan_clearances()
+        for i, c in enumerate(tries):
+            try:
+                return plan_path(config.bounds, config.obstacles, start, config.goal, c,
+                                 config.resolution, max_cells=self.max_grid_cells,
+                                 max_work=self.max_plan_work, escape_start=True)
+            except PlanningError:
+                if i == len(tries) - 1:
+                    raise
+        raise AssertionError("unreachable: plan_clearances() is never empty")
 
     def step(self, session_id: str, state: FloatArray) -> StepResult:
         """One control tick from ``state`` (7,: px, py, yaw, vx, vy, wz, phase or nan)."""

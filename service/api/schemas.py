@@ -12,6 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from service.geometry import MAX_COORDINATE
 from service.koopman.spec import ModelKind
 from service.mpc.problem import DEFAULT_SOLVER, DEFAULT_SUBSTEPS, MAX_SUBSTEPS
+from service.robot import PATH_CLEARANCE_EXTRA
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 #: a world coordinate, heading or length (m, rad): finite and within +-MAX_COORDINATE, so that
@@ -426,6 +427,10 @@ class MPCOut(BaseModel):
 # ---------------------------------------------------------------- sessions
 
 
+#: the A* clearances a session tries beyond the half width, in words
+_EXTRAS = ", else plus ".join(f"{e:g} m" for e in PATH_CLEARANCE_EXTRA)
+
+
 class SessionBody(_ControllerFields):
     bounds: Annotated[list[Coordinate], Field(min_length=4, max_length=4)] | None = Field(
         default=None,
@@ -447,8 +452,13 @@ class SessionBody(_ControllerFields):
         default=None,
         description="A* inflation (m); default: the footprint's half width across its heading "
         "(max |dy| + r; the robot walks along the path, and the MPC keeps the whole footprint "
-        "plus `margin` clear). The circumscribed radius would close doors the robot fits "
-        "through (g1: 0.46 m, no 80 cm passage)",
+        f"plus `margin` clear) plus {_EXTRAS}, else the half width itself: the "
+        "first that leaves a path. A path at the half width hugs every corner and the MPC "
+        "rides its margin through the turns (measured: maze episodes touched the walls 10 of "
+        "10 times, 0 of 10 with + 0.1 m); the narrow passages still get the half width. The "
+        "circumscribed radius would close doors the robot fits through (g1: 0.46 m, no 80 cm "
+        "passage). A start (the robot's pose) closer to a wall than the clearance is no error: "
+        "the path first leads away from it to the nearest free cell without coming closer",
     )
     resolution: Length | None = Field(default=None, description="A* grid cell (m)")
     goal_tolerance: Length = Field(default=0.2, description="goal reached within (m)")

@@ -25,10 +25,13 @@ next re-plan. So the centres interpolated on every segment,
 (on segment 0, c_0 is the current pose's, a constant), get the plain constraint
 h(c_{k+s}) >= 0 too, linearised the same way with the Jacobian (1 - s) dc_k/dU + s dc_{k+1}/dU
 (a point on the chord, so for a convex obstacle the tangent half-plane at its linearisation
-point is still conservative). With a CBF (gamma > 0) the decay h_k >= gamma h_{k-1} stays
-between knots, and the sub-knots get the plain h >= 0: a decay per sub-step would change what
-gamma means. S = 0 is the paper's constraint at the knots only, row for row. The points are
-ordered knot 0, its S sub-knots, knot 1, ..., knot H: index p = k (S + 1) + j.
+point is still conservative). On segment 0 the bound is h(c_s) >= (1 - s) min(h_0, 0): a robot
+already inside its margin (h_0 < 0, which no command changes) must leave it along the segment,
+not at once, or every answer would be relaxed and the robot would stand there. With a CBF
+(gamma > 0) the decay h_k >= gamma h_{k-1} stays between knots, and the sub-knots get the plain
+constraint: a decay per sub-step would change what gamma means. S = 0 is the paper's
+constraint at the knots only, row for row. The points are ordered knot 0, its S sub-knots,
+knot 1, ..., knot H: index p = k (S + 1) + j.
 
 Pruning, for speed: an obstacle's bounding circle gives the lower bound |c - centre| - R <= sd
 for all centres in one vectorised operation; only obstacles whose bound comes within
@@ -210,6 +213,17 @@ class ObstacleField:
         gam = np.where(knot, self.gamma, 0.0)
         return prev, gam
 
+    def _floor(self, near: Near) -> FloatArray | None:
+        """The right-hand side (P, nc, m) of the points' constraints beyond the CBF term:
+        (1 - s) min(h_0, 0) at the sub-knots of segment 0 (s = p / (S + 1), p = 1..S), 0
+        elsewhere; None without sub-knots or when the current pose keeps its margin."""
+        if self.substeps <= 0 or not np.any(near.h[0] < 0):
+            return None
+        w = np.zeros(near.h.shape[0] - 1)
+        w[: self.substeps] = 1.0 - np.arange(1, self.substeps + 1) / (self.substeps + 1)
+        out: FloatArray = w[:, None, None] * np.minimum(near.h[0], 0.0)[None]
+        return out
+
     def lower_bounds(self, centres: FloatArray) -> FloatArray:
         """Lower bound (J,) of min over centres of sd_j - r_i - margin."""
         if not self.obstacles:
@@ -244,11 +258,14 @@ class ObstacleField:
 
     def violation(self, near: Near) -> float:
         """Largest violation of the imposed constraints (h_k >= gamma h_{k-1} at the knots,
-        h >= 0 at the sub-knots) at ``near``."""
+        h >= 0 at the sub-knots, h >= (1 - s) min(h_0, 0) on segment 0) at ``near``."""
         if near.empty:
             return 0.0
         prev, gam = self._pairs(near.h.shape[0])
         v = gam[:, None, None] * near.h[prev] - near.h[1:]
+        floor = self._floor(near)
+        if floor is not None:
+            v = v + floor
         act = self.active(near)
         return float(max(0.0, np.max(np.where(act, v, -np.inf)))) if np.any(act) else 0.0
 
@@ -266,6 +283,9 @@ class ObstacleField:
             prev, gam = self._pairs(near.h.shape[0])
             coef = coef - gam[:, None, None, None] * a[prev]
             rhs = rhs + gam[:, None, None] * const[prev]
+        floor = self._floor(near)
+        if floor is not None:
+            rhs = rhs + floor
         act = self.active(near)
         return coef[act], rhs[act]
 

@@ -13,6 +13,11 @@
    distance to every obstacle (point-to-segment for circles, segment-to-segment against the
    edges of boxes, polygons and segments) must be >= ``clearance``, so every shortcut keeps the
    clearance everywhere along it, not only at samples.
+4. Start escape (``escape_start``, what sessions use: their start is the robot's pose, and a
+   re-plan from a pose that came closer to a wall than the clearance must not end the episode):
+   a start outside every obstacle but within ``clearance`` of one (or of the boundary) is joined
+   to the nearest free cell by a straight segment that keeps at least the start's own distance
+   to every obstacle (exact line of sight at that distance), i.e. the path first moves away.
 
 Pure numpy (plus ``heapq``); no fastapi, no pydantic, no I/O.
 """
@@ -84,6 +89,7 @@ def plan_path(
     *,
     max_cells: int = 1_000_000,
     max_work: float = DEFAULT_MAX_WORK,
+    escape_start: bool = False,
 ) -> tuple[FloatArray, float]:
     """Shortest-ish collision-free polyline from ``start`` to ``goal``.
 
@@ -100,12 +106,20 @@ def plan_path(
     evaluated on the cells of its bounding box grown by ``clearance``, once per edge; a circle
     counts one edge). Beyond either, ``InvalidInput`` names ``resolution`` or the obstacle
     that costs most (``obstacles[3]``). Grid refinement stays within both caps.
+
+    ``escape_start``: a start closer than ``clearance`` to an obstacle or the boundary (but
+    outside them) is no error: the path's first segment leads from it to the nearest free grid
+    cell without coming closer to any obstacle than the start is (module docstring, step 4).
     """
     xmin, ymin, xmax, ymax = _check_bounds(bounds)
     c = _check_scalar(clearance, "clearance", allow_zero=True)
     res = _check_scalar(resolution, "resolution", allow_zero=False)
     obstacles = tuple(obstacles)
-    p_start = _check_point(start, "start", obstacles, (xmin, ymin, xmax, ymax), c)
+    p_start = _check_point(start, "start", obstacles, (xmin, ymin, xmax, ymax),
+                           0.0 if escape_start else c)
+    # the start's own clearance, below c only with escape_start
+    start_clear = (min(c, _clearance(p_start, obstacles, (xmin, ymin, xmax, ymax)))
+                   if escape_start else None)
     p_goal = _check_point(goal, "goal", obstacles, (xmin, ymin, xmax, ymax), c)
 
     nx, ny = _grid_shape((xmin, ymin, xmax, ymax), res, max_cells)
@@ -121,7 +135,7 @@ def plan_path(
 
     origin = np.array([xmin, ymin])
     cells, res = _search_refining(obstacles, box, c, res, (max_cells, max_work),
-                                  p_start, p_goal)
+                                  p_start, p_goal, start_clear)
     centres = origin + (np.asarray(cells, dtype=np.float64)[:, ::-1] + 0.5) * res  # (ix, iy)
     pts = np.vstack([p_start, _turning_points(centres), p_goal])
     waypoints = _shorten(pts, obstacles, c)
@@ -137,6 +151,7 @@ def _search_refining(
     caps: tuple[int, float],
     p_start: FloatArray,
     p_goal: FloatArray,
+    start_clear: float | None = None,
 ) -> tuple[list[tuple[int, int]], float]:
     """A* cells from start to goal and the resolution they are on.
 
@@ -153,7 +168,10 @@ def _search_refining(
         my = max(1, math.ceil((ymax - ymin) / r - 1e-9))
         blocked = _occupancy(obstacles, box, c, r, mx, my)
         try:
-            s_cell = _entry_cell(p_start, "start", blocked, origin, r, obstacles, c)
+            if start_clear is not None and start_clear < c:
+                s_cell = _escape_cell(p_start, blocked, origin, r, obstacles, c, start_clear)
+            else:
+                s_cell = _entry_cell(p_start, "start", blocked, origin, r, obstacles, c)
             g_cell = _entry_cell(p_goal, "goal", blocked, origin, r, obstacles, c)
             cells = _astar(blocked, s_cell, g_cell)
         except PlanningError:
@@ -371,6 +389,55 @@ def _entry_cell(
         f"{field} is too close to obstacles for a grid of resolution {res:g} m (no free cell "
         "next to it); use a finer resolution or move it away",
         field=field,
+    )
+
+
+def _clearance(p: FloatArray, obstacles: tuple[Obstacle, ...],
+               bounds: tuple[float, float, float, float]) -> float:
+    """The distance of ``p`` to the nearest obstacle or map boundary."""
+    xmin, ymin, xmax, ymax = bounds
+    edge = min(p[0] - xmin, xmax - p[0], p[1] - ymin, ymax - p[1])
+    d = [float(signed_distance(o, p[None])[0]) for o in obstacles]
+    return float(min([edge, *d]))
+
+
+def _escape_cell(
+    p: FloatArray,
+    blocked: BoolArray,
+    origin: FloatArray,
+    res: float,
+    obstacles: tuple[Obstacle, ...],
+    c: float,
+    own: float,
+) -> tuple[int, int]:
+    """The free cell (iy, ix) nearest to a start ``p`` that is only ``own`` < ``c`` from the
+    obstacles, among those within ``c`` + 2 cells of it whose segment from ``p`` keeps at least
+    ``own`` from every obstacle (exact line of sight at ``own``; the boundary needs no check:
+    both ends are inside the map box). PlanningError (field ``start``) when there is none."""
+    ny, nx = blocked.shape
+    ix = min(nx - 1, max(0, int((p[0] - origin[0]) // res)))
+    iy = min(ny - 1, max(0, int((p[1] - origin[1]) // res)))
+    reach = c + 2.0 * res
+    n = math.ceil(reach / res)
+    jy, jx = np.mgrid[max(0, iy - n):min(ny, iy + n + 1), max(0, ix - n):min(nx, ix + n + 1)]
+    jy, jx = jy.ravel(), jx.ravel()
+    free = ~blocked[jy, jx]
+    jy, jx = jy[free], jx[free]
+    centres = origin + (np.column_stack([jx, jy]).astype(np.float64) + 0.5) * res
+    dist = np.linalg.norm(centres - p, axis=1)
+    near = dist <= reach
+    order = np.flatnonzero(near)[np.argsort(dist[near], kind="stable")]
+    floor = own * (1.0 - 1e-9)
+    for lo in range(0, len(order), _LOS_CHUNK):
+        idx = order[lo:lo + _LOS_CHUNK]
+        vis = _visible(p, centres[idx], obstacles, floor) if floor > 0 else np.zeros(0, bool)
+        if np.any(vis):
+            k = int(idx[int(np.argmax(vis))])
+            return int(jy[k]), int(jx[k])
+    raise PlanningError(
+        f"start is {own:.3g} m from the obstacles, less than the clearance {c:g} m, and no free "
+        f"cell within {reach:.3g} m can be reached from it without coming closer",
+        field="start",
     )
 
 

@@ -155,7 +155,9 @@ DEFAULT_MARGIN = 0.02
 #: is always the last try): the path is the MPC's reference, and one that hugs corners at the
 #: half width makes the MPC ride its margin through every turn, where the turning gait is
 #: widest (issue 13 part C: maze episodes at margin 0.02 touched the walls in 10 of 10 with a
-#: half-width path, 0 of 10 with +0.1 m; docs/navigation.md, "The A* clearance").
+#: half-width path, 0 of 10 with +0.1 m; docs/navigation.md, "The A* clearance"). The same
+#: numbers as the service's ``service.robot.PATH_CLEARANCE_EXTRA``, what a session tries when
+#: the request gives no clearance (the service cannot import sim_client; a test checks them).
 PATH_CLEARANCE_EXTRA: tuple[float, ...] = (0.1, 0.05)
 
 assert DEFAULT_MARGIN > G1_GAIT_SWAY

@@ -11,6 +11,7 @@ from service.errors import InvalidInput
 from service.robot import (
     DEFAULT,
     G1,
+    PATH_CLEARANCE_EXTRA,
     RobotProfile,
     common_profile,
     profile_from_dict,
@@ -26,6 +27,14 @@ def test_g1_is_the_clients_measured_footprint_and_command_bounds() -> None:
     assert G1.u_max == tuple(hi for _, hi in C.G1_COMMAND_BOUNDS)
     lo, hi = C.TRAIN_COMMAND_RANGE[0]
     assert all(lo <= b <= hi for pair in C.G1_COMMAND_BOUNDS for b in pair)
+
+
+def test_the_session_path_clearances_are_the_clients() -> None:
+    """One definition on each side (the service cannot import sim_client): the A* clearances a
+    session tries without a ``clearance`` are the ones the client's loop sends."""
+    assert PATH_CLEARANCE_EXTRA == C.PATH_CLEARANCE_EXTRA
+    assert all(e > 0 for e in PATH_CLEARANCE_EXTRA)
+    assert list(PATH_CLEARANCE_EXTRA) == sorted(PATH_CLEARANCE_EXTRA, reverse=True)
 
 
 def test_a_built_in_name_alone_is_the_built_in_and_fields_override() -> None:

@@ -13,13 +13,14 @@ import numpy as np
 import pytest
 
 from service.errors import LimitExceeded, NotFound, PlanningError
-from service.geometry import Circle
+from service.geometry import Box, Circle
 from service.koopman.fitting import run_fit
 from service.koopman.models import DynamicsModel
 from service.koopman.spec import DatasetSpec, ModelSpec
 from service.mpc.problem import FootprintCircle
+from service.robot import PATH_CLEARANCE_EXTRA
 from service.sessions import SessionConfig, SessionManager, _advance
-from tests.helpers import synthetic_trajectory
+from tests.helpers import polyline_min_distance, synthetic_trajectory
 
 BOUNDS = (0.0, 0.0, 4.0, 3.0)
 OBSTACLE = Circle((2.0, 1.5), 0.4)
@@ -104,6 +105,41 @@ def test_create_with_a_blocked_start_makes_no_session(model: DynamicsModel) -> N
     with pytest.raises(PlanningError) as err:
         mgr.create(_config(model), start=(2.0, 1.5))
     assert err.value.field == "start" and len(mgr) == 0
+
+
+def test_a_start_closer_than_the_clearance_is_led_away_not_refused(model: DynamicsModel
+                                                                    ) -> None:
+    """A recovery re-plan from a pose 0.1 m from the circle, clearance 0.2 (the footprint's
+    half width): a session whose path first moves away from the circle (issue 13: before, 422
+    no_path ended the episode)."""
+    mgr = SessionManager(4, 60.0)
+    start = (2.0 - 0.4 - 0.1, 1.5)
+    s = mgr.create(_config(model), start=start)
+    assert s.waypoints is not None
+    np.testing.assert_allclose(s.waypoints[0], start)
+    first = np.linspace(s.waypoints[0], s.waypoints[1], 50)
+    gap = np.linalg.norm(first - OBSTACLE.center, axis=1) - 0.4
+    assert np.all(gap >= 0.1 - 1e-6) and gap[-1] >= 0.2 - 1e-6
+    np.testing.assert_allclose(s.waypoints[-1], GOAL)
+
+
+def test_no_clearance_plans_wide_where_there_is_room_and_falls_back(model: DynamicsModel
+                                                                     ) -> None:
+    """Without ``clearance`` the path keeps half width + 0.1 m off the circle where the map has
+    room; a gap narrower than that (but wider than twice the half width) gets the half width."""
+    hw = 0.2
+    assert _config(model).plan_clearances() == (*(hw + e for e in PATH_CLEARANCE_EXTRA), hw)
+    assert _config(model, clearance=0.3).plan_clearances() == (0.3,)
+    mgr = SessionManager(4, 60.0)
+    s = mgr.create(_config(model), start=START)
+    assert s.waypoints is not None
+    assert polyline_min_distance([OBSTACLE], s.waypoints) >= hw + PATH_CLEARANCE_EXTRA[0] - 1e-6
+    # a wall across the map with a 0.5 m gap: only the half width (2 x 0.2 < 0.5) passes
+    wall = (Box((2.0, 0.6), (0.1, 1.2)), Box((2.0, 2.35), (0.1, 1.3)))
+    s2 = mgr.create(_config(model, obstacles=wall), start=START)
+    assert s2.waypoints is not None
+    d = polyline_min_distance(list(wall), s2.waypoints)
+    assert hw - 1e-6 <= d < hw + PATH_CLEARANCE_EXTRA[-1]
 
 
 def test_cap_retry_after_and_idle_expiry(model: DynamicsModel) -> None:

@@ -6,6 +6,7 @@ the module; every test deletes the sessions it opens.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Iterator
 from typing import Any
 
@@ -185,9 +186,8 @@ def test_mpc_substeps_constrain_the_chord_between_steps(client: httpx.Client,
         out = r.json()
         path = np.vstack([[0.0, 0.0], np.asarray(out["predicted"])[:, :2]])
         s = np.arange(S + 1) / (S + 1)
-        pts = np.vstack([(1 - s)[:, None] * a + s[:, None] * b for a, b in zip(path[:-1],
-                                                                                  path[1:])]
-                        + [path[-1:]])[1:]
+        pts = np.vstack([(1 - s)[:, None] * a + s[:, None] * b
+                         for a, b in itertools.pairwise(path)] + [path[-1:]])[1:]
         sd = signed_distance(wall, pts)
         assert out["violation"] == pytest.approx(max(0.0, 0.05 - float(sd.min())), abs=1e-4)
         assert out["min_clearance"] == pytest.approx(float(sd.min()) - 0.05, abs=1e-4)

@@ -71,17 +71,18 @@ def _brute_rows(X: np.ndarray, J: np.ndarray, U_bar: np.ndarray, fp: tuple, obst
                 margin: float, gamma: float, S: int) -> tuple[np.ndarray, np.ndarray]:
     """The rows by the definition, one (segment, fraction, circle, obstacle) at a time: the
     centre c = (1 - s) c_k + s c_{k+1} and its Jacobian (1 - s) Jc_k + s Jc_{k+1}; at a knot
-    (s = 0, k >= 1) h_k - gamma h_{k-1} >= 0, at a sub-knot h >= 0."""
+    (s = 0, k >= 1) h_k - gamma h_{k-1} >= 0, at a sub-knot h >= 0, on segment 0
+    h >= (1 - s) min(h_0, 0)."""
     H = X.shape[0]
     cen = footprint_centres(X, fp)
     Jc = centre_jacobian(X, J, fp)
-    pts = []  # (centre (nc, 2), Jacobian (nc, 2, N), previous knot index or None)
+    pts = []  # (centre (nc, 2), Jacobian (nc, 2, N), previous knot index or None, floor w)
     for k in range(H):
         for j in range(S + 1):
             s = j / (S + 1)
             pts.append(((1 - s) * cen[k] + s * cen[k + 1], (1 - s) * Jc[k] + s * Jc[k + 1],
-                        None if j else k - 1))
-    pts.append((cen[H], Jc[H], H - 1))
+                        None if j else k - 1, (1 - s) if (k == 0 and j) else 0.0))
+    pts.append((cen[H], Jc[H], H - 1, 0.0))
     knot_pts = [pts[k * (S + 1)] for k in range(H + 1)]
     G, b = [], []
 
@@ -92,15 +93,17 @@ def _brute_rows(X: np.ndarray, J: np.ndarray, U_bar: np.ndarray, fp: tuple, obst
 
     # the same order as ObstacleField.rows: point, circle, obstacle
     for p in range(1, len(pts)):
-        c, Jp, prev = pts[p]
+        c, Jp, prev, w = pts[p]
         for i in range(len(fp)):
             for o in obstacles:
                 a, const = lin(c[i], Jp[i], i, o)
                 if prev is not None and gamma > 0:
                     a0, const0 = lin(knot_pts[prev][0][i], knot_pts[prev][1][i], i, o)
                     a, const = a - gamma * a0, const - gamma * const0
+                h0 = float(distance_and_gradient(o, cen[0, i][None])[0][0]) - fp[i].radius \
+                    - margin
                 G.append(a)
-                b.append(-const)
+                b.append(-const + w * min(h0, 0.0))
     return np.array(G), np.array(b)
 
 
@@ -112,21 +115,27 @@ def test_interpolate_knots_known_values() -> None:
                                [10, 12.5, 15, 17.5, 20, 15, 10, 5, 0])
 
 
+#: a circle the current pose's first footprint circle is 0.02 m inside the margin of
+TOUCHING = (*OBSTACLES, Circle((0.2, 0.36), 0.1))
+
+
+@pytest.mark.parametrize("obstacles", [OBSTACLES, TOUCHING])
 @pytest.mark.parametrize("gamma", [0.0, 0.4])
 @pytest.mark.parametrize("S", [0, 1, 3])
-def test_rows_are_the_definition_and_every_point_counts(gamma: float, S: int) -> None:
+def test_rows_are_the_definition_and_every_point_counts(obstacles: tuple, gamma: float,
+                                                         S: int) -> None:
     rng = np.random.default_rng(11 + S)
     H = 5
     X, J = _random_linearisation(rng, H)
     U_bar = rng.normal(size=3 * H)
-    fld = ObstacleField(OBSTACLES, FP2, 0.03, 1e6, gamma, substeps=S)  # prune: nothing pruned
+    fld = ObstacleField(obstacles, FP2, 0.03, 1e6, gamma, substeps=S)  # prune: nothing pruned
     cen = fld.centres(X)
     assert cen.shape == (H * (S + 1) + 1, len(FP2), 2)
     near = fld.near(cen)
     G, b = fld.rows(near, fld.centre_jacobian(X, J), U_bar)
     # one row per point p = 1..H (S + 1), circle and obstacle
-    assert G.shape == (H * (S + 1) * len(FP2) * len(OBSTACLES), 3 * H)
-    Gb, bb = _brute_rows(X, J, U_bar, FP2, OBSTACLES, 0.03, gamma, S)
+    assert G.shape == (H * (S + 1) * len(FP2) * len(obstacles), 3 * H)
+    Gb, bb = _brute_rows(X, J, U_bar, FP2, obstacles, 0.03, gamma, S)
     np.testing.assert_allclose(G, Gb, atol=1e-9)
     np.testing.assert_allclose(b, bb, atol=1e-9)
 
@@ -157,6 +166,21 @@ def test_no_substeps_is_the_paper_constraint_exactly(gamma: float) -> None:
     np.testing.assert_array_equal(b, (-const[1:] + gamma * const[:-1])[act])
     v = gamma * near.h[:-1] - near.h[1:]
     assert fld.violation(near) == max(0.0, float(np.max(np.where(act, v, -np.inf))))
+
+
+def test_a_pose_inside_its_margin_must_leave_it_along_segment_0() -> None:
+    """The pose 0.02 m inside the margin (h_0 = -0.02, a constant): segment 0's sub-knots are
+    bounded by (1 - s) h_0, so standing still violates them by s |h_0| at most (the knot
+    1's plain constraint by |h_0|) and walking away satisfies them; plain h >= 0 at the
+    sub-knots would be violated near the pose by any command."""
+    fp = (FootprintCircle((0.2, 0.05), 0.2),)
+    fld = ObstacleField((Circle((0.2, 0.36), 0.1),), fp, 0.03, 1.0, 0.0, substeps=3)
+    stand = np.zeros((1, 6))
+    near = fld.near(fld.centres(stand))
+    assert near.h[0, 0, 0] == pytest.approx(-0.02, abs=1e-9)
+    assert fld.violation(near) == pytest.approx(0.02, abs=1e-9)  # knot 1 (s = 1)
+    away = np.array([[0.0, -0.1, 0.0, 0.0, 0.0, 0.0]])  # 0.1 m away from the circle
+    assert fld.violation(fld.near(fld.centres(away))) == 0.0
 
 
 # a box x in [0.3, 0.7], y in [0.05, 0.45]; one circle of 0.1 m at the base

@@ -136,3 +136,46 @@ def test_a_passage_narrower_than_the_grid_is_found_by_refining() -> None:
     walls: list[Obstacle] = [Box((2.0, 0.6085), (0.4, 1.217)), Box((2.0, 2.3385), (0.4, 1.323))]
     waypoints, _ = plan_path((0, 0, 4, 3), walls, (0.5, 1.447), (3.5, 1.447), 0.213, 0.05)
     assert polyline_min_distance(walls, waypoints) >= 0.213 - 0.05 / 8
+
+
+# a corridor y in [0, 0.6] between two walls, 4 m long
+CORRIDOR = [Box((2.0, -0.05), (4.0, 0.1)), Box((2.0, 0.65), (4.0, 0.1))]
+
+
+def _segment_min_distance(obstacles: list[Obstacle], a: np.ndarray, b: np.ndarray) -> float:
+    return polyline_min_distance(obstacles, np.vstack([a, b]))
+
+
+def test_a_start_closer_than_the_clearance_escapes_away_from_the_wall() -> None:
+    """The robot 0.1 m from the lower wall, clearance 0.2: refused without the escape; with it
+    the path starts at the pose, its first segment never comes closer than 0.1 m, and from the
+    first cell on it keeps the clearance."""
+    start, goal = (0.5, 0.1), (3.5, 0.3)
+    with pytest.raises(PlanningError) as err:
+        plan_path((0, -0.1, 4, 0.7), CORRIDOR, start, goal, 0.2, 0.05)
+    assert err.value.field == "start"
+    wps, length = plan_path((0, -0.1, 4, 0.7), CORRIDOR, start, goal, 0.2, 0.05,
+                            escape_start=True)
+    np.testing.assert_allclose(wps[0], start)
+    np.testing.assert_allclose(wps[-1], goal)
+    assert _segment_min_distance(CORRIDOR, wps[0], wps[1]) >= 0.1 - 1e-6
+    assert polyline_min_distance(CORRIDOR, wps[1:]) >= 0.2 - 1e-6
+    assert wps[1][1] >= 0.2 - 1e-9  # the first segment leads away from the wall
+    assert length <= 3.2  # and then on to the goal, no detour
+
+
+def test_start_escape_still_refuses_a_start_inside_or_boxed_in() -> None:
+    with pytest.raises(PlanningError) as err:  # inside a wall
+        plan_path((0, -0.1, 4, 0.7), CORRIDOR, (0.5, -0.02), (3.5, 0.3), 0.2, 0.05,
+                  escape_start=True)
+    assert err.value.field == "start"
+    # a 0.3 m wide, 4 m long pocket with clearance 0.2: no free cell near, nothing to escape to
+    pocket = [Box((2.0, -0.05), (4.0, 0.1)), Box((2.0, 0.35), (4.0, 0.1))]
+    with pytest.raises(PlanningError) as err:
+        plan_path((0, -0.1, 6, 2), pocket, (0.5, 0.1), (5.0, 1.0), 0.2, 0.05,
+                  escape_start=True)
+    assert err.value.field == "start" and "no free cell" in err.value.message
+    # the same pocket, the robot at its mouth: it escapes into the open
+    wps, _ = plan_path((0, -0.1, 6, 2), pocket, (3.9, 0.1), (5.0, 1.0), 0.2, 0.05,
+                       escape_start=True)
+    np.testing.assert_allclose(wps[0], (3.9, 0.1))
