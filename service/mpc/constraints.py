@@ -51,6 +51,15 @@ from service.geometry import distance_and_gradient as sd_grad
 from service.mpc.obstacle_set import obstacle_set
 from service.mpc.problem import FootprintCircle
 
+#: sub-knot rows only where the linearisation point is this close (m, beyond radius and margin):
+#: a sub-knot lies on a chord between two knots that keep their own rows, so only corners near
+#: the chord can cut it, and a DAQP row costs alike whether near or far -- the slack-relaxed QP
+#: has one variable per row, and with every sub-knot within the 1 m default prune distance its
+#: dense solve took 0.2 s on a slalom (2 shared cores), stalling the robot. A point pruned here
+#: that a QP step moves closer is still caught by the consistency check (``violation`` sees it,
+#: the next iteration adds its row).
+SUBKNOT_PRUNE = 0.25
+
 
 def _to_local_points(pts: FloatArray, origin: FloatArray) -> FloatArray:
     c, s = np.cos(origin[2]), np.sin(origin[2])
@@ -155,7 +164,8 @@ class ObstacleField:
 
     def __init__(self, obstacles: tuple[Obstacle, ...], footprint: tuple[FootprintCircle, ...],
                  margin: float, prune_distance: float, gamma: float,
-                 origin: FloatArray | None = None, substeps: int = 0) -> None:
+                 origin: FloatArray | None = None, substeps: int = 0,
+                 subknot_prune: float = SUBKNOT_PRUNE) -> None:
         self.world = obstacles
         self.origin = np.zeros(3) if origin is None else np.asarray(origin, dtype=np.float64)
         c, s = np.cos(self.origin[2]), np.sin(self.origin[2])
@@ -167,6 +177,7 @@ class ObstacleField:
         self.prune = float(prune_distance)
         self.gamma = float(gamma)
         self.substeps = int(substeps)
+        self.subknot_prune = min(float(subknot_prune), self.prune)
         # packed (and validated) once per obstacle tuple: vectorised distance queries
         self.packed = obstacle_set(obstacles)
         self.br = self.packed.br
@@ -249,8 +260,12 @@ class ObstacleField:
 
     def active(self, near: Near) -> BoolArray:
         """Mask (P, nc, m) of the (point p = 1..P, i, j) that get a constraint row (P = H with
-        no sub-knots)."""
+        no sub-knots): h_bar below ``prune_distance`` at a knot, below
+        min(``prune_distance``, ``subknot_prune``) at a sub-knot."""
         act = near.h[1:] < self.prune
+        if self.substeps > 0:
+            sub = np.arange(1, near.h.shape[0]) % (self.substeps + 1) != 0
+            act[sub] &= near.h[1:][sub] < self.subknot_prune
         if self.gamma > 0:
             prev, gam = self._pairs(near.h.shape[0])
             act |= (gam > 0)[:, None, None] & (near.h[prev] < self.prune)

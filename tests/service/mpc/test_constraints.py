@@ -3,6 +3,7 @@ import pytest
 
 from service.geometry import Box, Circle, Polygon, Segment, distance_and_gradient, signed_distance
 from service.mpc.constraints import (
+    SUBKNOT_PRUNE,
     ObstacleField,
     centre_jacobian,
     footprint_centres,
@@ -128,7 +129,8 @@ def test_rows_are_the_definition_and_every_point_counts(obstacles: tuple, gamma:
     H = 5
     X, J = _random_linearisation(rng, H)
     U_bar = rng.normal(size=3 * H)
-    fld = ObstacleField(obstacles, FP2, 0.03, 1e6, gamma, substeps=S)  # prune: nothing pruned
+    # nothing pruned
+    fld = ObstacleField(obstacles, FP2, 0.03, 1e6, gamma, substeps=S, subknot_prune=1e6)
     cen = fld.centres(X)
     assert cen.shape == (H * (S + 1) + 1, len(FP2), 2)
     near = fld.near(cen)
@@ -138,6 +140,25 @@ def test_rows_are_the_definition_and_every_point_counts(obstacles: tuple, gamma:
     Gb, bb = _brute_rows(X, J, U_bar, FP2, obstacles, 0.03, gamma, S)
     np.testing.assert_allclose(G, Gb, atol=1e-9)
     np.testing.assert_allclose(b, bb, atol=1e-9)
+
+
+def test_sub_knot_rows_are_pruned_closer_and_violations_still_seen() -> None:
+    rng = np.random.default_rng(3)
+    H, S = 5, 2
+    X, J = _random_linearisation(rng, H)
+    U_bar = rng.normal(size=3 * H)
+    full = ObstacleField(OBSTACLES, FP2, 0.03, 1.0, 0.0, substeps=S, subknot_prune=1.0)
+    fld = ObstacleField(OBSTACLES, FP2, 0.03, 1.0, 0.0, substeps=S)
+    assert fld.subknot_prune == SUBKNOT_PRUNE < 1.0
+    near = fld.near(fld.centres(X))
+    knot = np.arange(1, H * (S + 1) + 1) % (S + 1) == 0
+    h = near.h[1:]
+    expect = np.where(knot[:, None, None], h < 1.0, h < SUBKNOT_PRUNE)
+    np.testing.assert_array_equal(fld.active(near), expect)
+    G, _ = fld.rows(near, fld.centre_jacobian(X, J), U_bar)
+    assert G.shape[0] == int(expect.sum()) < int((h < 1.0).sum())
+    # every violated point has h < 0 < SUBKNOT_PRUNE: pruning changes no violation
+    assert fld.violation(near) == full.violation(full.near(full.centres(X)))
 
 
 @pytest.mark.parametrize("gamma", [0.0, 0.4])

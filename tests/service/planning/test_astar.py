@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 import pytest
 
@@ -142,7 +144,7 @@ def test_a_passage_narrower_than_the_grid_is_found_by_refining() -> None:
 CORRIDOR = [Box((2.0, -0.05), (4.0, 0.1)), Box((2.0, 0.65), (4.0, 0.1))]
 
 
-def _segment_min_distance(obstacles: list[Obstacle], a: np.ndarray, b: np.ndarray) -> float:
+def _segment_min_distance(obstacles: Sequence[Obstacle], a: np.ndarray, b: np.ndarray) -> float:
     return polyline_min_distance(obstacles, np.vstack([a, b]))
 
 
