@@ -304,6 +304,22 @@ class ObstacleField:
         act = self.active(near)
         return coef[act], rhs[act]
 
+    def slack_groups(self, near: Near) -> tuple[IndexArray, int]:
+        """The slack variable of each row of :meth:`rows` in the relaxed problem, and how many
+        there are: one per (segment end knot k, circle i, obstacle j), shared by the knot's row
+        and the sub-knot rows before it on that segment (the relaxed dense QP has a variable
+        per slack, so one per sub-knot row made it several times slower). Without sub-knots:
+        0..m-1, one slack per row as before."""
+        act = self.active(near)
+        p, i, j = np.nonzero(act)
+        if self.substeps <= 0:
+            return np.arange(p.shape[0]), int(p.shape[0])
+        step = self.substeps + 1
+        knot = (p + step) // step  # point p (0-based over 1..P) lies on segment ending there
+        key = (knot * act.shape[1] + i) * act.shape[2] + j
+        uniq, group = np.unique(key, return_inverse=True)
+        return group.astype(np.intp), int(uniq.shape[0])
+
     def min_clearance(self, centres: FloatArray, near: Near | None = None) -> float:
         """Exact min over the points 1..P (the steps 1..H and their sub-knots), circles and
         *all* obstacles of sd - r_i.

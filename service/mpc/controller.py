@@ -25,10 +25,12 @@ linearised dynamics match the true rollout to ``tolerance``), when the commands 
 after ``max_iterations`` or when ``time_budget_s`` is spent.
 
 Infeasibility. A hard QP that the backend reports infeasible is re-solved with one slack
-s >= 0 per distance row (cost rho_2 s^2 + rho_1 s); the answer is then "relaxed" and
-``violation`` says by how much the true prediction misses the constraints. If that fails as
-well the answer is "infeasible" with stop commands (zeros). Nothing here raises for an
-infeasible problem; only a malformed request raises InvalidInput naming its field.
+s >= 0 per distance row (with sub-knots: per knot row, shared with the sub-knot rows of the
+same circle and obstacle before it on its segment; cost rho_2 s^2 + rho_1 s); the answer is
+then "relaxed" and ``violation`` says by how much the true prediction misses the
+constraints. If that fails as well the answer is "infeasible" with stop commands (zeros).
+Nothing here raises for an infeasible problem; only a malformed request raises InvalidInput
+naming its field.
 """
 
 from __future__ import annotations
@@ -41,7 +43,7 @@ from typing import Any
 
 import numpy as np
 
-from service.arrays import FloatArray
+from service.arrays import FloatArray, IndexArray
 from service.errors import InvalidInput, KoopnavError
 from service.geometry import Obstacle
 from service.koopman.frames import to_local, to_world
@@ -252,8 +254,10 @@ def _difference_terms(H: int, R: FloatArray, u_prev: FloatArray) -> tuple[FloatA
 
 
 def build_qp(ctx: Context, X: FloatArray, J: FloatArray, U_bar: FloatArray,
-             G: FloatArray, b: FloatArray, relaxed: bool) -> QP:
-    """The condensed QP around (U_bar, X = X(U_bar), J = dX/dU) with rows G U >= b."""
+             G: FloatArray, b: FloatArray, relaxed: bool,
+             groups: tuple[IndexArray, int] | None = None) -> QP:
+    """The condensed QP around (U_bar, X = X(U_bar), J = dX/dU) with rows G U >= b;
+    relaxed: slack ``groups[0][r]`` of ``groups[1]`` on row r (default one per row)."""
     H, N = ctx.H, 3 * ctx.H
     keep = ctx.w > 0  # drop unweighted outputs (velocities by default)
     Jm = J[:, keep, :].reshape(-1, N)
@@ -266,14 +270,20 @@ def build_qp(ctx: Context, X: FloatArray, J: FloatArray, U_bar: FloatArray,
     m = G.shape[0]
     if not relaxed or m == 0:
         return QP(P, q, G, b, np.full(m, np.inf), ctx.lo, ctx.hi)
-    # slack s_r >= 0 per row: G U + s >= b, cost rho_2 s^2 + rho_1 s
-    Ps = np.zeros((N + m, N + m))
+    # slack s_g >= 0 per group (default per row): G U + E s >= b, cost rho_2 s^2 + rho_1 s
+    if groups is None:
+        ns, E = m, np.eye(m)
+    else:
+        ns = groups[1]
+        E = np.zeros((m, ns))
+        E[np.arange(m), groups[0]] = 1.0
+    Ps = np.zeros((N + ns, N + ns))
     Ps[:N, :N] = P
-    Ps[N:, N:] = 2.0 * ctx.req.slack_l2 * np.eye(m)
-    qs = np.concatenate([q, np.full(m, ctx.req.slack_l1)])
-    Gs = np.hstack([G, np.eye(m)])
-    return QP(Ps, qs, Gs, b, np.full(m, np.inf), np.concatenate([ctx.lo, np.zeros(m)]),
-              np.concatenate([ctx.hi, np.full(m, np.inf)]))
+    Ps[N:, N:] = 2.0 * ctx.req.slack_l2 * np.eye(ns)
+    qs = np.concatenate([q, np.full(ns, ctx.req.slack_l1)])
+    Gs = np.hstack([G, E])
+    return QP(Ps, qs, Gs, b, np.full(m, np.inf), np.concatenate([ctx.lo, np.zeros(ns)]),
+              np.concatenate([ctx.hi, np.full(ns, np.inf)]))
 
 
 # --------------------------------------------------------------------------- the loop
@@ -296,14 +306,15 @@ def qp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, rela
     Xl, J = ctx.predictor.linearize(U_bar)
     Jc = ctx.field.centre_jacobian(Xl, J)
     G, b = ctx.field.rows(near, Jc, U_bar)
+    groups = ctx.field.slack_groups(near) if relaxed else None
     remaining = ctx.remaining()
-    n = 3 * ctx.H + (G.shape[0] if relaxed else 0)
+    n = 3 * ctx.H + (groups[1] if groups is not None else 0)
     if remaining is not None and dense_solve_seconds(n, G.shape[0]) > remaining:
         # Admission, before anything is built: no backend's time limit can interrupt its
         # first factorisation (DAQP spent 27 s in one on a 2150-variable relaxed problem).
         ctx.add_time("build", time.perf_counter() - t)
         return StepOutcome(False, "time_limit")
-    qp = build_qp(ctx, Xl, J, U_bar, G, b, relaxed)
+    qp = build_qp(ctx, Xl, J, U_bar, G, b, relaxed, groups)
     ctx.add_time("build", time.perf_counter() - t)
     remaining = ctx.remaining()
     sol = get_solver(ctx.req.solver)(qp, np.concatenate([U_bar, np.zeros(qp.n - U_bar.shape[0])]),

@@ -161,6 +161,30 @@ def test_sub_knot_rows_are_pruned_closer_and_violations_still_seen() -> None:
     assert fld.violation(near) == full.violation(full.near(full.centres(X)))
 
 
+def test_relaxed_slacks_are_shared_along_a_segment() -> None:
+    """One slack per (segment end knot, circle, obstacle): the knot's row and the sub-knot rows
+    before it; without sub-knots one per row (0..m-1, the relaxed QP as before)."""
+    rng = np.random.default_rng(4)
+    H = 4
+    X, _ = _random_linearisation(rng, H)
+    for S in (0, 2):
+        fld = ObstacleField(OBSTACLES, FP2, 0.03, 1e6, 0.0, substeps=S, subknot_prune=1e6)
+        near = fld.near(fld.centres(X))
+        group, n = fld.slack_groups(near)
+        m = H * (S + 1) * len(FP2) * len(OBSTACLES)
+        assert group.shape == (m,)
+        if S == 0:
+            np.testing.assert_array_equal(group, np.arange(m))
+            continue
+        assert n == H * len(FP2) * len(OBSTACLES)
+        p, i, j = np.nonzero(fld.active(near))
+        seg = p // (S + 1)  # 0-based segment of point p + 1
+        for g in range(n):  # a group is one segment, circle and obstacle, all S + 1 points
+            rows = group == g
+            assert rows.sum() == S + 1
+            assert len({*zip(seg[rows], i[rows], j[rows], strict=True)}) == 1
+
+
 @pytest.mark.parametrize("gamma", [0.0, 0.4])
 def test_no_substeps_is_the_paper_constraint_exactly(gamma: float) -> None:
     """substeps = 0: the knots' centres, active mask, rows and violation of the constraint
