@@ -388,8 +388,12 @@ class _ControllerFields(Body):
         "pose -> step 1, step k -> k + 1) that get the obstacle constraint too, linearised like "
         "the steps'; 0 = the paper's constraint at the steps only. The steps are the model's dt "
         "(0.5 s) apart, and between them the footprint can cut a wall corner that both steps "
-        f"clear. Default {DEFAULT_SUBSTEPS}. With cbf_gamma the sub-steps get the plain "
-        "constraint (the decay stays between steps); the IPOPT solver constrains the steps only")
+        f"clear. Default {DEFAULT_SUBSTEPS}, measured on generated maps (docs/navigation.md): "
+        "collision-free 94 % of 100 episodes against 82 % with 0, wall contacts 19 against 50 "
+        "ticks, solve time about 2x. On segment 0 the bound is h >= (1 - s) min(h_0, 0): a robot "
+        "already inside its margin leaves it along the segment. With cbf_gamma the sub-steps get "
+        "the plain constraint (the decay stays between steps); the IPOPT solver constrains the "
+        "steps only")
     solver: str = Field(default=DEFAULT_SOLVER, min_length=1, max_length=64,
                         description=f'"{DEFAULT_SOLVER}" (default, dense active-set QP), "osqp", '
                         '"piqp", "clarabel", "ipopt" (the paper\'s NLP) or another registered '

@@ -51,8 +51,12 @@ DEFAULT_FOOTPRINT: tuple[FootprintCircle, ...] = (FootprintCircle((0.0, 0.0), 0.
 MAX_SUBSTEPS = 8
 
 #: sub-knots per segment whose interpolated footprint centres are constrained too
-#: (:mod:`service.mpc.constraints`); 0 = the paper's constraint at the knots only
-DEFAULT_SUBSTEPS = 0
+#: (:mod:`service.mpc.constraints`); 0 = the paper's constraint at the knots only. Measured on
+#: the generated maps (issue 13, 20 per family, the same 100 episodes each, docs/navigation.md
+#: "Sub-knot constraints"): collision-free 82 % with 0 (main before), 90 % with 1, 92 % with 2,
+#: 94 % with 3; wall contact ticks 50 -> 21, 22, 19; solve p50 2.6 -> 5.0 ms per replan with 3
+#: (benchmarks/bench_mpc_overhead.py --only-substeps: x1.35-1.71 the whole call)
+DEFAULT_SUBSTEPS = 3
 
 
 def _zeros3() -> FloatArray:
