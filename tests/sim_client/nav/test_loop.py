@@ -230,3 +230,13 @@ def test_path_clearance_fallback_only_on_no_path() -> None:
     run_episode(sc, NavConfig(model_id="m", path_clearance_extra=()), client, robot, robot,
                 (1.5, 1.5))
     assert client.tried == [pytest.approx(S.half_width(sc.footprint))]
+
+
+def test_substeps_are_sent_only_when_given() -> None:
+    """``--substeps`` reaches the session body; left out, the service's default applies."""
+    from sim_client.nav.loop import session_body
+
+    sc = S.load("corridor_70").with_footprint("g1_measured")
+    assert "substeps" not in session_body(sc, NavConfig(model_id="m"), (0.5, 0.5), (1.5, 1.5))
+    body = session_body(sc, NavConfig(model_id="m", substeps=0), (0.5, 0.5), (1.5, 1.5))
+    assert body["substeps"] == 0
