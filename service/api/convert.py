@@ -66,7 +66,10 @@ def obstacles(bodies: Sequence[ObstacleBody], settings: Settings) -> tuple[Obsta
 def check_mpc_size(horizon: int, circles: int, n_obstacles: int, settings: Settings) -> None:
     """Refuse an MPC problem whose distance rows (horizon x footprint circles x obstacles)
     exceed ``max_mpc_rows``, before anything is built: each row is a dense QP row and, in the
-    slack relaxation, a variable, so the solver's cost grows with its cube."""
+    slack relaxation, a variable, so the solver's cost grows with its cube. The sub-knot rows
+    (``substeps``) are not counted: they exist only within 0.25 m of an obstacle
+    (``constraints.SUBKNOT_PRUNE``) and share the knots' slack variables, and a QP too large
+    for the time budget is still refused before it is built (``qp.dense_solve_seconds``)."""
     rows = horizon * circles * n_obstacles
     if rows > settings.max_mpc_rows:
         raise InvalidInput(
