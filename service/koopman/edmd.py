@@ -63,14 +63,15 @@ class GramAccumulator:
         holds psi_k = [phi(x_k); u_k], and the targets are the next column's first
         ``n_targets`` rows, phi(x_{k+1}). The last column of each window has no successor:
         its command rows must be zero (it then adds nothing to the command part of the sums).
-        Both sums are formed on the whole buffer, without copying it, and the terms that do not
-        belong to a transition are taken back out:
 
-            G = F F^T - F_last F_last^T           (F_last: the w last columns),
-            H = F'[:, 1:] F[:, :-1]^T - (the w - 1 pairs across a window boundary).
-
-        This costs one product more per 1/L of the data than :meth:`update_t` with a compacted
-        copy, and saves the two copies of the data, which took as long as the products here.
+        The sums are formed over the transitions themselves, from compacted copies of the
+        regressor and target columns. Not as the whole buffer's products minus the terms that
+        belong to no transition (G = F F^T - F_last F_last^T, the copy-free form this replaced):
+        that subtraction cancels catastrophically where a feature is large at the windows' last
+        steps and small elsewhere, and with 2-state windows (half the columns subtracted) it
+        made diagonal entries of G negative; the demo's Koopman PA (w=2) then came out with
+        spectral radius 5728 before clipping and 4x the position error (issue 13 part D: rmse_pos
+        0.088 against 0.027 m on the demo's data), and its episodes touched the walls.
         """
         f, N = F.shape
         if f != self.n_features or N % L:
@@ -78,15 +79,12 @@ class GramAccumulator:
         if N == 0 or L < 2:
             return
         p = self.n_targets
-        last = F[:, L - 1 :: L]
+        win = F.reshape(f, N // L, L)
+        psi = win[:, :, :-1].reshape(f, -1)  # copies: the regressors of every transition
+        target = win[:p, :, 1:].reshape(p, -1)
         # numpy runs A @ A.T as BLAS syrk and fills in the other triangle itself.
-        self.G += F @ F.T
-        self.G -= last @ last.T
-        # H^T = F[:, :-1] F[:p, 1:]^T is the orientation BLAS reads fastest from the shifted view.
-        h_t = F[:, :-1] @ F[:p, 1:].T
-        if N > L:
-            h_t -= F[:, L - 1 : -1 : L] @ F[:p, L::L].T
-        self.H += h_t.T
+        self.G += psi @ psi.T
+        self.H += target @ psi.T
         self.count += (N // L) * (L - 1)
 
     def update(self, psi: FloatArray, target: FloatArray) -> None:

@@ -115,6 +115,20 @@ def test_update_windows_equals_the_sums_over_compacted_transitions(w: int, L: in
     np.testing.assert_array_equal(got.G, got.G.T)
 
 
+def test_update_windows_is_exact_where_the_last_steps_dominate() -> None:
+    """A feature of 1e-3 at every transition's regressor and 1e8 at the windows' last steps:
+    G's entry is w x 1e-6 exactly (the copy-free form, F F^T minus the last columns' products,
+    cancelled it to garbage, even below zero)."""
+    w, L = 50, 2
+    F = np.zeros((2, w, L))
+    F[0, :, 0], F[0, :, 1] = 1e-3, 1e8
+    F[1, :, 0] = 1.0  # a command, zero at the last step
+    acc = GramAccumulator(2, 1)
+    acc.update_windows(np.ascontiguousarray(F.reshape(2, -1)), L)
+    assert acc.G[0, 0] == pytest.approx(w * 1e-6, rel=1e-12)
+    assert acc.H[0, 0] == pytest.approx(w * 1e-3 * 1e8, rel=1e-12)
+
+
 def test_update_windows_rejects_a_buffer_that_is_not_whole_windows() -> None:
     with pytest.raises(ValueError, match="n_features"):
         GramAccumulator(3, 2).update_windows(np.zeros((3, 10)), 4)
