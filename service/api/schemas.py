@@ -11,7 +11,8 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from service.geometry import MAX_COORDINATE
 from service.koopman.spec import ModelKind
-from service.mpc.problem import DEFAULT_SOLVER
+from service.mpc.problem import DEFAULT_SOLVER, DEFAULT_SUBSTEPS, MAX_SUBSTEPS
+from service.robot import PATH_CLEARANCE_EXTRA
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 #: a world coordinate, heading or length (m, rad): finite and within +-MAX_COORDINATE, so that
@@ -385,6 +386,18 @@ class _ControllerFields(Body):
         description="discrete CBF h(x_{k+1}) >= gamma h(x_k), gamma in [0, 1); null: plain "
         "distance constraints"
     )
+    substeps: int = Field(
+        default=DEFAULT_SUBSTEPS, ge=0, le=MAX_SUBSTEPS,
+        description="footprint positions interpolated on each segment of the prediction (current "
+        "pose -> step 1, step k -> k + 1) that get the obstacle constraint too, linearised like "
+        "the steps'; 0 = the paper's constraint at the steps only. The steps are the model's dt "
+        "(0.5 s) apart, and between them the footprint can cut a wall corner that both steps "
+        f"clear. Default {DEFAULT_SUBSTEPS}, measured on generated maps (docs/navigation.md): "
+        "collision-free 94 % of 100 episodes against 82 % with 0, wall contacts 19 against 50 "
+        "ticks, solve time about 2x. On segment 0 the bound is h >= (1 - s) min(h_0, 0): a robot "
+        "already inside its margin leaves it along the segment. With cbf_gamma the sub-steps get "
+        "the plain constraint (the decay stays between steps); the IPOPT solver constrains the "
+        "steps only")
     solver: str = Field(default=DEFAULT_SOLVER, min_length=1, max_length=64,
                         description=f'"{DEFAULT_SOLVER}" (default, dense active-set QP), "osqp", '
                         '"piqp", "clarabel", "ipopt" (the paper\'s NLP) or another registered '
@@ -422,6 +435,10 @@ class MPCOut(BaseModel):
 # ---------------------------------------------------------------- sessions
 
 
+#: the A* clearances a session tries beyond the half width, in words
+_EXTRAS = ", else plus ".join(f"{e:g} m" for e in PATH_CLEARANCE_EXTRA)
+
+
 class SessionBody(_ControllerFields):
     bounds: Annotated[list[Coordinate], Field(min_length=4, max_length=4)] | None = Field(
         default=None,
@@ -443,8 +460,13 @@ class SessionBody(_ControllerFields):
         default=None,
         description="A* inflation (m); default: the footprint's half width across its heading "
         "(max |dy| + r; the robot walks along the path, and the MPC keeps the whole footprint "
-        "plus `margin` clear). The circumscribed radius would close doors the robot fits "
-        "through (g1: 0.46 m, no 80 cm passage)",
+        f"plus `margin` clear) plus {_EXTRAS}, else the half width itself: the "
+        "first that leaves a path. A path at the half width hugs every corner and the MPC "
+        "rides its margin through the turns (measured: maze episodes touched the walls 10 of "
+        "10 times, 0 of 10 with + 0.1 m); the narrow passages still get the half width. The "
+        "circumscribed radius would close doors the robot fits through (g1: 0.46 m, no 80 cm "
+        "passage). A start (the robot's pose) closer to a wall than the clearance is no error: "
+        "the path first leads away from it to the nearest free cell without coming closer",
     )
     resolution: Length | None = Field(default=None, description="A* grid cell (m)")
     goal_tolerance: Length = Field(default=0.2, description="goal reached within (m)")
