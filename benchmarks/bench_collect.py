@@ -7,19 +7,26 @@ paper's dataset (section V-B: 150 trajectories x 150 s at 50 Hz, plus our 1 s se
 ``robot_seconds / RTF`` of the best case.
 
 Physics-only baseline (issue 16; same model, same process, same core, same run): one batch is
-simulated by the collector's own loop (``_simulate``: read-out, observation, batched policy,
-10 engine-PD physics steps per tick), recording every robot's actuator targets and active mask;
-then the same physics is replayed from the same initial states without the policy, (a) as a
-Python loop of ``mj_step(nstep=10)`` per robot and tick, and (b) through MuJoCo's ``rollout``
-module (C threads, one thread per worker, open-loop controls). The replay reaches the same final
-states (checked), so the fraction ``physics-only time / collector time`` is the share of the
-collector's time that is physics; the rest is split into the policy, and read-out + observation
-+ Python (timed inside the same run).
+simulated by the collector's own loop (``_simulate`` on a ``G1StackedSim``: read-out,
+observation, batched policy, one ``mujoco.batch`` call of 10 engine-PD physics steps per tick),
+recording every robot's actuator targets and active mask; then the same physics is replayed
+from the same initial states without the policy, (a) as a Python loop of ``mj_step(nstep=10)``
+per robot and tick (one ``MjData`` each: the issue's baseline), (b) through the same
+``mujoco.batch.Batch.step`` call the collector makes, and (c) through MuJoCo's ``rollout``
+module (C threads, one thread per worker, open-loop controls, every physics step's state
+recorded). Each replay reaches the same final states (checked), so ``physics-only time /
+collector time`` is the share of the collector's time that is physics; the rest is split into
+the policy, and read-out + observation + Python (timed inside the same run). The fractions are
+given in wall time and in this thread's CPU time (``time.thread_time``: the same ratio, less
+disturbed by other jobs on shared cores). ``--repeats``
+runs the whole set that many times interleaved; the fractions reported are the medians of the
+per-repeat ratios.
 
 Usage::
 
     KOOPNAV_G1_ASSETS=../shared/g1 python benchmarks/bench_collect.py out.json \
-        [--duration 20] [--workers 1 2] [--batch-sizes 4 8 16] [--baseline-batch 8]
+        [--duration 20] [--workers 1 2] [--batch-sizes 4 8 16] [--baseline-batch 8] \
+        [--repeats 3] [--baseline-only]
 """
 
 from __future__ import annotations
@@ -45,57 +52,29 @@ from sim_client.data import collect as collect_mod  # noqa: E402
 from sim_client.data.collect import CollectConfig, collect  # noqa: E402
 
 
-def physics_baseline(batch_size: int, duration_s: float, assets: str | None,
-                     threads: list[int]) -> dict:
-    """Collector loop vs the same physics without the policy (module docstring)."""
+def _collector_run(batch_size: int, duration_s: float, assets: str | None) -> dict:
+    """One batch through the collector's loop, timed, recording the physics' inputs."""
     import mujoco
 
     from sim_client.g1 import constants as C
     from sim_client.g1.assets import resolve_dir
     from sim_client.g1.policy import BatchedPolicy
-    from sim_client.g1.sim import G1BatchSim
+    from sim_client.g1.sim import G1StackedSim
 
     cfg = CollectConfig(trajectories=batch_size, duration_s=duration_s, strategy="all",
                         seed=123, batch_size=batch_size)
     weights = collect_mod._policy_weights(resolve_dir(assets))
     n = batch_size
-    sim = G1BatchSim(n, assets, policy=BatchedPolicy.from_state_dict(weights, n),
-                     init_noise=cfg.init_noise)
+    sim = G1StackedSim(n, assets, policy=BatchedPolicy.from_state_dict(weights, n),
+                       init_noise=cfg.init_noise)
     plans = [collect_mod.plan(cfg, i) for i in range(n)]
     for j, (_, _, reset_ss) in enumerate(plans):
         sim.reset(j, reset_ss)
     m = sim.model
-    spec = mujoco.mjtState.mjSTATE_FULLPHYSICS
-    nstate = mujoco.mj_stateSize(m, spec)
-    init = np.empty((n, nstate))
-    for j, d in enumerate(sim.datas):
-        mujoco.mj_getState(m, d, init[j], spec)
+    init = sim.batch.state.copy()  # mjSTATE_INTEGRATION rows
     ctrls: list[np.ndarray] = []
     actives: list[np.ndarray] = []
-    policy_s = 0.0
-    policy = sim.policy
-
-    def timed_policy(obs: np.ndarray) -> np.ndarray:
-        nonlocal policy_s
-        t = time.perf_counter()
-        out = policy(obs)
-        policy_s += time.perf_counter() - t
-        return out
-
-    sim.policy = timed_policy  # type: ignore[assignment]
-    step = sim.step
-    step_s = 0.0
-
-    def recording_step(command: np.ndarray) -> None:
-        nonlocal step_s
-        actives.append(sim.active.copy())
-        t = time.perf_counter()
-        step(command)
-        step_s += time.perf_counter() - t
-        ctrls.append(np.stack([d.ctrl for d in sim.datas]))
-
-    sim.step = recording_step  # type: ignore[method-assign]
-    parts = {"readout": 0.0, "observation": 0.0}
+    parts = {"policy": 0.0, "readout": 0.0, "observation": 0.0}
 
     def timed(name: str, fn):
         def call(*a):
@@ -106,66 +85,152 @@ def physics_baseline(batch_size: int, duration_s: float, assets: str | None,
 
         return call
 
+    sim.policy = timed("policy", sim.policy)
+    step = sim.step
+
+    def recording_step(command: np.ndarray) -> None:
+        actives.append(sim.active.copy())
+        step(command)
+        ctrls.append(sim.ctrl.copy())
+
+    sim.step = recording_step  # type: ignore[method-assign]
     sim.readout = timed("readout", sim.readout)  # type: ignore[method-assign]
     sim.observation = timed("observation", sim.observation)  # type: ignore[method-assign]
     settle, rows_n = collect_mod._ticks(cfg.settle_s), collect_mod._ticks(cfg.duration_s) + 1
     sched = np.stack([p[1].commands for p in plans])
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     collect_mod._simulate(sim, sched, settle, rows_n)
-    loop_s = time.perf_counter() - t0
-    final = np.stack([np.concatenate([d.qpos, d.qvel]) for d in sim.datas])
-    U, act = np.stack(ctrls, axis=1), np.stack(actives, axis=1)  # (n, ticks, nu), (n, ticks)
-    ticks = U.shape[1]
-    robot_s = float(act.sum()) * C.POLICY_DT
+    loop_s, loop_cpu = time.perf_counter() - t0, time.thread_time() - c0
+    # the recording itself (two copies per tick) is not the collector's: time it and take it off
+    t0, c0 = time.perf_counter(), time.thread_time()
+    for _ in range(len(ctrls)):
+        actives.append(sim.active.copy())
+        ctrls.append(sim.ctrl.copy())
+    loop_s -= time.perf_counter() - t0
+    loop_cpu -= time.thread_time() - c0
+    k = len(ctrls) // 2
+    U, act = np.stack(ctrls[:k], axis=1), np.stack(actives[:k], axis=1)  # (n, ticks, nu)
+    return {"model": m, "init": init, "U": U, "act": act, "loop_s": loop_s, "loop_cpu_s": loop_cpu,
+            "parts": parts,
+            "final": np.concatenate([sim.qpos, sim.qvel], axis=1),
+            "robot_s": float(act.sum()) * C.POLICY_DT, "n": n,
+            "decimation": C.DECIMATION, "mujoco": mujoco}
 
-    # (a) the same physics, Python loop of mj_step(nstep=10), no policy
+
+def _replays(run: dict, threads: list[int]) -> dict:
+    """The same physics without the policy: (a) mj_step loop, (b) batch, (c) rollout."""
+    mujoco, m, init, U, act = run["mujoco"], run["model"], run["init"], run["U"], run["act"]
+    n, dec, final = run["n"], run["decimation"], run["final"]
+    spec = mujoco.mjtState.mjSTATE_INTEGRATION
+    ticks = U.shape[1]
+    out: dict = {}
+    # (a) a Python loop of mj_step(nstep=10) over one MjData per robot
     datas = [mujoco.MjData(m) for _ in range(n)]
     for j, d in enumerate(datas):
         mujoco.mj_setState(m, d, init[j], spec)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     for k in range(ticks):
         for j, d in enumerate(datas):
             if act[j, k]:
                 d.ctrl[:] = U[j, k]
-                mujoco.mj_step(m, d, nstep=C.DECIMATION)
-    loop_phys_s = time.perf_counter() - t0
+                mujoco.mj_step(m, d, nstep=dec)
+    out["mj_step_loop_s"] = time.perf_counter() - t0
+    out["mj_step_loop_cpu_s"] = time.thread_time() - c0
     replay = np.stack([np.concatenate([d.qpos, d.qvel]) for d in datas])
-    out: dict = {
-        "batch_size": n, "ticks": ticks, "simulated_robot_s": robot_s,
-        "collector_loop_s": loop_s, "collector_rtf": robot_s / loop_s,
-        "policy_s": policy_s, "step_s_incl_policy": step_s,
-        "readout_s": parts["readout"], "observation_s": parts["observation"],
-        "rest_python_s": loop_s - loop_phys_s - policy_s - parts["readout"]
-        - parts["observation"],
-        "physics_mj_step_loop_s": loop_phys_s, "physics_mj_step_loop_rtf": robot_s / loop_phys_s,
-        "fraction_of_physics_only_mj_step": loop_phys_s / loop_s,
-        "policy_share_of_collector": policy_s / loop_s,
-        "replay_max_abs_state_diff": float(np.max(np.abs(replay - final))),
-        "all_active": bool(act.all()),
-        "rollout": {},
-    }
-    # (b) MuJoCo's rollout module: controls per physics step (each tick's target held 10 steps)
+    out["mj_step_loop_max_abs_state_diff"] = float(np.max(np.abs(replay - final)))
+    # (b) the collector's own physics call, mujoco.batch.Batch.step, without the policy
+    from mujoco import batch
+
+    b = batch.Batch(m, n, nthread=1)
+    b.state[:] = init
+    ctrl = b.bind("ctrl")
+    every = np.arange(n)
+    t0, c0 = time.perf_counter(), time.thread_time()
+    for k in range(ticks):
+        a = act[:, k]
+        if a.all():
+            ctrl[:] = U[:, k]
+            b.step(nstep=dec)
+        else:
+            ids = every[a]
+            ctrl[ids] = U[ids, k]
+            b.step(ids, nstep=dec)
+    out["batch_step_s"] = time.perf_counter() - t0
+    out["batch_step_cpu_s"] = time.thread_time() - c0
+    q = np.concatenate([b.bind("qpos"), b.bind("qvel")], axis=1)
+    out["batch_max_abs_state_diff"] = float(np.max(np.abs(q - final)))
+    # (c) MuJoCo's rollout module: controls per physics step (each tick's target held 10 steps)
+    out["rollout"] = {}
     if act.all():
         from mujoco import rollout
 
-        control = np.repeat(U, C.DECIMATION, axis=1)
+        full = mujoco.mjtState.mjSTATE_FULLPHYSICS
+        init_full = np.empty((n, mujoco.mj_stateSize(m, full)))
+        d = mujoco.MjData(m)
+        for j in range(n):
+            mujoco.mj_setState(m, d, init[j], spec)
+            mujoco.mj_getState(m, d, init_full[j], full)
+        control = np.repeat(U, dec, axis=1)
         for nt in threads:
             rd = [mujoco.MjData(m) for _ in range(nt)]
-            rollout.rollout(m, rd, init, control[:, :10])  # warm-up: thread pool, allocations
+            rollout.rollout(m, rd, init_full, control[:, :10])  # warm-up: pool, allocations
             t0 = time.perf_counter()
-            state, _ = rollout.rollout(m, rd, init, control)
+            state, _ = rollout.rollout(m, rd, init_full, control)
             sec = time.perf_counter() - t0
-            end = state[:, -1]
             q = np.empty((n, m.nq + m.nv))
             for j in range(n):
-                d = mujoco.MjData(m)
-                mujoco.mj_setState(m, d, end[j], spec)
+                mujoco.mj_setState(m, d, state[j, -1], full)
                 q[j] = np.concatenate([d.qpos, d.qvel])
-            out["rollout"][str(nt)] = {
-                "seconds": sec, "rtf": robot_s / sec,
-                "collector_fraction_if_1_thread": sec / loop_s if nt == 1 else None,
-                "final_state_max_abs_diff": float(np.max(np.abs(q - final))),
-            }
+            out["rollout"][str(nt)] = {"seconds": sec,
+                                       "final_state_max_abs_diff": float(np.max(np.abs(q - final)))}
+    return out
+
+
+def physics_baseline(batch_size: int, duration_s: float, assets: str | None,
+                     threads: list[int], repeats: int = 1) -> dict:
+    """Collector loop vs the same physics without the policy (module docstring), ``repeats``
+    times interleaved; medians of the per-repeat figures."""
+    reps = []
+    for _ in range(repeats):
+        run = _collector_run(batch_size, duration_s, assets)
+        rep = _replays(run, threads)
+        loop_s, parts, robot_s = run["loop_s"], run["parts"], run["robot_s"]
+        reps.append({
+            "collector_loop_s": loop_s,
+            "policy_s": parts["policy"], "readout_s": parts["readout"],
+            "observation_s": parts["observation"],
+            "rest_python_s": loop_s - rep["batch_step_s"] - sum(parts.values()),
+            "physics_mj_step_loop_s": rep["mj_step_loop_s"],
+            "physics_batch_s": rep["batch_step_s"],
+            "fraction_of_physics_only_mj_step": rep["mj_step_loop_s"] / loop_s,
+            "fraction_of_physics_only_batch": rep["batch_step_s"] / loop_s,
+            "collector_loop_cpu_s": run["loop_cpu_s"],
+            "physics_mj_step_loop_cpu_s": rep["mj_step_loop_cpu_s"],
+            "cpu_fraction_of_physics_only_mj_step": rep["mj_step_loop_cpu_s"]
+            / run["loop_cpu_s"],
+            "fraction_of_rollout_1_thread": (rep["rollout"]["1"]["seconds"] / loop_s
+                                             if "1" in rep["rollout"] else None),
+            "policy_share_of_collector": parts["policy"] / loop_s,
+            "replay_max_abs_state_diff": max(rep["mj_step_loop_max_abs_state_diff"],
+                                             rep["batch_max_abs_state_diff"]),
+            "rollout": rep["rollout"],
+            "simulated_robot_s": robot_s,
+            "all_active": bool(run["act"].all()),
+        })
+
+    def med(key: str) -> float | None:
+        vals = [r[key] for r in reps if r[key] is not None]
+        return float(np.median(vals)) if vals else None
+
+    keys = [k for k in reps[0] if isinstance(reps[0][k], float)]
+    out: dict = {"batch_size": batch_size, "repeats": repeats,
+                 "ticks": round(reps[0]["simulated_robot_s"] / batch_size / 0.02),
+                 "median": {k: med(k) for k in keys}, "runs": reps,
+                 "load_average_before": os.getloadavg()}
+    loop_s = out["median"]["collector_loop_s"]
+    out["collector_rtf"] = reps[0]["simulated_robot_s"] / loop_s
+    out["physics_mj_step_loop_rtf"] = reps[0]["simulated_robot_s"] / out["median"][
+        "physics_mj_step_loop_s"]
     return out
 
 
@@ -201,10 +266,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[4, 8, 16])
     p.add_argument("--assets", default=None, help="assets dir (default: $KOOPNAV_G1_ASSETS)")
     p.add_argument("--baseline-batch", type=int, default=8, help="batch of the physics baseline")
+    p.add_argument("--repeats", type=int, default=3, help="physics-baseline repeats (median)")
+    p.add_argument("--baseline-only", action="store_true", help="skip the collection cases")
     args = p.parse_args(argv)
     base = physics_baseline(args.baseline_batch, args.duration, args.assets,
-                            sorted(set([1, *args.workers])))
-    print(json.dumps(base, indent=2), flush=True)
+                            sorted(set([1, *args.workers])), args.repeats)
+    base["load_average_after"] = os.getloadavg()
+    print(json.dumps(base["median"], indent=2), flush=True)
+    if args.baseline_only:
+        Path(args.out).parent.mkdir(parents=True, exist_ok=True)
+        Path(args.out).write_text(json.dumps({"physics_baseline": base}, indent=2) + "\n")
+        return 0
 
     settle = CollectConfig(trajectories=1, duration_s=1.0).settle_s
     paper_robot_s = PAPER_TRAJECTORIES * (PAPER_DURATION_S + settle)

@@ -54,7 +54,7 @@ from sim_client.errors import ConfigError
 from sim_client.g1 import constants as C
 from sim_client.g1.assets import check
 from sim_client.g1.policy import BatchedPolicy, load_weights
-from sim_client.g1.sim import G1BatchSim
+from sim_client.g1.sim import G1Sim, G1StackedSim, readout_of
 
 #: a batch reports its progress every this many policy ticks (0.5 s of simulated time)
 REPORT_TICKS = 25
@@ -144,13 +144,18 @@ def batches(cfg: CollectConfig) -> list[list[int]]:
     return [list(range(s, min(s + b, n))) for s in range(0, n, b)]
 
 
-def _simulate(sim: G1BatchSim, sched: np.ndarray, settle: int, rows_n: int,
+def _simulate(sim: G1Sim, sched: np.ndarray, settle: int, rows_n: int,
               advance: Advance | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Run the batch: ``settle`` ticks of zero command, then the schedules (n, rows_n, 3),
     logging every read-out after the settle. Returns the log (n, rows_n, columns; NaN after
     a robot's end) and each robot's first fallen tick (-1: none). ``advance`` gets the
     robot-seconds simulated every REPORT_TICKS steps, and the rest when the batch ends: n x
-    (settle + rows_n - 1) ticks in all, whether or not robots fell."""
+    (settle + rows_n - 1) ticks in all, whether or not robots fell.
+
+    Per tick only the fall test runs, and the logged ticks keep a snapshot of the read-out's
+    inputs (``sim.planar_state()`` and the step counters); the read-out of all logged ticks
+    is one vectorised :func:`~sim_client.g1.sim.readout_of` at the end (the same elementwise
+    arithmetic as a read-out per tick, so the same numbers)."""
     n = sim.n
     total = settle + rows_n
     reported = 0  # steps credited to ``advance``
@@ -162,11 +167,13 @@ def _simulate(sim: G1BatchSim, sched: np.ndarray, settle: int, rows_n: int,
             reported = steps
 
     zero = np.zeros((n, 3))
-    log = np.full((n, rows_n, len(LOG_COLUMNS)), np.nan)
+    q_at = np.empty((rows_n, n, 7))  # qpos[:, :7] at each logged tick
+    v_at = np.empty((rows_n, n, 6))  # qvel[:, :6]
+    steps_at = np.empty((rows_n, n), dtype=np.int64)
+    logged = 0
     fall_tick = np.full(n, -1, dtype=np.int64)  # tick index of the first fallen read-out
     for k in range(total):
-        r = sim.readout()
-        newly = sim.active & r.fallen
+        newly = sim.active & sim.fallen()
         if newly.any():
             fall_tick[newly] = k
             sim.active[newly] = False
@@ -174,14 +181,23 @@ def _simulate(sim: G1BatchSim, sched: np.ndarray, settle: int, rows_n: int,
             break
         cmd = zero if k < settle else sched[:, k - settle]
         if k >= settle:
-            row = k - settle
-            log[:, row] = np.column_stack([r.t, r.px, r.py, r.yaw, r.vx, r.vy, r.wz, cmd, r.phase])
+            q_at[logged], v_at[logged] = sim.planar_state()
+            steps_at[logged] = sim.steps
+            logged += 1
         if k == total - 1:
             break  # the last row is a read-out only
         sim.step(cmd)
         if (k + 1) % REPORT_TICKS == 0:
             credit(k + 1)
     credit(total - 1)
+    log = np.full((n, rows_n, len(LOG_COLUMNS)), np.nan)
+    if logged:
+        r = readout_of(q_at[:logged].reshape(-1, 7), v_at[:logged].reshape(-1, 6),
+                       steps_at[:logged].reshape(-1))
+        cols = np.column_stack([r.t, r.px, r.py, r.yaw, r.vx, r.vy, r.wz])
+        log[:, :logged, 0:7] = cols.reshape(logged, n, 7).transpose(1, 0, 2)
+        log[:, :logged, 7:10] = sched[:, :logged]
+        log[:, :logged, 10] = r.phase.reshape(logged, n).T
     return log, fall_tick
 
 
@@ -227,7 +243,7 @@ def simulate_batch(
     gets the robot-seconds simulated as the batch runs (see :func:`_simulate`)."""
     n = len(indices)
     policy = BatchedPolicy.from_state_dict(policy_weights, n) if policy_weights else None
-    sim = G1BatchSim(n, assets_dir, policy=policy, init_noise=cfg.init_noise)
+    sim = G1StackedSim(n, assets_dir, policy=policy, init_noise=cfg.init_noise)
     plans = [plan(cfg, i) for i in indices]
     for j, (_, _, reset_ss) in enumerate(plans):
         sim.reset(j, reset_ss)

@@ -125,10 +125,13 @@ class BatchedPolicy:
         x = np.asarray(obs, dtype=np.float64)
         g = x @ w["w_ih_t"] + self.h @ w["w_hh_t"] + w["b"]
         H = C.LSTM_HIDDEN
-        i = _sigmoid(g[:, 0:H])
-        f = _sigmoid(g[:, H : 2 * H])
+        # One sigmoid over all four gates (elementwise: the same values as one per gate, in
+        # a third of the numpy calls; the gg block's sigmoid is unused).
+        sg = _sigmoid(g)
+        i = sg[:, 0:H]
+        f = sg[:, H : 2 * H]
         gg = np.tanh(g[:, 2 * H : 3 * H])
-        o = _sigmoid(g[:, 3 * H : 4 * H])
+        o = sg[:, 3 * H : 4 * H]
         self.c = f * self.c + i * gg
         self.h = o * np.tanh(self.c)
         z = self.h @ w["w1_t"] + w["actor.0.bias"]

@@ -3,6 +3,7 @@ progress in robot-seconds reported inside batches (the ``sim`` tests need the G1
 
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing as mp
 from pathlib import Path
@@ -21,7 +22,8 @@ from sim_client.data.collect import (
     total_robot_seconds,
 )
 from sim_client.g1 import constants as C
-from sim_client.g1.sim import G1BatchSim
+from sim_client.g1.policy import BatchedPolicy
+from sim_client.g1.sim import G1BatchSim, G1Sim, G1StackedSim
 
 ARGS = [
     "--trajectories",
@@ -75,14 +77,13 @@ def test_progress_is_reported_inside_a_batch(assets_dir: Path,
     # 2 robots x 25 ticks x 0.02 s, three times: 0.5 s settle + 1.0 s logged = 75 ticks
     assert steps == [pytest.approx(1.0)] * 3
 
-    real_readout = G1BatchSim.readout
+    real_fallen = G1StackedSim.fallen
 
-    def readout(self: G1BatchSim) -> Any:
-        r = real_readout(self)
-        r.fallen[:] |= r.t >= 0.6 - 1e-9  # both robots "fall" at 0.6 s: the loop ends early
-        return r
+    def fallen(self: G1StackedSim) -> Any:
+        # both robots "fall" at 0.6 s: the loop ends early
+        return real_fallen(self) | (self.steps * C.SIM_DT >= 0.6 - 1e-9)
 
-    monkeypatch.setattr(G1BatchSim, "readout", readout)
+    monkeypatch.setattr(G1StackedSim, "fallen", fallen)
     steps.clear()
     simulate_batch([0, 1], cfg, assets_dir, advance=steps.append)
     assert steps[0] == pytest.approx(1.0) and len(steps) == 2
@@ -96,6 +97,87 @@ def test_same_seed_same_bytes_for_any_worker_count(collected: dict[int, Path]) -
     assert names == sorted(p.name for p in b.glob("traj_*")) and len(names) == 8
     for n in names:
         assert (a / n).read_bytes() == (b / n).read_bytes(), n
+
+
+#: sha256 over the names and bytes of the traj_* files of the ARGS run, computed with main's
+#: collector at 61f0441 (one MjData per robot, a read-out per tick) before the stacked one
+MAIN_DIGEST_OF_ARGS_RUN = "eed823e7069599c6289b659726c37e65a80f0e52818af29712cf9a54e334b571"
+
+
+@pytest.mark.sim
+def test_logs_are_the_bytes_of_mains_collector(collected: dict[int, Path]) -> None:
+    h = hashlib.sha256()
+    for p in sorted(collected[1].glob("traj_*")):
+        h.update(p.name.encode())
+        h.update(p.read_bytes())
+    assert h.hexdigest() == MAIN_DIGEST_OF_ARGS_RUN
+
+
+def _simulate_per_tick(sim: G1Sim, sched: np.ndarray, settle: int,
+                       rows_n: int) -> tuple[np.ndarray, np.ndarray]:
+    """main's collector loop before the stacked simulator: a full read-out every tick."""
+    n = sim.n
+    zero = np.zeros((n, 3))
+    log = np.full((n, rows_n, len(LOG_COLUMNS)), np.nan)
+    fall_tick = np.full(n, -1, dtype=np.int64)
+    for k in range(settle + rows_n):
+        r = sim.readout()
+        newly = sim.active & r.fallen
+        if newly.any():
+            fall_tick[newly] = k
+            sim.active[newly] = False
+        if not sim.active.any():
+            break
+        cmd = zero if k < settle else sched[:, k - settle]
+        if k >= settle:
+            log[:, k - settle] = np.column_stack(
+                [r.t, r.px, r.py, r.yaw, r.vx, r.vy, r.wz, cmd, r.phase])
+        if k == settle + rows_n - 1:
+            break
+        sim.step(cmd)
+    return log, fall_tick
+
+
+@pytest.mark.sim
+@pytest.mark.parametrize("fall_s", [None, 1.5, 0.3])
+def test_stacked_collector_loop_equals_the_per_tick_one(
+    assets_dir: Path, monkeypatch: pytest.MonkeyPatch, fall_s: float | None
+) -> None:
+    """The new loop (G1StackedSim, read-out vectorised at the end) against main's (a
+    G1BatchSim, read-out per tick) on the same batch: the same log to the bit, NaN where
+    unlogged, and the same fall ticks; with a forced fall of one robot at 1.5 s, and of all
+    at 0.3 s (during the settle: the loop ends before logging)."""
+    cfg = CollectConfig(trajectories=3, duration_s=2.0, seed=3, settle_s=0.4)
+    plans = [collect_module.plan(cfg, i) for i in range(3)]
+    sched = np.stack([p[1].commands for p in plans])
+    settle, rows_n = 20, 101
+    weights = collect_module._policy_weights(assets_dir)
+    out = []
+    for cls in (G1BatchSim, G1StackedSim):
+        sim = cls(3, assets_dir, policy=BatchedPolicy.from_state_dict(weights, 3),
+                  init_noise=cfg.init_noise)
+        for j, p in enumerate(plans):
+            sim.reset(j, p[2])
+        if fall_s is not None:
+            real = cls.readout
+
+            def readout(self: Any, real: Any = real) -> Any:
+                r = real(self)
+                who = slice(0, 1) if fall_s > 1.0 else slice(None)
+                r.fallen[who] |= r.t[who] >= fall_s - 1e-9
+                return r
+
+            monkeypatch.setattr(cls, "readout", readout)
+            if cls is G1StackedSim:
+                monkeypatch.setattr(cls, "fallen", lambda self: self.readout().fallen)
+        run = (_simulate_per_tick if cls is G1BatchSim else collect_module._simulate)
+        out.append(run(sim, sched, settle, rows_n))
+    (log_a, fall_a), (log_b, fall_b) = out
+    np.testing.assert_array_equal(log_b, log_a)
+    np.testing.assert_array_equal(fall_b, fall_a)
+    if fall_s == 1.5:
+        assert fall_a[0] == 75 and (fall_a[1:] == -1).all()
+        assert np.isfinite(log_a[1]).all()
 
 
 @pytest.mark.sim
@@ -146,15 +228,15 @@ def test_fall_ends_the_episode_and_truncates_the_log(
     normal = simulate_batch([0, 1], cfg, assets_dir)
     assert not any(r.meta["fell"] for r in normal)
 
-    real_readout = G1BatchSim.readout
+    real_fallen = G1StackedSim.fallen
 
-    def readout(self: G1BatchSim) -> Any:
-        r = real_readout(self)
+    def fallen(self: G1StackedSim) -> Any:
+        f = real_fallen(self)
         # Robot 0 "falls" once its clock passes 2.0 s; robot 1 never.
-        r.fallen[0] |= r.t[0] >= 2.0 - 1e-9
-        return r
+        f[0] |= self.steps[0] * C.SIM_DT >= 2.0 - 1e-9
+        return f
 
-    monkeypatch.setattr(G1BatchSim, "readout", readout)
+    monkeypatch.setattr(G1StackedSim, "fallen", fallen)
     res = simulate_batch([0, 1], cfg, assets_dir)
     fell, ok = res[0], res[1]
     assert fell.meta["fell"] and fell.meta["fall_time_s"] == pytest.approx(2.0)
