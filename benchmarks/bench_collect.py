@@ -190,9 +190,12 @@ def physics_baseline(batch_size: int, duration_s: float, assets: str | None,
                      threads: list[int], repeats: int = 1) -> dict:
     """Collector loop vs the same physics without the policy (module docstring), ``repeats``
     times interleaved; medians of the per-repeat figures."""
+    from threadpoolctl import threadpool_limits
+
     reps = []
     for _ in range(repeats):
-        run = _collector_run(batch_size, duration_s, assets)
+        with threadpool_limits(1):  # as the collector runs a batch (iter_results)
+            run = _collector_run(batch_size, duration_s, assets)
         rep = _replays(run, threads)
         loop_s, parts, robot_s = run["loop_s"], run["parts"], run["robot_s"]
         reps.append({
@@ -265,17 +268,30 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
     p.add_argument("--batch-sizes", type=int, nargs="+", default=[4, 8, 16])
     p.add_argument("--assets", default=None, help="assets dir (default: $KOOPNAV_G1_ASSETS)")
-    p.add_argument("--baseline-batch", type=int, default=8, help="batch of the physics baseline")
+    p.add_argument("--baseline-batch", type=int, nargs="+", default=[8],
+                   help="batch sizes of the physics baseline (the first is 'physics_baseline')")
     p.add_argument("--repeats", type=int, default=3, help="physics-baseline repeats (median)")
     p.add_argument("--baseline-only", action="store_true", help="skip the collection cases")
     args = p.parse_args(argv)
-    base = physics_baseline(args.baseline_batch, args.duration, args.assets,
-                            sorted(set([1, *args.workers])), args.repeats)
-    base["load_average_after"] = os.getloadavg()
-    print(json.dumps(base["median"], indent=2), flush=True)
+    by_batch = {}
+    for bb in args.baseline_batch:
+        b = physics_baseline(bb, args.duration, args.assets, sorted(set([1, *args.workers])),
+                             args.repeats)
+        b["load_average_after"] = os.getloadavg()
+        med = b["median"]
+        print(f"baseline batch {bb}: collector / physics-only throughput, mj_step loop "
+              f"{med['fraction_of_physics_only_mj_step']:.3f} wall, "
+              f"{med['cpu_fraction_of_physics_only_mj_step']:.3f} CPU; batch call "
+              f"{med['fraction_of_physics_only_batch']:.3f} wall (median of {args.repeats}, "
+              f"load {b['load_average_before'][0]:.1f}-{b['load_average_after'][0]:.1f})",
+              flush=True)
+        by_batch[str(bb)] = b
+    base = by_batch[str(args.baseline_batch[0])]
     if args.baseline_only:
         Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.out).write_text(json.dumps({"physics_baseline": base}, indent=2) + "\n")
+        Path(args.out).write_text(json.dumps({"physics_baseline": base,
+                                              "physics_baseline_by_batch": by_batch},
+                                             indent=2) + "\n")
         return 0
 
     settle = CollectConfig(trajectories=1, duration_s=1.0).settle_s
@@ -313,6 +329,7 @@ def main(argv: list[str] | None = None) -> int:
             "paper_dataset_wall_s": best["paper_dataset_wall_s"],
         },
         "physics_baseline": base,
+        "physics_baseline_by_batch": by_batch,
         "target_wall_s": TARGET_WALL_S,
         "meets_target": best["paper_dataset_wall_s"] <= TARGET_WALL_S,
     }

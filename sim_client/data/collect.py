@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from sim_client.bags import write_log
 from sim_client.data.commands import (
@@ -337,7 +338,13 @@ def iter_results(
                 progress(done)
 
         for b in work:
-            yield from simulate_batch(b, cfg, assets_dir, weights, advance=advance)
+            # One BLAS thread, as in a worker process (below): a threaded dgemm on the policy's
+            # (batch x 256) products costs more in wake-ups than it gains (measured with
+            # benchmarks/bench_collect.py: at batch 32, 0.48 of the physics-only throughput
+            # with 2 BLAS threads against 0.92 with one). Not held across the yields.
+            with threadpool_limits(1):
+                results = simulate_batch(b, cfg, assets_dir, weights, advance=advance)
+            yield from results
         return
     # One BLAS/OpenMP thread per worker: the workers are the parallelism; oversubscribing two
     # cores with threaded BLAS only slows the tiny matmuls down. Children inherit os.environ.

@@ -49,12 +49,25 @@ from sim_client.g1.policy import BatchedPolicy
 PdMode = Literal["engine", "python"]
 
 
+#: quaternion components (w, x, y, z) = 0..3 whose products projected_gravity sums
+_GRAV_I = np.array([0, 3, 3, 0, 0, 3])
+_GRAV_J = np.array([2, 1, 2, 1, 0, 3])
+_GRAV_SIGN = np.array([-1.0, 1.0, 1.0])
+_GRAV_SCALE = np.array([2.0, -2.0, -2.0])
+
+
 def projected_gravity(quat: np.ndarray) -> np.ndarray:
-    """Gravity direction in the body frame from (N, 4) quaternions (w, x, y, z), as the README."""
-    w, x, y, z = quat[:, 0], quat[:, 1], quat[:, 2], quat[:, 3]
-    return np.stack(
-        [2.0 * (-z * x + w * y), -2.0 * (z * y + w * x), 1.0 - 2.0 * (w * w + z * z)], axis=1
-    )
+    """Gravity direction in the body frame from (N, 4) quaternions (w, x, y, z), as the README:
+    ``[2 (w y - z x), -2 (z y + w x), 1 - 2 (w^2 + z^2)]``.
+
+    Computed as all six products at once, then the three sums and scalings (a few numpy calls
+    instead of fifteen: the collector calls it every tick); each entry is the same IEEE
+    arithmetic as the scalar formula (negation and scaling by 2 are exact), so the same bits.
+    """
+    prod = quat[:, _GRAV_I] * quat[:, _GRAV_J]  # w y, z x, z y, w x, w w, z z
+    g = (prod[:, 0::2] + prod[:, 1::2] * _GRAV_SIGN) * _GRAV_SCALE
+    g[:, 2] += 1.0
+    return g
 
 
 def quat_yaw(quat: np.ndarray) -> np.ndarray:
@@ -98,21 +111,27 @@ def build_observation(
         gravity: ``projected_gravity(qpos[:, 3:7])`` if the caller has it already;
         phase_features: likewise the (N, 2) ``[sin, cos](2 pi phase)``.
     """
-    n = qpos.shape[0]
-    obs = np.empty((n, C.NUM_OBS), dtype=np.float64)
-    s = C.OBS_SLICES
-    obs[:, s["ang_vel"]] = qvel[:, 3:6] * C.ANG_VEL_SCALE
-    obs[:, s["gravity"]] = projected_gravity(qpos[:, 3:7]) if gravity is None else gravity
-    obs[:, s["command"]] = command * C.CMD_SCALE
-    obs[:, s["dof_pos"]] = (qpos[:, 7:] - C.DEFAULT_ANGLES) * C.DOF_POS_SCALE
-    obs[:, s["dof_vel"]] = qvel[:, 6:] * C.DOF_VEL_SCALE
-    obs[:, s["last_action"]] = last_action
     if phase_features is None:
         ang = 2.0 * np.pi * phase
         phase_features = np.stack([np.sin(ang), np.cos(ang)], axis=1)
-    obs[:, s["phase"]] = phase_features
-    # The policy was trained on float32 observations; rounding here keeps us on its inputs.
-    return obs.astype(np.float32)
+    # The parts in C.OBS_SLICES order, joined and rounded to float32 in one call (the policy
+    # was trained on float32 observations; rounding here keeps us on its inputs).
+    return np.concatenate(
+        [
+            qvel[:, 3:6] * C.ANG_VEL_SCALE,
+            projected_gravity(qpos[:, 3:7]) if gravity is None else gravity,
+            command * C.CMD_SCALE,
+            (qpos[:, 7:] - C.DEFAULT_ANGLES) * C.DOF_POS_SCALE,
+            qvel[:, 6:] * C.DOF_VEL_SCALE,
+            last_action,
+            phase_features,
+        ],
+        axis=1,
+        dtype=np.float32,
+    )
+
+
+assert [s.start for s in C.OBS_SLICES.values()] == [0, 3, 6, 9, 21, 33, 45]
 
 
 @dataclass(frozen=True)
