@@ -12,6 +12,7 @@ router = APIRouter(tags=["health"], route_class=JSONRoute)
 
 
 @router.get("/healthz", response_model=Health)
-def healthz() -> Health:
+async def healthz() -> Health:
     """Cheap liveness probe (no store access), used by the Docker HEALTHCHECK."""
+    # async: a sync route costs a hop to a worker thread and back, several times this body
     return Health(status="ok", version=__version__)
