@@ -16,21 +16,43 @@ from service.arrays import FloatArray
 from service.koopman.frames import wrap_angle
 
 
+def _segments(points: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """Edge vectors (K-1, 2) and lengths (K-1,) of the polyline ``points`` (K, 2).
+
+    The length as sqrt(dx dx + dy dy): the arithmetic ``np.linalg.norm(axis=1)`` does on 2
+    components, in two numpy calls fewer (the reference is built at every MPC call)."""
+    seg = points[1:] - points[:-1]
+    dx, dy = seg[:, 0], seg[:, 1]
+    return seg, np.sqrt(dx * dx + dy * dy)
+
+
+def _project(points: FloatArray, seg: FloatArray, lengths: FloatArray, p: FloatArray
+             ) -> tuple[float, FloatArray]:
+    """:func:`project_on_polyline` with the edges already computed."""
+    cum = np.zeros(lengths.shape[0] + 1)
+    np.cumsum(lengths, out=cum[1:])
+    ok = lengths > 1e-12
+    if not ok.any():
+        return 0.0, cum
+    if not ok.all():
+        points, seg, lengths, starts = points[:-1][ok], seg[ok], lengths[ok], cum[:-1][ok]
+    else:
+        points, starts = points[:-1], cum[:-1]
+    ax, ay = p[0] - points[:, 0], p[1] - points[:, 1]  # p - a
+    dx, dy = seg[:, 0], seg[:, 1]
+    t = np.clip((ax * dx + ay * dy) / lengths**2, 0.0, 1.0)
+    ex, ey = t * dx - ax, t * dy - ay  # a + t d - p
+    dist = np.sqrt(ex * ex + ey * ey)
+    # ties (e.g. at a vertex) go to the later segment so the robot is not sent back
+    i = len(dist) - 1 - int(np.argmin(dist[::-1]))
+    return float(starts[i] + t[i] * lengths[i]), cum
+
+
 def project_on_polyline(points: FloatArray, p: FloatArray) -> tuple[float, FloatArray]:
     """Arc length of the closest point of the polyline ``points`` (K, 2) to ``p``, and the
     cumulative arc lengths (K,) of the vertices."""
-    seg = np.diff(points, axis=0)
-    lengths = np.linalg.norm(seg, axis=1)
-    cum = np.concatenate([[0.0], np.cumsum(lengths)])
-    ok = lengths > 1e-12
-    if not np.any(ok):
-        return 0.0, cum
-    a, d, ln = points[:-1][ok], seg[ok], lengths[ok]
-    t = np.clip(np.sum((p - a) * d, axis=1) / ln**2, 0.0, 1.0)
-    dist = np.linalg.norm(a + t[:, None] * d - p, axis=1)
-    # ties (e.g. at a vertex) go to the later segment so the robot is not sent back
-    i = len(dist) - 1 - int(np.argmin(dist[::-1]))
-    return float(cum[:-1][ok][i] + t[i] * ln[i]), cum
+    seg, lengths = _segments(points)
+    return _project(points, seg, lengths, np.asarray(p, dtype=np.float64))
 
 
 def build_reference(
@@ -50,26 +72,32 @@ def build_reference(
     pos = np.asarray(position, dtype=np.float64).reshape(2)
     if wp.shape[0] == 1:
         wp = np.vstack([pos, wp])
+    seg, lengths = _segments(wp)
     # drop repeated vertices: they carry no heading
-    keep = np.concatenate([[True], np.linalg.norm(np.diff(wp, axis=0), axis=1) > 1e-9])
-    wp = wp[keep]
+    keep = lengths > 1e-9
+    if not keep.all():
+        wp = wp[np.concatenate([[True], keep])]
+        seg, lengths = _segments(wp)
     out = np.zeros((horizon + 1, 6))
     if wp.shape[0] == 1:
         out[:, :2] = wp[0]
         out[:, 2] = yaw
         return out
-    s0, cum = project_on_polyline(wp, pos)
-    total = cum[-1]
-    s = np.minimum(s0 + speed * dt * np.arange(horizon + 1), total)
-    seg = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, wp.shape[0] - 2)
-    d = wp[seg + 1] - wp[seg]
-    frac = (s - cum[seg]) / np.maximum(cum[seg + 1] - cum[seg], 1e-12)
-    out[:, :2] = wp[seg] + frac[:, None] * d
-    heading = np.arctan2(d[:, 1], d[:, 0])
+    s0, cum = _project(wp, seg, lengths, pos)
+    s = np.minimum(s0 + speed * dt * np.arange(horizon + 1), cum[-1])
+    k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, wp.shape[0] - 2)
+    d = seg[k]
+    frac = (s - cum[k]) / np.maximum(lengths[k], 1e-12)
+    out[:, :2] = wp[k] + frac[:, None] * d
+    # one heading per edge, looked up per step (the same arctan2 of the same numbers)
+    heading = np.arctan2(seg[:, 1], seg[:, 0])[k]
     # continuous with the current heading: yaw + wrap(heading - yaw), then unwrapped along k
-    out[:, 2] = yaw + np.unwrap(wrap_angle(heading - yaw))
+    rel = wrap_angle(heading - yaw)
+    if rel.shape[0] > 1 and np.abs(rel[1:] - rel[:-1]).max() >= np.pi:
+        rel = np.unwrap(rel)  # else unwrap changes nothing: no step reaches pi
+    out[:, 2] = yaw + rel
     # body-frame velocities of the reference itself
-    vel = np.diff(out[:, :3], axis=0) / dt
+    vel = (out[1:, :3] - out[:-1, :3]) / dt
     c, sn = np.cos(out[:-1, 2]), np.sin(out[:-1, 2])
     out[:-1, 3] = c * vel[:, 0] + sn * vel[:, 1]
     out[:-1, 4] = -sn * vel[:, 0] + c * vel[:, 1]
