@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import threading
 from collections import OrderedDict
+from typing import NamedTuple
 
 import numpy as np
 
@@ -33,6 +34,25 @@ from service.geometry import validate as validate_obstacle
 
 #: obstacle tuples whose packed (and validated) form is kept
 CACHE_SIZE = 256
+#: obstacle subsets whose gathers one ObstacleSet keeps (ObstacleSet._split)
+SPLIT_CACHE_SIZE = 32
+
+
+class _Circles(NamedTuple):
+    cols: IndexArray  # columns of the circles in the queried subset
+    cx: FloatArray
+    cy: FloatArray
+    r: FloatArray
+
+
+class _Polygons(NamedTuple):
+    cols: IndexArray
+    vx: FloatArray  # (mp, V) vertices, edges and 1 / |e|^2 (see ObstacleSet.__init__)
+    vy: FloatArray
+    ex: FloatArray
+    ey: FloatArray
+    inv_e2: FloatArray
+    has_inside: FloatArray  # (mp,) bool
 
 
 class ObstacleSet:
@@ -77,6 +97,9 @@ class ObstacleSet:
             c = v.mean(axis=0)
             self.bc[j] = c
             self.br[j] = np.max(np.linalg.norm(v - c, axis=1))
+        #: the gathers of :meth:`_split` by obstacle subset (a solve asks 2-4 times for the
+        #: same pruned subset, a session's steps mostly for the same few)
+        self._splits: dict[bytes, tuple[_Circles | None, _Polygons | None]] = {}
 
     @staticmethod
     def _vertices(o: Obstacle) -> FloatArray:
@@ -91,6 +114,32 @@ class ObstacleSet:
     def __len__(self) -> int:
         return len(self.obstacles)
 
+    def _split(self, idx: IndexArray) -> tuple[_Circles | None, _Polygons | None]:
+        """The circles and polygons among obstacles ``idx``: their columns in ``idx`` and
+        their packed data, gathered once per subset (bounded cache; values read-only)."""
+        key = idx.tobytes()
+        hit = self._splits.get(key)
+        if hit is not None:
+            return hit
+        kind = self.kind[idx]
+        circles = polygons = None
+        cols = np.flatnonzero(kind == 0)
+        if cols.shape[0]:
+            rows = self.row[idx[cols]]
+            circles = _Circles(cols, self.cc[rows, 0], self.cc[rows, 1], self.cr[rows])
+        cols = np.flatnonzero(kind == 1)
+        if cols.shape[0]:
+            rows = self.row[idx[cols]]
+            vx, vy, ex, ey, inv_e2 = np.moveaxis(self.pdata[rows], 1, 0)  # (mp, V) each
+            polygons = _Polygons(cols, vx, vy, ex, ey, inv_e2, self.has_inside[rows])
+        for part in (circles, polygons):
+            for a in () if part is None else part:
+                a.flags.writeable = False
+        if len(self._splits) >= SPLIT_CACHE_SIZE:
+            self._splits.clear()  # a bounded dict; a lost entry is only recomputed
+        self._splits[key] = (circles, polygons)
+        return circles, polygons
+
     def distance_and_gradient(self, idx: IndexArray, pts: FloatArray
                               ) -> tuple[FloatArray, FloatArray]:
         """sd (P, m) and unit gradients (P, m, 2) of obstacles ``idx`` (m,) at ``pts`` (P, 2).
@@ -101,19 +150,16 @@ class ObstacleSet:
         sd = np.empty((P, m))
         g = np.empty((P, m, 2))
         px, py = pts[:, 0:1], pts[:, 1:2]  # (P, 1)
-        kind = self.kind[idx]
-        cols = np.flatnonzero(kind == 0)
-        if cols.shape[0]:
-            rows = self.row[idx[cols]]
-            dx = px - self.cc[rows, 0]  # (P, mc)
-            dy = py - self.cc[rows, 1]
+        circles, polygons = self._split(idx)
+        if circles is not None:
+            cols = circles.cols
+            dx = px - circles.cx  # (P, mc)
+            dy = py - circles.cy
             n = np.sqrt(dx * dx + dy * dy)
-            sd[:, cols] = n - self.cr[rows]
+            sd[:, cols] = n - circles.r
             self._unit(g, cols, dx, dy, n, 1.0)
-        cols = np.flatnonzero(kind == 1)
-        if cols.shape[0]:
-            rows = self.row[idx[cols]]
-            vx, vy, ex, ey, inv_e2 = np.moveaxis(self.pdata[rows], 1, 0)  # (mp, V) each
+        if polygons is not None:
+            cols, vx, vy, ex, ey, inv_e2 = polygons[:6]
             apx = px[:, :, None] - vx  # (P, mp, V): p - v_i
             apy = py[:, :, None] - vy
             t = np.minimum(np.maximum((apx * ex + apy * ey) * inv_e2, 0.0), 1.0)
@@ -127,7 +173,7 @@ class ObstacleSet:
             n = np.sqrt(dxk * dxk + dyk * dyk)
             cross = ex * apy - ey * apx
             inside = ((cross.min(axis=2) >= 0) | (cross.max(axis=2) <= 0)) \
-                & self.has_inside[rows]
+                & polygons.has_inside
             sign = 1.0 - 2.0 * inside
             sd[:, cols] = sign * n
             self._unit(g, cols, dxk, dyk, n, sign)
