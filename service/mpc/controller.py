@@ -204,7 +204,7 @@ def _initial_commands(req: MPCRequest, H: int, lo: FloatArray, hi: FloatArray) -
         w = w[:H] if w.shape[0] >= H else np.vstack([w, np.repeat(w[-1:], H - w.shape[0], 0)])
     else:
         w = np.repeat(np.asarray(req.last_command, dtype=np.float64)[None], H, 0)
-    return np.clip(w.reshape(-1), lo, hi)
+    return np.minimum(np.maximum(w.reshape(-1), lo), hi)  # np.clip, in a third of the time
 
 
 def build_context(req: MPCRequest, t0: float) -> Context:
@@ -249,17 +249,40 @@ def _difference_terms(H: int, R: FloatArray, u_prev: FloatArray) -> tuple[FloatA
     return DRD, DRe
 
 
+#: (J, weights) -> the tracking terms of build_qp, for the read-only J of the lifted-linear
+#: kinds (the model's cached condensed G: the same array at every solve of a horizon)
+_TRACKING: dict[tuple[int, bytes], tuple[FloatArray, FloatArray, FloatArray, FloatArray]] = {}
+_TRACKING_SIZE = 64
+
+
+def _tracking_terms(J: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArray, FloatArray]:
+    """J restricted to the weighted outputs (H, r, 3H), J_m^T W (3H, rH) and J_m^T W J_m."""
+    H = J.shape[0]
+    key = (id(J), w.tobytes())
+    hit = _TRACKING.get(key) if not J.flags.writeable else None
+    if hit is not None and hit[0] is J:
+        return hit[1], hit[2], hit[3]
+    keep = w > 0  # drop unweighted outputs (velocities by default)
+    Jk = J[:, keep, :]
+    Jm = Jk.reshape(-1, J.shape[2])
+    JW = Jm.T * np.tile(w[keep], H)
+    JWJ = JW @ Jm
+    if not J.flags.writeable:  # immutable: safe to keep (the entry holds J, so its id)
+        if len(_TRACKING) >= _TRACKING_SIZE:
+            _TRACKING.clear()
+        _TRACKING[key] = (J, Jk, JW, JWJ)
+    return Jk, JW, JWJ
+
+
 def build_qp(ctx: Context, X: FloatArray, J: FloatArray, U_bar: FloatArray,
              G: FloatArray, b: FloatArray, relaxed: bool) -> QP:
     """The condensed QP around (U_bar, X = X(U_bar), J = dX/dU) with rows G U >= b."""
     H, N = ctx.H, 3 * ctx.H
-    keep = ctx.w > 0  # drop unweighted outputs (velocities by default)
-    Jm = J[:, keep, :].reshape(-1, N)
-    wv = np.tile(ctx.w[keep], H)
-    c = (X[:, keep] - (J[:, keep, :] @ U_bar) - ctx.xref[:, keep]).reshape(-1)
+    keep = ctx.w > 0
+    Jk, JW, JWJ = _tracking_terms(J, ctx.w)
+    c = (X[:, keep] - (Jk @ U_bar) - ctx.xref[:, keep]).reshape(-1)
     DRD, DRe = _difference_terms(H, ctx.R, ctx.u_prev)
-    JW = Jm.T * wv
-    P = 2.0 * (JW @ Jm + DRD)
+    P = 2.0 * (JWJ + DRD)
     q = 2.0 * (JW @ c - DRe)
     m = G.shape[0]
     if not relaxed or m == 0:
@@ -309,7 +332,7 @@ def qp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, rela
     ctx.add_time("solver", sol.solve_time)
     if not sol.found or sol.x is None:
         return StepOutcome(False, sol.status, solve_s=sol.solve_time)
-    U = np.clip(sol.x[: 3 * ctx.H], ctx.lo, ctx.hi)
+    U = np.minimum(np.maximum(sol.x[: 3 * ctx.H], ctx.lo), ctx.hi)  # clip
     lin = Xl + J @ (U - U_bar)
     ws["_linearised"] = lin
     return StepOutcome(True, sol.status, U, solve_s=sol.solve_time)

@@ -40,7 +40,7 @@ def _project(points: FloatArray, seg: FloatArray, lengths: FloatArray, p: FloatA
         points, starts = points[:-1], cum[:-1]
     ax, ay = p[0] - points[:, 0], p[1] - points[:, 1]  # p - a
     dx, dy = seg[:, 0], seg[:, 1]
-    t = np.clip((ax * dx + ay * dy) / lengths**2, 0.0, 1.0)
+    t = np.minimum(np.maximum((ax * dx + ay * dy) / lengths**2, 0.0), 1.0)  # clip
     ex, ey = t * dx - ax, t * dy - ay  # a + t d - p
     dist = np.sqrt(ex * ex + ey * ey)
     # ties (e.g. at a vertex) go to the later segment so the robot is not sent back
@@ -85,7 +85,7 @@ def build_reference(
         return out
     s0, cum = _project(wp, seg, lengths, pos)
     s = np.minimum(s0 + speed * dt * np.arange(horizon + 1), cum[-1])
-    k = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, wp.shape[0] - 2)
+    k = np.minimum(np.maximum(np.searchsorted(cum, s, side="right") - 1, 0), wp.shape[0] - 2)
     d = seg[k]
     frac = (s - cum[k]) / np.maximum(lengths[k], 1e-12)
     out[:, :2] = wp[k] + frac[:, None] * d
