@@ -192,6 +192,7 @@ def physics_baseline(batch_size: int, duration_s: float, assets: str | None,
     times interleaved; medians of the per-repeat figures."""
     from threadpoolctl import threadpool_limits
 
+    load_before = os.getloadavg()
     reps = []
     for _ in range(repeats):
         with threadpool_limits(1):  # as the collector runs a batch (iter_results)
@@ -229,7 +230,7 @@ def physics_baseline(batch_size: int, duration_s: float, assets: str | None,
     out: dict = {"batch_size": batch_size, "repeats": repeats,
                  "ticks": round(reps[0]["simulated_robot_s"] / batch_size / 0.02),
                  "median": {k: med(k) for k in keys}, "runs": reps,
-                 "load_average_before": os.getloadavg()}
+                 "load_average_before": load_before}
     loop_s = out["median"]["collector_loop_s"]
     out["collector_rtf"] = reps[0]["simulated_robot_s"] / loop_s
     out["physics_mj_step_loop_rtf"] = reps[0]["simulated_robot_s"] / out["median"][
