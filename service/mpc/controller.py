@@ -304,6 +304,7 @@ class Iterate:
     U: FloatArray  # (3H,)
     X: FloatArray  # (H, 6) true local prediction
     near: Near  # distances at X
+    centres: FloatArray  # footprint centres at X (H + 1, nc, 2), which ``near`` was computed at
     violation: float
     cost: float
     relaxed: bool
@@ -388,9 +389,10 @@ def run_iterations(ctx: Context, step: StepFn) -> tuple[Iterate | None, int, str
 
         U = out.U
         X = _true_prediction(ctx, U)
-        near_new = ctx.field.near(footprint_centres(X, ctx.field.footprint))
+        centres = footprint_centres(X, ctx.field.footprint)
+        near_new = ctx.field.near(centres)
         viol = ctx.field.violation(near_new)
-        cand = Iterate(U, X, near_new, viol, ctx.tracking_cost(X, U), relaxed)
+        cand = Iterate(U, X, near_new, centres, viol, ctx.tracking_cost(X, U), relaxed)
         if _better(cand, best, tol):
             best = cand
         lin = ws.pop("_linearised", None)
@@ -432,17 +434,17 @@ def _result(ctx: Context, best: Iterate | None, iterations: int, message: str,
         status = "infeasible"
         U = np.zeros(3 * H)
         X = _true_prediction(ctx, U)
-        near = ctx.field.near(footprint_centres(X, ctx.field.footprint))
+        centres = footprint_centres(X, ctx.field.footprint)
+        near = ctx.field.near(centres)
         violation = ctx.field.violation(near)
         cost = ctx.tracking_cost(X, U)
         message = f"no solution ({message}); stop command"
     else:
         U, X, violation, cost = best.U, best.X, best.violation, best.cost
-        near = best.near
+        near, centres = best.near, best.centres  # computed at X when the iterate was made
         status = "optimal" if violation <= tol else "relaxed"
         if relaxed:
             message = f"hard constraints infeasible, slack-relaxed problem solved; {message}"
-    centres = footprint_centres(X, ctx.field.footprint)
     clearance = ctx.field.min_clearance(centres, near)  # near: the sd already computed at X
     predicted = to_world(X[:, :3], ctx.origin)
     ctx.timings["total"] = ctx.elapsed()
