@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import cProfile
+import gc
 import io
 import json
 import os
@@ -73,6 +74,8 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("out", type=Path)
     ap.add_argument("--steps", type=int, default=1000)
+    ap.add_argument("--no-profile", action="store_true",
+                    help="only the wall times and the garbage collector's pauses")
     ap.add_argument("--client", nargs=2, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.client:
@@ -88,6 +91,18 @@ def main() -> None:
     from tests.helpers import free_port
 
     prof = cProfile.Profile()
+    # the garbage collector's pauses while stepping: (generation, seconds) per collection
+    pauses: list[tuple[int, float]] = []
+    started: dict[str, float] = {}
+    stepping = False
+
+    def on_gc(phase: str, info: dict[str, int]) -> None:
+        if phase == "start":
+            started["t"] = time.perf_counter()
+        elif stepping and "t" in started:
+            pauses.append((info["generation"], time.perf_counter() - started["t"]))
+
+    gc.callbacks.append(on_gc)
     with tempfile.TemporaryDirectory() as tmp:
         port = free_port()
         go = Path(tmp) / "go"
@@ -99,12 +114,16 @@ def main() -> None:
                               env={**os.environ, "PYTHONPATH": str(ROOT)})
 
         async def watch() -> None:
+            nonlocal stepping
             while not go.exists():
                 await asyncio.sleep(0.05)
-            prof.enable()
+            stepping = True
+            if not args.no_profile:
+                prof.enable()
             while go.read_text() == "steps":
                 await asyncio.sleep(0.05)
             prof.disable()
+            stepping = False
             server.should_exit = True
 
         async def run() -> None:
@@ -119,6 +138,14 @@ def main() -> None:
                 cl.send_signal(signal.SIGINT)
             cl.wait(timeout=30)
         wall = json.loads(go.read_text())
+    gcs = {str(g): {"collections": sum(1 for gg, _ in pauses if gg == g),
+                    "total_ms": 1e3 * sum(d for gg, d in pauses if gg == g),
+                    "max_ms": 1e3 * max((d for gg, d in pauses if gg == g), default=0.0)}
+           for g in (0, 1, 2)}
+    if args.no_profile:
+        print(json.dumps({"wall": wall, "gc_while_stepping": gcs, "frozen": gc.get_freeze_count(),
+                          "load_average": os.getloadavg()}, indent=2))
+        return
     s = io.StringIO()
     st = pstats.Stats(prof, stream=s)
     st.sort_stats("tottime").print_stats(30)
@@ -135,7 +162,8 @@ def main() -> None:
     split = {"profiled_own_time_ms_per_step_and_healthz": 1e3 * total / n,
              "solve_mpc_ms_per_step": 1e3 * cum("solve_mpc") / n,
              "session_step_ms_per_step": 1e3 * cum("step") / n}
-    result = {"wall": wall, "split": split, "load_average": os.getloadavg()}
+    result = {"wall": wall, "split": split, "gc_while_stepping": gcs,
+              "load_average": os.getloadavg()}
     args.out.with_suffix(".json").write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2))
 
