@@ -33,6 +33,17 @@ sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "benchmarks"))
 
 
+def _ctx_switches() -> dict[str, int]:
+    """This process's voluntary / involuntary context switches so far (Linux /proc): the
+    involuntary ones are the times the scheduler took the core away (other jobs)."""
+    out = {}
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.endswith("ctxt_switches") or "ctxt_switches" in line:
+            k, v = line.split(":")
+            out[k.strip()] = int(v)
+    return out
+
+
 def client(port: int, steps: int, go: Path) -> None:
     import httpx
     from bench_http_step import STATE, RawConn, fit_synthetic
@@ -103,6 +114,7 @@ def main() -> None:
             pauses.append((info["generation"], time.perf_counter() - started["t"]))
 
     gc.callbacks.append(on_gc)
+    switches: dict[str, dict[str, int]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         port = free_port()
         go = Path(tmp) / "go"
@@ -118,11 +130,13 @@ def main() -> None:
             while not go.exists():
                 await asyncio.sleep(0.05)
             stepping = True
+            switches["before"] = _ctx_switches()
             if not args.no_profile:
                 prof.enable()
             while go.read_text() == "steps":
                 await asyncio.sleep(0.05)
             prof.disable()
+            switches["after"] = _ctx_switches()
             stepping = False
             server.should_exit = True
 
@@ -142,8 +156,10 @@ def main() -> None:
                     "total_ms": 1e3 * sum(d for gg, d in pauses if gg == g),
                     "max_ms": 1e3 * max((d for gg, d in pauses if gg == g), default=0.0)}
            for g in (0, 1, 2)}
+    ctx = {k: switches["after"][k] - switches["before"][k] for k in switches["after"]}
     if args.no_profile:
-        print(json.dumps({"wall": wall, "gc_while_stepping": gcs, "frozen": gc.get_freeze_count(),
+        print(json.dumps({"wall": wall, "gc_while_stepping": gcs,
+                          "server_context_switches_while_stepping": ctx,
                           "load_average": os.getloadavg()}, indent=2))
         return
     s = io.StringIO()
@@ -163,6 +179,7 @@ def main() -> None:
              "solve_mpc_ms_per_step": 1e3 * cum("solve_mpc") / n,
              "session_step_ms_per_step": 1e3 * cum("step") / n}
     result = {"wall": wall, "split": split, "gc_while_stepping": gcs,
+              "server_context_switches_while_stepping": ctx,
               "load_average": os.getloadavg()}
     args.out.with_suffix(".json").write_text(json.dumps(result, indent=2))
     print(json.dumps(result, indent=2))
