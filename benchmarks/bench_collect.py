@@ -22,6 +22,9 @@ disturbed by other jobs on shared cores). ``--repeats``
 runs the whole set that many times interleaved; the fractions reported are the medians of the
 per-repeat ratios.
 
+``--baseline-batch`` is the robots per simulator (``batch_size x sim_batches`` in the
+collector), the policy's products per ``--policy-batch`` rows as the collector computes them.
+
 Usage::
 
     KOOPNAV_G1_ASSETS=../shared/g1 python benchmarks/bench_collect.py out.json \
@@ -52,8 +55,11 @@ from sim_client.data import collect as collect_mod  # noqa: E402
 from sim_client.data.collect import CollectConfig, collect  # noqa: E402
 
 
-def _collector_run(batch_size: int, duration_s: float, assets: str | None) -> dict:
-    """One batch through the collector's loop, timed, recording the physics' inputs."""
+def _collector_run(batch_size: int, duration_s: float, assets: str | None,
+                   policy_batch: int = 8) -> dict:
+    """``batch_size`` robots in one simulator through the collector's loop, timed, recording
+    the physics' inputs; the policy's products per ``policy_batch`` rows, as the collector
+    computes them (``CollectConfig.batch_size``; ``sim_batches`` of them share a simulator)."""
     import mujoco
 
     from sim_client.g1 import constants as C
@@ -65,8 +71,10 @@ def _collector_run(batch_size: int, duration_s: float, assets: str | None) -> di
                         seed=123, batch_size=batch_size)
     weights = collect_mod._policy_weights(resolve_dir(assets))
     n = batch_size
-    sim = G1StackedSim(n, assets, policy=BatchedPolicy.from_state_dict(weights, n),
-                       init_noise=cfg.init_noise)
+    policy = BatchedPolicy.from_state_dict(weights, n)
+    blocks = [min(policy_batch, n - s) for s in range(0, n, policy_batch)]
+    policy.row_blocks = tuple(blocks)
+    sim = G1StackedSim(n, assets, policy=policy, init_noise=cfg.init_noise)
     plans = [collect_mod.plan(cfg, i) for i in range(n)]
     for j, (_, _, reset_ss) in enumerate(plans):
         sim.reset(j, reset_ss)
@@ -187,7 +195,7 @@ def _replays(run: dict, threads: list[int]) -> dict:
 
 
 def physics_baseline(batch_size: int, duration_s: float, assets: str | None,
-                     threads: list[int], repeats: int = 1) -> dict:
+                     threads: list[int], repeats: int = 1, policy_batch: int = 8) -> dict:
     """Collector loop vs the same physics without the policy (module docstring), ``repeats``
     times interleaved; medians of the per-repeat figures."""
     from threadpoolctl import threadpool_limits
@@ -196,7 +204,7 @@ def physics_baseline(batch_size: int, duration_s: float, assets: str | None,
     reps = []
     for _ in range(repeats):
         with threadpool_limits(1):  # as the collector runs a batch (iter_results)
-            run = _collector_run(batch_size, duration_s, assets)
+            run = _collector_run(batch_size, duration_s, assets, policy_batch)
         rep = _replays(run, threads)
         loop_s, parts, robot_s = run["loop_s"], run["parts"], run["robot_s"]
         reps.append({
@@ -227,7 +235,7 @@ def physics_baseline(batch_size: int, duration_s: float, assets: str | None,
         return float(np.median(vals)) if vals else None
 
     keys = [k for k in reps[0] if isinstance(reps[0][k], float)]
-    out: dict = {"batch_size": batch_size, "repeats": repeats,
+    out: dict = {"batch_size": batch_size, "policy_batch": policy_batch, "repeats": repeats,
                  "ticks": round(reps[0]["simulated_robot_s"] / batch_size / 0.02),
                  "median": {k: med(k) for k in keys}, "runs": reps,
                  "load_average_before": load_before}
@@ -238,13 +246,15 @@ def physics_baseline(batch_size: int, duration_s: float, assets: str | None,
     return out
 
 
-def run_case(workers: int, batch_size: int, duration_s: float, assets: str | None) -> dict:
+def run_case(workers: int, batch_size: int, duration_s: float, assets: str | None,
+             sim_batches: int = 1) -> dict:
     cfg = CollectConfig(
-        trajectories=workers * batch_size,
+        trajectories=workers * batch_size * sim_batches,  # one simulator per worker
         duration_s=duration_s,
         strategy="all",
         seed=123,
         batch_size=batch_size,
+        sim_batches=sim_batches,
     )
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
@@ -253,6 +263,7 @@ def run_case(workers: int, batch_size: int, duration_s: float, assets: str | Non
     return {
         "workers": workers,
         "batch_size": batch_size,
+        "sim_batches": sim_batches,
         "trajectories": cfg.trajectories,
         "duration_s": duration_s,
         "simulated_robot_s": s["simulated_robot_s"],
@@ -272,12 +283,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--baseline-batch", type=int, nargs="+", default=[8],
                    help="batch sizes of the physics baseline (the first is 'physics_baseline')")
     p.add_argument("--repeats", type=int, default=3, help="physics-baseline repeats (median)")
+    p.add_argument("--sim-batches", type=int, default=1,
+                   help="batches per simulator in the collection cases")
+    p.add_argument("--policy-batch", type=int, default=8,
+                   help="rows per policy product in the baseline (the collector's batch_size)")
     p.add_argument("--baseline-only", action="store_true", help="skip the collection cases")
     args = p.parse_args(argv)
     by_batch = {}
     for bb in args.baseline_batch:
         b = physics_baseline(bb, args.duration, args.assets, sorted(set([1, *args.workers])),
-                             args.repeats)
+                             args.repeats, args.policy_batch)
         b["load_average_after"] = os.getloadavg()
         med = b["median"]
         print(f"baseline batch {bb}: collector / physics-only throughput, mj_step loop "
@@ -300,7 +315,7 @@ def main(argv: list[str] | None = None) -> int:
     cases = []
     for w in args.workers:
         for b in args.batch_sizes:
-            c = run_case(w, b, args.duration, args.assets)
+            c = run_case(w, b, args.duration, args.assets, args.sim_batches)
             c["paper_dataset_wall_s"] = paper_robot_s / c["real_time_factor"]
             cases.append(c)
             print(

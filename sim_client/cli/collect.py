@@ -20,7 +20,11 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
                    help="command schedule; all: the three in turn")
     c.add_argument("--seed", type=int, default=0, help="run seed")
     c.add_argument("--workers", type=int, default=1, help="worker processes")
-    c.add_argument("--batch-size", type=int, default=8, help="robots per batched simulator")
+    c.add_argument("--batch-size", type=int, default=8,
+                   help="robots per batched policy call (the logs depend on it)")
+    c.add_argument("--sim-batches", type=int, default=CollectConfig.sim_batches,
+                   help="batches simulated together in one simulator (speed only: the logs "
+                   "do not depend on it); a worker's unit of work")
     add_assets(c)
     for name in ("vx", "vy", "wz"):
         c.add_argument(f"--{name}", type=parse_range, default=getattr(d, name),
@@ -42,6 +46,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         commands=CommandConfig(vx=args.vx, vy=args.vy, wz=args.wz, interval_s=args.interval),
         batch_size=args.batch_size,
+        sim_batches=args.sim_batches,
     )
     summary = collect(cfg, args.out, args.assets, args.workers, progress=not args.no_progress,
                       log_format=args.log_format)

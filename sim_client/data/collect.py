@@ -53,7 +53,7 @@ from sim_client.data.commands import (
 from sim_client.data.logformat import LOG_COLUMNS, LOG_FORMAT_VERSION, format_csv, log_name
 from sim_client.errors import ConfigError
 from sim_client.g1 import constants as C
-from sim_client.g1.assets import check
+from sim_client.g1.assets import check, resolve_dir
 from sim_client.g1.policy import BatchedPolicy, load_weights
 from sim_client.g1.sim import G1Sim, G1StackedSim, readout_of
 
@@ -79,7 +79,10 @@ class CollectConfig:
         settle_s: unlogged zero-command time after the reset.
         fall_margin_s: rows dropped before a detected fall.
         init_noise: half-width (rad) of the initial joint-angle noise.
-        batch_size: robots per batched simulator (fixed batches: see the module doc).
+        batch_size: robots per batched policy call (fixed batches: see the module doc).
+        sim_batches: consecutive batches simulated together in one simulator (one physics
+            call and one read-out for all their robots; the policy's products still per
+            batch, so the logs do not depend on it).
         min_samples: shorter logs (after a fall) are not written; the sidecar still is.
     """
 
@@ -92,13 +95,14 @@ class CollectConfig:
     fall_margin_s: float = 0.5
     init_noise: float = 0.02
     batch_size: int = 8
+    sim_batches: int = 4
     min_samples: int = 25
 
     def __post_init__(self) -> None:
         if self.strategy != "all":
             check_strategy(self.strategy)
-        if self.trajectories < 0 or self.batch_size < 1:
-            raise ConfigError("trajectories must be >= 0 and batch_size >= 1")
+        if self.trajectories < 0 or self.batch_size < 1 or self.sim_batches < 1:
+            raise ConfigError("trajectories must be >= 0, batch_size and sim_batches >= 1")
         for name in ("duration_s", "settle_s", "fall_margin_s"):
             v = getattr(self, name)
             ticks = v / C.POLICY_DT
@@ -143,6 +147,13 @@ def batches(cfg: CollectConfig) -> list[list[int]]:
     """The fixed batches of trajectory indices (independent of the worker count)."""
     n, b = cfg.trajectories, cfg.batch_size
     return [list(range(s, min(s + b, n))) for s in range(0, n, b)]
+
+
+def groups(cfg: CollectConfig) -> list[list[list[int]]]:
+    """The batches in groups of ``sim_batches`` consecutive ones: one simulator each (the unit
+    of work of a worker process)."""
+    bs, g = batches(cfg), cfg.sim_batches
+    return [bs[s : s + g] for s in range(0, len(bs), g)]
 
 
 def _simulate(sim: G1Sim, sched: np.ndarray, settle: int, rows_n: int,
@@ -242,8 +253,25 @@ def simulate_batch(
 ) -> list[TrajectoryResult]:
     """Simulate the trajectories ``indices`` together in one batched simulator; ``advance``
     gets the robot-seconds simulated as the batch runs (see :func:`_simulate`)."""
+    return simulate_group([list(indices)], cfg, assets_dir, policy_weights, advance)
+
+
+def simulate_group(
+    group: Sequence[Sequence[int]],
+    cfg: CollectConfig,
+    assets_dir: str | os.PathLike[str] | None = None,
+    policy_weights: dict[str, np.ndarray] | None = None,
+    advance: Advance | None = None,
+) -> list[TrajectoryResult]:
+    """Simulate the batches ``group`` (lists of trajectory indices) in one simulator: one
+    physics call and one read-out per tick for all their robots, the policy's matrix products
+    per batch (``BatchedPolicy.row_blocks``), so every trajectory gets the numbers of its batch
+    simulated alone (the physics and every other step are per robot or elementwise)."""
+    indices = [i for b in group for i in b]
     n = len(indices)
-    policy = BatchedPolicy.from_state_dict(policy_weights, n) if policy_weights else None
+    policy = (BatchedPolicy.from_state_dict(policy_weights, n) if policy_weights
+              else BatchedPolicy.from_file(resolve_dir(assets_dir) / C.POLICY_FILE, n))
+    policy.row_blocks = tuple(len(b) for b in group)
     sim = G1StackedSim(n, assets_dir, policy=policy, init_noise=cfg.init_noise)
     plans = [plan(cfg, i) for i in indices]
     for j, (_, _, reset_ss) in enumerate(plans):
@@ -302,8 +330,8 @@ def _worker_advance(robot_s: float) -> None:
         done.value += robot_s
 
 
-def _worker_run(indices: list[int]) -> list[TrajectoryResult]:
-    return simulate_batch(indices, _WORKER["cfg"], _WORKER["assets_dir"], _WORKER["weights"],
+def _worker_run(group: list[list[int]]) -> list[TrajectoryResult]:
+    return simulate_group(group, _WORKER["cfg"], _WORKER["assets_dir"], _WORKER["weights"],
                           advance=_worker_advance)
 
 
@@ -327,7 +355,7 @@ def iter_results(
     decreasing, ending at :func:`total_robot_seconds`) while the batches run.
     """
     weights = _policy_weights(assets_dir)
-    work = batches(cfg)
+    work = groups(cfg)
     if workers <= 1:
         done = 0.0
 
@@ -343,7 +371,7 @@ def iter_results(
             # benchmarks/bench_collect.py: at batch 32, 0.48 of the physics-only throughput
             # with 2 BLAS threads against 0.92 with one). Not held across the yields.
             with threadpool_limits(1):
-                results = simulate_batch(b, cfg, assets_dir, weights, advance=advance)
+                results = simulate_group(b, cfg, assets_dir, weights, advance=advance)
             yield from results
         return
     # One BLAS/OpenMP thread per worker: the workers are the parallelism; oversubscribing two

@@ -76,6 +76,11 @@ class BatchedPolicy:
     weights: dict[str, np.ndarray]
     h: np.ndarray
     c: np.ndarray
+    #: sizes of consecutive row blocks whose matrix products are computed block by block, as
+    #: if each block were its own batch (None: all rows at once). The products' rounding may
+    #: depend on the number of rows (BLAS kernels), the elementwise rest does not: the
+    #: collector simulates several of its fixed batches together and keeps each batch's bits.
+    row_blocks: tuple[int, ...] | None = None
 
     @classmethod
     def from_state_dict(cls, state_dict: dict, n: int = 1) -> BatchedPolicy:
@@ -108,8 +113,11 @@ class BatchedPolicy:
         return int(self.h.shape[0])
 
     def reset(self, n: int | None = None, rows: np.ndarray | slice | None = None) -> None:
-        """Zero the LSTM state (all rows, or ``rows``); ``n`` resizes the batch."""
+        """Zero the LSTM state (all rows, or ``rows``); ``n`` resizes the batch (and drops
+        :attr:`row_blocks` unless they still cover ``n`` rows)."""
         if n is not None:
+            if self.row_blocks is not None and sum(self.row_blocks) != n:
+                self.row_blocks = None
             self.h = np.zeros((n, C.LSTM_HIDDEN))
             self.c = np.zeros((n, C.LSTM_HIDDEN))
         elif rows is None:
@@ -123,7 +131,7 @@ class BatchedPolicy:
         """One policy step for every robot: obs (N, 47) -> actions (N, 12); updates (h, c)."""
         w = self.weights
         x = np.asarray(obs, dtype=np.float64)
-        g = x @ w["w_ih_t"] + self.h @ w["w_hh_t"] + w["b"]
+        g = self._mm(x, w["w_ih_t"]) + self._mm(self.h, w["w_hh_t"]) + w["b"]
         H = C.LSTM_HIDDEN
         # One sigmoid over all four gates (elementwise: the same values as one per gate, in
         # a third of the numpy calls; the gg block's sigmoid is unused).
@@ -134,6 +142,20 @@ class BatchedPolicy:
         o = sg[:, 3 * H : 4 * H]
         self.c = f * self.c + i * gg
         self.h = o * np.tanh(self.c)
-        z = self.h @ w["w1_t"] + w["actor.0.bias"]
+        z = self._mm(self.h, w["w1_t"]) + w["actor.0.bias"]
         z = np.where(z > 0.0, z, np.expm1(np.minimum(z, 0.0)))  # ELU(alpha=1)
-        return z @ w["w2_t"] + w["actor.2.bias"]
+        out: np.ndarray = self._mm(z, w["w2_t"]) + w["actor.2.bias"]
+        return out
+
+    def _mm(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """a @ b, block by block of rows when :attr:`row_blocks` is set."""
+        if self.row_blocks is None or len(self.row_blocks) == 1:
+            out: np.ndarray = a @ b
+            return out
+        out = np.empty((a.shape[0], b.shape[1]))
+        start = 0
+        for size in self.row_blocks:
+            # a C-contiguous row slice: the same operand BLAS sees for a batch of ``size``
+            out[start : start + size] = np.ascontiguousarray(a[start : start + size]) @ b
+            start += size
+        return out

@@ -36,12 +36,15 @@ ARGS = [
     "5",
     "--batch-size",
     "2",
+    "--sim-batches",
+    "1",
     "--no-progress",
 ]
 
 
 #: the run of ARGS as a config (the 2-worker run calls collect() to watch its progress)
-CONFIG = CollectConfig(trajectories=4, duration_s=3.0, strategy="all", seed=5, batch_size=2)
+CONFIG = CollectConfig(trajectories=4, duration_s=3.0, strategy="all", seed=5, batch_size=2,
+                       sim_batches=1)  # two units of work for the two workers
 PROGRESS: list[tuple[float, float]] = []  # (done, total) of the 2-worker run
 
 
@@ -97,6 +100,44 @@ def test_same_seed_same_bytes_for_any_worker_count(collected: dict[int, Path]) -
     assert names == sorted(p.name for p in b.glob("traj_*")) and len(names) == 8
     for n in names:
         assert (a / n).read_bytes() == (b / n).read_bytes(), n
+
+
+@pytest.mark.sim
+def test_batches_simulated_together_give_each_batch_its_own_numbers(
+    assets_dir: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """sim_batches changes only how many batches share a simulator: 7 trajectories in batches
+    of 3 (the last one of 1), simulated one batch, two and three batches at a time, with robot
+    4 falling at 1.2 s: the same rows and sidecars."""
+
+    class Falling(G1StackedSim):
+        """Trajectory 4 (known by its reset seed) "falls" at 1.2 s, wherever its row is."""
+
+        def reset(self, i: int, seed: Any = 0, *args: Any) -> None:
+            super().reset(i, seed, *args)
+            self.__dict__.setdefault("traj", {})[i] = seed.spawn_key[0]
+
+        def fallen(self) -> Any:
+            f = super().fallen()
+            for row, traj in self.__dict__["traj"].items():
+                if traj == 4:
+                    f[row] |= self.steps[row] * C.SIM_DT >= 1.2 - 1e-9
+            return f
+
+    monkeypatch.setattr(collect_module, "G1StackedSim", Falling)
+    out = {}
+    for g in (1, 2, 3):
+        cfg = CollectConfig(trajectories=7, duration_s=1.5, seed=9, settle_s=0.2, batch_size=3,
+                            sim_batches=g, fall_margin_s=0.2, min_samples=1)
+        weights = collect_module._policy_weights(assets_dir)
+        res = [r for grp in collect_module.groups(cfg)
+               for r in collect_module.simulate_group(grp, cfg, assets_dir, weights)]
+        out[g] = sorted(res, key=lambda r: r.index)
+    assert out[1][4].meta["fell"] and not out[1][3].meta["fell"]
+    for g in (2, 3):
+        for a, b in zip(out[1], out[g], strict=True):
+            np.testing.assert_array_equal(b.rows, a.rows)
+            assert b.meta == a.meta
 
 
 #: sha256 over the names and bytes of the traj_* files of the ARGS run, computed with main's
