@@ -4,7 +4,12 @@ Each trajectory ``i`` of a run with seed ``K`` draws everything random (command 
 draws, initial joint noise) from ``SeedSequence(K, spawn_key=(i,))``. Trajectories are simulated
 in fixed batches of ``batch_size`` consecutive indices, whatever the number of worker processes,
 so a trajectory always shares its batched policy call with the same neighbours and the logs are
-byte-identical for any ``--workers``.
+byte-identical for any ``--workers``. ``sim_batches`` consecutive batches share one simulator
+(:class:`~sim_client.g1.sim.G1StackedSim`: one physics call, fall test and observation per tick
+for all their robots, which amortises the per-tick Python over more robots); the policy's
+matrix products stay per batch (``BatchedPolicy.row_blocks``) and everything else is per robot
+or elementwise, so the logs do not depend on ``sim_batches`` either (tested). A group of
+batches is a worker's unit of work.
 
 Per trajectory: reset at the origin facing +x; ``settle_s`` of zero command (the robot starts
 from the default pose slightly above the floor and lands); then ``duration_s`` of logging at
@@ -31,6 +36,7 @@ yaw, vx, vy, wz, cmd_vx, cmd_vy, cmd_wz, phase; yaw unwrapped, i.e. continuous),
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing as mp
 import os
 import time
@@ -149,11 +155,22 @@ def batches(cfg: CollectConfig) -> list[list[int]]:
     return [list(range(s, min(s + b, n))) for s in range(0, n, b)]
 
 
-def groups(cfg: CollectConfig) -> list[list[list[int]]]:
-    """The batches in groups of ``sim_batches`` consecutive ones: one simulator each (the unit
-    of work of a worker process)."""
-    bs, g = batches(cfg), cfg.sim_batches
-    return [bs[s : s + g] for s in range(0, len(bs), g)]
+def groups(cfg: CollectConfig, workers: int = 1) -> list[list[list[int]]]:
+    """The batches in groups of at most ``sim_batches`` consecutive ones, one simulator each
+    (the unit of work of a worker process): a multiple of ``workers`` groups of near-equal
+    size, so no worker is left with a long tail (19 batches, 2 workers, 4 per simulator: 4, 3,
+    3, 3, 3, 3, not 4, 4, 4, 4, 3). The logs do not depend on the grouping."""
+    bs, w = batches(cfg), max(1, workers)
+    if not bs:
+        return []
+    count = min(len(bs), w * math.ceil(len(bs) / (w * cfg.sim_batches)))
+    q, r = divmod(len(bs), count)
+    out, s = [], 0
+    for g in range(count):
+        size = q + (1 if g < r else 0)
+        out.append(bs[s : s + size])
+        s += size
+    return out
 
 
 def _simulate(sim: G1Sim, sched: np.ndarray, settle: int, rows_n: int,
@@ -355,7 +372,7 @@ def iter_results(
     decreasing, ending at :func:`total_robot_seconds`) while the batches run.
     """
     weights = _policy_weights(assets_dir)
-    work = groups(cfg)
+    work = groups(cfg, workers)
     if workers <= 1:
         done = 0.0
 

@@ -314,3 +314,20 @@ def test_the_parent_reports_the_workers_counter_between_results() -> None:
     got = list(collect_module._gather(_Results(counter), counter, seen.append))
     assert got == ["a", "b"]
     assert seen == [1.5, 3.0, 4.0]  # read on each timeout, before the first batch came back
+
+
+@pytest.mark.parametrize(("n", "batch", "per_sim", "workers"),
+                         [(150, 8, 4, 1), (150, 8, 4, 2), (64, 8, 4, 2), (17, 2, 3, 3),
+                          (5, 8, 4, 2), (0, 8, 4, 1)])
+def test_groups_cover_the_batches_in_order_and_balance_the_workers(
+    n: int, batch: int, per_sim: int, workers: int
+) -> None:
+    cfg = CollectConfig(trajectories=n, duration_s=1.0, batch_size=batch, sim_batches=per_sim)
+    gs = collect_module.groups(cfg, workers)
+    assert [b for g in gs for b in g] == collect_module.batches(cfg)  # the same fixed batches
+    sizes = [len(g) for g in gs]
+    assert all(1 <= s <= per_sim for s in sizes)
+    assert not sizes or max(sizes) - min(sizes) <= 1
+    nb = len(collect_module.batches(cfg))
+    if nb >= workers:
+        assert len(gs) % workers == 0

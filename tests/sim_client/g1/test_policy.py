@@ -88,3 +88,21 @@ def test_reset_places_the_robot_and_clears_state(assets_dir: Path) -> None:
     assert r.t[1] == 0.0 and r.phase[1] == 0.0 and not r.fallen[1]
     assert np.all(sim.policy.h[1] == 0) and np.all(sim.last_action[1] == 0)
     assert np.any(sim.policy.h[0] != 0)  # the other robot keeps its state
+
+
+def test_row_blocks_give_each_block_the_numbers_of_its_own_batch(assets_dir: Path) -> None:
+    """A policy over 3 + 2 + 1 rows with row_blocks (3, 2, 1) returns, step after step, exactly
+    what three separate policies of 3, 2 and 1 rows return (the collector's sim_batches)."""
+    from sim_client.g1.policy import load_weights
+
+    w = load_weights(assets_dir / C.POLICY_FILE)
+    joined = BatchedPolicy.from_state_dict(w, 6)
+    joined.row_blocks = (3, 2, 1)
+    parts = [BatchedPolicy.from_state_dict(w, k) for k in (3, 2, 1)]
+    rng = np.random.default_rng(2)
+    for _ in range(5):
+        obs = rng.normal(size=(6, C.NUM_OBS)).astype(np.float32)
+        out = joined(obs)
+        sep = np.concatenate([parts[0](obs[:3]), parts[1](obs[3:5]), parts[2](obs[5:])])
+        np.testing.assert_array_equal(out, sep)
+    np.testing.assert_array_equal(joined.h, np.concatenate([p.h for p in parts]))
