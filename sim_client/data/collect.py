@@ -121,7 +121,11 @@ class CollectConfig:
         return STRATEGIES[index % len(STRATEGIES)] if self.strategy == "all" else self.strategy
 
     def to_json(self) -> dict[str, Any]:
+        """The settings the data depend on (``sim_batches`` is speed only: left out, so a
+        dataset's recorded config, which ``experiments.common`` compares to reuse it, does
+        not depend on it; the summary gives it beside ``workers``)."""
         d = asdict(self)
+        d.pop("sim_batches")
         d["commands"] = {k: v for k, v in asdict(self.commands).items() if not k.startswith("_")}
         return d
 
@@ -508,5 +512,6 @@ def summarize(
         "wall_s": wall_s,
         "real_time_factor": sim_s / wall_s if wall_s > 0 else None,
         "workers": workers,
+        "sim_batches": cfg.sim_batches,
         "config": cfg.to_json(),
     }

@@ -256,6 +256,9 @@ def test_summary(collected: dict[int, Path]) -> None:
         for k, v in {"linear": 1, "normal": 1, "uniform": 2}.items()
     }
     assert s["real_time_factor"] > 0 and s["workers"] == 2
+    # speed-only settings beside the config, which holds what the data depend on (a dataset
+    # is reused when its config matches: experiments.common.collected_dataset)
+    assert s["sim_batches"] == 1 and "sim_batches" not in s["config"]
 
 
 @pytest.mark.sim
