@@ -4,7 +4,12 @@ Each trajectory ``i`` of a run with seed ``K`` draws everything random (command 
 draws, initial joint noise) from ``SeedSequence(K, spawn_key=(i,))``. Trajectories are simulated
 in fixed batches of ``batch_size`` consecutive indices, whatever the number of worker processes,
 so a trajectory always shares its batched policy call with the same neighbours and the logs are
-byte-identical for any ``--workers``.
+byte-identical for any ``--workers``. ``sim_batches`` consecutive batches share one simulator
+(:class:`~sim_client.g1.sim.G1StackedSim`: one physics call, fall test and observation per tick
+for all their robots, which amortises the per-tick Python over more robots); the policy's
+matrix products stay per batch (``BatchedPolicy.row_blocks``) and everything else is per robot
+or elementwise, so the logs do not depend on ``sim_batches`` either (tested). A group of
+batches is a worker's unit of work.
 
 Per trajectory: reset at the origin facing +x; ``settle_s`` of zero command (the robot starts
 from the default pose slightly above the floor and lands); then ``duration_s`` of logging at
@@ -31,6 +36,7 @@ yaw, vx, vy, wz, cmd_vx, cmd_vy, cmd_wz, phase; yaw unwrapped, i.e. continuous),
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing as mp
 import os
 import time
@@ -40,6 +46,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from threadpoolctl import threadpool_limits
 
 from sim_client.bags import write_log
 from sim_client.data.commands import (
@@ -52,9 +59,9 @@ from sim_client.data.commands import (
 from sim_client.data.logformat import LOG_COLUMNS, LOG_FORMAT_VERSION, format_csv, log_name
 from sim_client.errors import ConfigError
 from sim_client.g1 import constants as C
-from sim_client.g1.assets import check
+from sim_client.g1.assets import check, resolve_dir
 from sim_client.g1.policy import BatchedPolicy, load_weights
-from sim_client.g1.sim import G1BatchSim
+from sim_client.g1.sim import G1Sim, G1StackedSim, readout_of
 
 #: a batch reports its progress every this many policy ticks (0.5 s of simulated time)
 REPORT_TICKS = 25
@@ -78,7 +85,10 @@ class CollectConfig:
         settle_s: unlogged zero-command time after the reset.
         fall_margin_s: rows dropped before a detected fall.
         init_noise: half-width (rad) of the initial joint-angle noise.
-        batch_size: robots per batched simulator (fixed batches: see the module doc).
+        batch_size: robots per batched policy call (fixed batches: see the module doc).
+        sim_batches: consecutive batches simulated together in one simulator (one physics
+            call and one read-out for all their robots; the policy's products still per
+            batch, so the logs do not depend on it).
         min_samples: shorter logs (after a fall) are not written; the sidecar still is.
     """
 
@@ -91,13 +101,14 @@ class CollectConfig:
     fall_margin_s: float = 0.5
     init_noise: float = 0.02
     batch_size: int = 8
+    sim_batches: int = 4
     min_samples: int = 25
 
     def __post_init__(self) -> None:
         if self.strategy != "all":
             check_strategy(self.strategy)
-        if self.trajectories < 0 or self.batch_size < 1:
-            raise ConfigError("trajectories must be >= 0 and batch_size >= 1")
+        if self.trajectories < 0 or self.batch_size < 1 or self.sim_batches < 1:
+            raise ConfigError("trajectories must be >= 0, batch_size and sim_batches >= 1")
         for name in ("duration_s", "settle_s", "fall_margin_s"):
             v = getattr(self, name)
             ticks = v / C.POLICY_DT
@@ -110,7 +121,11 @@ class CollectConfig:
         return STRATEGIES[index % len(STRATEGIES)] if self.strategy == "all" else self.strategy
 
     def to_json(self) -> dict[str, Any]:
+        """The settings the data depend on (``sim_batches`` is speed only: left out, so a
+        dataset's recorded config, which ``experiments.common`` compares to reuse it, does
+        not depend on it; the summary gives it beside ``workers``)."""
         d = asdict(self)
+        d.pop("sim_batches")
         d["commands"] = {k: v for k, v in asdict(self.commands).items() if not k.startswith("_")}
         return d
 
@@ -144,13 +159,36 @@ def batches(cfg: CollectConfig) -> list[list[int]]:
     return [list(range(s, min(s + b, n))) for s in range(0, n, b)]
 
 
-def _simulate(sim: G1BatchSim, sched: np.ndarray, settle: int, rows_n: int,
+def groups(cfg: CollectConfig, workers: int = 1) -> list[list[list[int]]]:
+    """The batches in groups of at most ``sim_batches`` consecutive ones, one simulator each
+    (the unit of work of a worker process): a multiple of ``workers`` groups of near-equal
+    size, so no worker is left with a long tail (19 batches, 2 workers, 4 per simulator: 4, 3,
+    3, 3, 3, 3, not 4, 4, 4, 4, 3). The logs do not depend on the grouping."""
+    bs, w = batches(cfg), max(1, workers)
+    if not bs:
+        return []
+    count = min(len(bs), w * math.ceil(len(bs) / (w * cfg.sim_batches)))
+    q, r = divmod(len(bs), count)
+    out, s = [], 0
+    for g in range(count):
+        size = q + (1 if g < r else 0)
+        out.append(bs[s : s + size])
+        s += size
+    return out
+
+
+def _simulate(sim: G1Sim, sched: np.ndarray, settle: int, rows_n: int,
               advance: Advance | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Run the batch: ``settle`` ticks of zero command, then the schedules (n, rows_n, 3),
     logging every read-out after the settle. Returns the log (n, rows_n, columns; NaN after
     a robot's end) and each robot's first fallen tick (-1: none). ``advance`` gets the
     robot-seconds simulated every REPORT_TICKS steps, and the rest when the batch ends: n x
-    (settle + rows_n - 1) ticks in all, whether or not robots fell."""
+    (settle + rows_n - 1) ticks in all, whether or not robots fell.
+
+    Per tick only the fall test runs, and the logged ticks keep a snapshot of the read-out's
+    inputs (``sim.planar_state()`` and the step counters); the read-out of all logged ticks
+    is one vectorised :func:`~sim_client.g1.sim.readout_of` at the end (the same elementwise
+    arithmetic as a read-out per tick, so the same numbers)."""
     n = sim.n
     total = settle + rows_n
     reported = 0  # steps credited to ``advance``
@@ -162,11 +200,13 @@ def _simulate(sim: G1BatchSim, sched: np.ndarray, settle: int, rows_n: int,
             reported = steps
 
     zero = np.zeros((n, 3))
-    log = np.full((n, rows_n, len(LOG_COLUMNS)), np.nan)
+    q_at = np.empty((rows_n, n, 7))  # qpos[:, :7] at each logged tick
+    v_at = np.empty((rows_n, n, 6))  # qvel[:, :6]
+    steps_at = np.empty((rows_n, n), dtype=np.int64)
+    logged = 0
     fall_tick = np.full(n, -1, dtype=np.int64)  # tick index of the first fallen read-out
     for k in range(total):
-        r = sim.readout()
-        newly = sim.active & r.fallen
+        newly = sim.active & sim.fallen()
         if newly.any():
             fall_tick[newly] = k
             sim.active[newly] = False
@@ -174,14 +214,23 @@ def _simulate(sim: G1BatchSim, sched: np.ndarray, settle: int, rows_n: int,
             break
         cmd = zero if k < settle else sched[:, k - settle]
         if k >= settle:
-            row = k - settle
-            log[:, row] = np.column_stack([r.t, r.px, r.py, r.yaw, r.vx, r.vy, r.wz, cmd, r.phase])
+            q_at[logged], v_at[logged] = sim.planar_state()
+            steps_at[logged] = sim.steps
+            logged += 1
         if k == total - 1:
             break  # the last row is a read-out only
         sim.step(cmd)
         if (k + 1) % REPORT_TICKS == 0:
             credit(k + 1)
     credit(total - 1)
+    log = np.full((n, rows_n, len(LOG_COLUMNS)), np.nan)
+    if logged:
+        r = readout_of(q_at[:logged].reshape(-1, 7), v_at[:logged].reshape(-1, 6),
+                       steps_at[:logged].reshape(-1))
+        cols = np.column_stack([r.t, r.px, r.py, r.yaw, r.vx, r.vy, r.wz])
+        log[:, :logged, 0:7] = cols.reshape(logged, n, 7).transpose(1, 0, 2)
+        log[:, :logged, 7:10] = sched[:, :logged]
+        log[:, :logged, 10] = r.phase.reshape(logged, n).T
     return log, fall_tick
 
 
@@ -225,9 +274,26 @@ def simulate_batch(
 ) -> list[TrajectoryResult]:
     """Simulate the trajectories ``indices`` together in one batched simulator; ``advance``
     gets the robot-seconds simulated as the batch runs (see :func:`_simulate`)."""
+    return simulate_group([list(indices)], cfg, assets_dir, policy_weights, advance)
+
+
+def simulate_group(
+    group: Sequence[Sequence[int]],
+    cfg: CollectConfig,
+    assets_dir: str | os.PathLike[str] | None = None,
+    policy_weights: dict[str, np.ndarray] | None = None,
+    advance: Advance | None = None,
+) -> list[TrajectoryResult]:
+    """Simulate the batches ``group`` (lists of trajectory indices) in one simulator: one
+    physics call and one read-out per tick for all their robots, the policy's matrix products
+    per batch (``BatchedPolicy.row_blocks``), so every trajectory gets the numbers of its batch
+    simulated alone (the physics and every other step are per robot or elementwise)."""
+    indices = [i for b in group for i in b]
     n = len(indices)
-    policy = BatchedPolicy.from_state_dict(policy_weights, n) if policy_weights else None
-    sim = G1BatchSim(n, assets_dir, policy=policy, init_noise=cfg.init_noise)
+    policy = (BatchedPolicy.from_state_dict(policy_weights, n) if policy_weights
+              else BatchedPolicy.from_file(resolve_dir(assets_dir) / C.POLICY_FILE, n))
+    policy.row_blocks = tuple(len(b) for b in group)
+    sim = G1StackedSim(n, assets_dir, policy=policy, init_noise=cfg.init_noise)
     plans = [plan(cfg, i) for i in indices]
     for j, (_, _, reset_ss) in enumerate(plans):
         sim.reset(j, reset_ss)
@@ -285,8 +351,8 @@ def _worker_advance(robot_s: float) -> None:
         done.value += robot_s
 
 
-def _worker_run(indices: list[int]) -> list[TrajectoryResult]:
-    return simulate_batch(indices, _WORKER["cfg"], _WORKER["assets_dir"], _WORKER["weights"],
+def _worker_run(group: list[list[int]]) -> list[TrajectoryResult]:
+    return simulate_group(group, _WORKER["cfg"], _WORKER["assets_dir"], _WORKER["weights"],
                           advance=_worker_advance)
 
 
@@ -310,7 +376,7 @@ def iter_results(
     decreasing, ending at :func:`total_robot_seconds`) while the batches run.
     """
     weights = _policy_weights(assets_dir)
-    work = batches(cfg)
+    work = groups(cfg, workers)
     if workers <= 1:
         done = 0.0
 
@@ -321,7 +387,13 @@ def iter_results(
                 progress(done)
 
         for b in work:
-            yield from simulate_batch(b, cfg, assets_dir, weights, advance=advance)
+            # One BLAS thread, as in a worker process (below): a threaded dgemm on the policy's
+            # (batch x 256) products costs more in wake-ups than it gains (measured with
+            # benchmarks/bench_collect.py: at batch 32, 0.48 of the physics-only throughput
+            # with 2 BLAS threads against 0.92 with one). Not held across the yields.
+            with threadpool_limits(1):
+                results = simulate_group(b, cfg, assets_dir, weights, advance=advance)
+            yield from results
         return
     # One BLAS/OpenMP thread per worker: the workers are the parallelism; oversubscribing two
     # cores with threaded BLAS only slows the tiny matmuls down. Children inherit os.environ.
@@ -440,5 +512,6 @@ def summarize(
         "wall_s": wall_s,
         "real_time_factor": sim_s / wall_s if wall_s > 0 else None,
         "workers": workers,
+        "sim_batches": cfg.sim_batches,
         "config": cfg.to_json(),
     }

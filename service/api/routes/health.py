@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import functools
+
 from fastapi import APIRouter
 
 from service import __version__
@@ -12,8 +14,15 @@ from service.mpc.solvers import installed
 router = APIRouter(tags=["health"], route_class=JSONRoute)
 
 
+@functools.cache
+def _solvers() -> tuple[str, ...]:
+    """:func:`installed`, found once per process (it looks for CasADi on the import path)."""
+    return tuple(installed())
+
+
 @router.get("/healthz", response_model=Health)
-def healthz() -> Health:
+async def healthz() -> Health:
     """Cheap liveness probe (no store access), used by the Docker HEALTHCHECK; lists the
     solvers this server can run (found once per process)."""
-    return Health(status="ok", version=__version__, solvers=installed())
+    # async: a sync route costs a hop to a worker thread and back, several times this body
+    return Health(status="ok", version=__version__, solvers=list(_solvers()))
