@@ -94,6 +94,14 @@ BUILTIN: dict[str, RobotProfile] = {G1.name: G1}
 #: a half-width path, 0 of 10 with +0.1 m; docs/navigation.md, "The A* clearance"). The client
 #: mirrors it (``sim_client.g1.constants.PATH_CLEARANCE_EXTRA``; a test checks they agree).
 PATH_CLEARANCE_EXTRA: tuple[float, ...] = (0.1, 0.05)
+#: The safety margin (m) every footprint circle keeps from the walls when a request to
+#: ``/v1/mpc`` or ``/v1/sessions`` gives none: more than the G1's lateral gait sway (0.0124 m),
+#: which the footprint, measured in one walking pose, does not contain; 0.02 m with the wider
+#: path above is the smallest margin measured collision-free on the paper's maps (25/25,
+#: issue 13; docs/navigation.md, "The safety margin"). The client mirrors it
+#: (``sim_client.g1.constants.DEFAULT_MARGIN``; a test checks they agree). The pure MPC
+#: (``service.mpc.problem.MPCRequest``) keeps the paper's margin 0 as its own default.
+DEFAULT_MARGIN = 0.02
 DEFAULT: RobotProfile = G1
 
 

@@ -54,7 +54,7 @@ from service.mpc.problem import (
 )
 from service.mpc.solvers import get_solver
 from service.planning import plan_path
-from service.robot import PATH_CLEARANCE_EXTRA
+from service.robot import DEFAULT_MARGIN, PATH_CLEARANCE_EXTRA
 
 __all__ = ["TRANSIENT", "Session", "SessionConfig", "SessionManager", "StepResult",
            "check_solver", "new_session_id", "run_mpc"]
@@ -103,7 +103,7 @@ class SessionConfig:
     #: sub-knots per MPC segment (MPCRequest.substeps)
     substeps: int = DEFAULT_SUBSTEPS
     solver: str = DEFAULT_SOLVER
-    margin: float = 0.0
+    margin: float = DEFAULT_MARGIN
     #: A* inflation; None = the footprint's half width across its heading (max |dy| + r) plus
     #: PATH_CLEARANCE_EXTRA, the first that plans, the half width last (:meth:`plan_clearances`)
     clearance: float | None = None

@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from service.geometry import MAX_COORDINATE
 from service.koopman.spec import ModelKind
 from service.mpc.problem import DEFAULT_SOLVER, DEFAULT_SUBSTEPS, MAX_SUBSTEPS
-from service.robot import PATH_CLEARANCE_EXTRA
+from service.robot import DEFAULT_MARGIN, PATH_CLEARANCE_EXTRA
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 #: a world coordinate, heading or length (m, rad): finite and within +-MAX_COORDINATE, so that
@@ -402,7 +402,11 @@ class _ControllerFields(Body):
                         description=f'"{DEFAULT_SOLVER}" (default, dense active-set QP), "osqp", '
                         '"piqp", "clarabel", "ipopt" (the paper\'s NLP) or another registered '
                         'backend')
-    margin: NonNegLength = Field(default=0.0, description="extra clearance (m)")
+    margin: NonNegLength = Field(
+        default=DEFAULT_MARGIN,
+        description=f"extra clearance (m) each footprint circle keeps from the obstacles; default "
+        f"{DEFAULT_MARGIN}: more than the G1's gait sway (1.2 cm), the smallest margin measured "
+        "collision-free in the simulator with the default footprint and path (0 is the paper's)")
 
 
 class MPCBody(_ControllerFields):

@@ -10,6 +10,7 @@ import pytest
 from service.errors import InvalidInput
 from service.robot import (
     DEFAULT,
+    DEFAULT_MARGIN,
     G1,
     PATH_CLEARANCE_EXTRA,
     RobotProfile,
@@ -35,6 +36,12 @@ def test_the_session_path_clearances_are_the_clients() -> None:
     assert PATH_CLEARANCE_EXTRA == C.PATH_CLEARANCE_EXTRA
     assert all(e > 0 for e in PATH_CLEARANCE_EXTRA)
     assert list(PATH_CLEARANCE_EXTRA) == sorted(PATH_CLEARANCE_EXTRA, reverse=True)
+
+
+def test_the_service_margin_is_the_clients_and_covers_the_sway() -> None:
+    """A client that sends no margin gets the one the client's loop sends (the measured one),
+    which is larger than the gait sway the footprint does not contain."""
+    assert DEFAULT_MARGIN == C.DEFAULT_MARGIN > C.G1_GAIT_SWAY
 
 
 def test_a_built_in_name_alone_is_the_built_in_and_fields_override() -> None:

@@ -15,6 +15,7 @@ import numpy as np
 import pytest
 
 from service.geometry import Box, Circle, signed_distance
+from service.robot import DEFAULT_MARGIN
 from tests.helpers import (
     MAZE_BOUNDS,
     MAZE_GOAL,
@@ -170,6 +171,20 @@ def test_mpc_bad_input_is_4xx_naming_the_field(client: httpx.Client, model_id: s
         assert _detail(r)["field"] == field, (body, _detail(r))
 
 
+def test_mpc_without_a_margin_keeps_the_default_one(client: httpx.Client,
+                                                    model_id: str) -> None:
+    """A request that names no margin keeps DEFAULT_MARGIN from the obstacle (the measured
+    one), where margin 0 (the paper's) rides the obstacle's edge."""
+    circle = Circle((1.0, 0.05), 0.3)
+    body = _mpc_body(model_id, obstacles=[obstacle_json(circle)],
+                     footprint=[{"offset": [0, 0], "radius": 0.2}])
+    default = client.post("/v1/mpc", json=body).json()
+    paper = client.post("/v1/mpc", json={**body, "margin": 0.0}).json()
+    assert default["status"] == paper["status"] == "optimal", (default, paper)
+    assert default["min_clearance"] >= DEFAULT_MARGIN - 1e-3
+    assert paper["min_clearance"] < DEFAULT_MARGIN / 2  # the constraint binds there
+
+
 def test_mpc_substeps_constrain_the_chord_between_steps(client: httpx.Client,
                                                        model_id: str) -> None:
     """A 4 cm wall 0.45 m ahead at 0.6 m/s: what each answer reports as its violation is what
@@ -180,7 +195,7 @@ def test_mpc_substeps_constrain_the_chord_between_steps(client: httpx.Client,
     for S in (0, 3):
         body = _mpc_body(model_id, obstacles=[obstacle_json(wall)], state=state,
                          footprint=[{"offset": [0, 0], "radius": 0.05}], horizon=6,
-                         speed=0.8, last_command=[0.6, 0, 0], substeps=S)
+                         speed=0.8, last_command=[0.6, 0, 0], substeps=S, margin=0.0)
         r = client.post("/v1/mpc", json=body)
         assert r.status_code == 200, r.text
         out = r.json()
