@@ -140,6 +140,27 @@ def measure(fn, data: tuple[np.ndarray, np.ndarray], repeats: int) -> dict[str, 
     }
 
 
+def blas_floor(n: int, d: int, repeats: int) -> dict[str, float]:
+    """The two products every EDMD fit of n transitions at d lifted dims must form, alone, on
+    data already lifted: the Gram psi psi^T (d x d) and the cross sum psi'_state psi^T
+    ((d - 3) x d), float64, on this process's BLAS threads (one here). No lifting, no copies,
+    no solve: a lower bound for ``koopnav`` on this machine (the issue's 0.1 s goal is below it
+    wherever this exceeds 0.1 s)."""
+    rng = np.random.default_rng(1)
+    psi = rng.normal(size=(d, n))
+    nxt = rng.normal(size=(d - 3, n))
+    gram, cross = np.inf, np.inf
+    for _ in range(max(repeats, 3)):
+        t0 = time.perf_counter()
+        _ = psi @ psi.T
+        t1 = time.perf_counter()
+        _ = nxt @ psi.T
+        t2 = time.perf_counter()
+        gram, cross = min(gram, t1 - t0), min(cross, t2 - t1)
+    return {"seconds_best": gram + cross, "gram_seconds": gram, "cross_seconds": cross,
+            "gflops_cross": 2.0 * (d - 3) * d * n / cross / 1e9}
+
+
 def plot(res: dict, path: Path) -> None:
     import matplotlib
 
@@ -191,6 +212,7 @@ def main() -> None:
         data = make_data(n_windows)
         res["koopnav"] = measure(koopnav, data, args.repeats)
         res["koopnav_compact"] = measure(koopnav_compact, data, args.repeats)
+        res["blas_floor"] = blas_floor(PAPER_TRANSITIONS, lift_dim, args.repeats)
         res["paper_dense"] = measure(paper_dense, data, args.repeats)
         if not args.skip_loop:
             res["paper_loop"] = measure(paper_loop, data, 1)
@@ -214,6 +236,7 @@ def main() -> None:
         base = res["koopnav"]["seconds_best"]  # type: ignore[index]
         res["ratio_paper_dense_over_koopnav"] = res["paper_dense"]["seconds_best"] / base  # type: ignore[index]
         res["ratio_compact_over_koopnav"] = res["koopnav_compact"]["seconds_best"] / base  # type: ignore[index]
+        res["ratio_koopnav_over_blas_floor"] = base / res["blas_floor"]["seconds_best"]  # type: ignore[index]
         if "paper_loop" in res:
             res["ratio_paper_loop_over_koopnav"] = res["paper_loop"]["seconds_best"] / base  # type: ignore[index]
         del data
