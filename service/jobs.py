@@ -39,7 +39,7 @@ from threadpoolctl import threadpool_limits
 
 from models_store import ACTIVE_STATUSES, ObjectNotFound, Store, StoreError, StoreFull
 from service.errors import Conflict, InvalidInput, KoopnavError, LimitExceeded, NotFound
-from service.koopman.fitting import leaderboard, run_fit, run_sweep
+from service.koopman.fitting import FitResult, leaderboard, run_fit, run_sweep
 from service.koopman.models import label, lift_dim
 from service.koopman.models.base import Progress
 from service.koopman.models.mlp import parameter_count
@@ -221,23 +221,24 @@ def _run_job(store: Store, job_id: str, attempt: dict[str, Any], *, retry: bool 
 def _finish_fit(store: Store, job_id: str, attempt: dict[str, Any], trajs: list[Trajectory],
                 request: dict[str, Any], dataset: DatasetSpec, progress: Progress) -> None:
     """One fit: fit, store the model, mark the job succeeded (fenced by ``attempt``)."""
-    log_ids: list[str] = list(request["logs"])
     spec = ModelSpec.from_dict(request.get("model") or {})
     result = run_fit(trajs, spec, dataset, progress=progress)
-    meta = store.put_model(
-        result.model.to_arrays(),
-        model_meta(result, job_id=job_id, log_ids=log_ids, dt=dataset.dt,
-                   robot=request.get("robot")),
-    )
-    store.update_job(
-        job_id,
-        expect=attempt,
-        status="succeeded",
-        progress=1.0,
-        message="done",
-        model_id=meta["id"],
-        model_ids=[meta["id"]],
-    )
+    _succeed(store, job_id, attempt, [_put_model(store, job_id, request, dataset, result)])
+
+
+def _put_model(store: Store, job_id: str, request: dict[str, Any], dataset: DatasetSpec,
+               result: FitResult) -> str:
+    """Store one fitted model with its record; its id."""
+    meta = model_meta(result, job_id=job_id, log_ids=list(request["logs"]), dt=dataset.dt,
+                      robot=request.get("robot"))
+    return str(store.put_model(result.model.to_arrays(), meta)["id"])
+
+
+def _succeed(store: Store, job_id: str, attempt: dict[str, Any], ids: list[str],
+             **extra: Any) -> None:
+    """Mark the job succeeded with its models (fenced by ``attempt``)."""
+    store.update_job(job_id, expect=attempt, status="succeeded", progress=1.0, message="done",
+                     model_id=ids[0] if ids else None, model_ids=ids, **extra)
 
 
 def _finish_sweep(store: Store, job_id: str, attempt: dict[str, Any], trajs: list[Trajectory],
@@ -245,16 +246,12 @@ def _finish_sweep(store: Store, job_id: str, attempt: dict[str, Any], trajs: lis
                   shown: list[float]) -> None:
     """A sweep: fit every family member, store each model (the progress's last stage), then
     mark the job succeeded with the leaderboard (fenced by ``attempt``)."""
-    log_ids: list[str] = list(request["logs"])
     base = ModelSpec.from_dict(request["model"]) if request.get("model") else None
     # storing the models is the sweep's last stage of the progress (MODEL_STORE_S each)
     results = run_sweep(trajs, dataset, base=base, progress=progress, after_each=MODEL_STORE_S)
     start, ids = shown[0], []
     for i, r in enumerate(results):
-        ids.append(store.put_model(
-            r.model.to_arrays(), model_meta(r, job_id=job_id, log_ids=log_ids, dt=dataset.dt,
-                                           robot=request.get("robot"))
-        )["id"])
+        ids.append(_put_model(store, job_id, request, dataset, r))
         progress(start + (1.0 - start) * (i + 1) / len(results),
                  f"storing model {i + 1}/{len(results)}")
     rows = leaderboard(results)
@@ -262,16 +259,7 @@ def _finish_sweep(store: Store, job_id: str, attempt: dict[str, Any], trajs: lis
         # leaderboard() keeps the order of its input (sorted by rmse_phys)
         for row, mid in zip(rows, ids, strict=True):
             row.setdefault("model_id", mid)
-    store.update_job(
-        job_id,
-        expect=attempt,
-        status="succeeded",
-        progress=1.0,
-        message="done",
-        model_id=ids[0] if ids else None,
-        model_ids=ids,
-        leaderboard=rows,
-    )
+    _succeed(store, job_id, attempt, ids, leaderboard=rows)
 
 
 @runtime_checkable
