@@ -7,6 +7,7 @@ import argparse
 import json
 import logging
 import sys
+from collections.abc import Callable
 from typing import Any
 
 from sim_client.cli.args import add_command, parse_range
@@ -174,14 +175,7 @@ def run(args: argparse.Namespace) -> int:
                 replan_hz=args.replan_hz, goal=args.goal, seed=args.seed, solver=args.solver,
                 margin=args.margin, footprint=args.footprint,
                 record=args.record)
-    try:
-        s = relay(rr)
-    except KeyboardInterrupt:
-        print(json.dumps({"outcome": "interrupted"}), flush=True)
-        return 130
-    _print_incidents(s)
-    print(json.dumps(s), flush=True)
-    return 0 if s["outcome"] == "goal_reached" else 1
+    return _run_and_report(lambda: relay(rr), ("goal_reached",))
 
 
 def run_collect(args: argparse.Namespace) -> int:
@@ -206,11 +200,17 @@ def run_collect(args: argparse.Namespace) -> int:
         settle_s=args.settle, margin=args.fence_margin, soft=args.fence_soft,
         home_speed=args.home_speed, stop_file=args.stop_file, upload=args.upload,
         max_tick_error_s=args.max_tick_error, fit=args.fit, fit_body=fit_body)
+    return _run_and_report(lambda: collect(cr), ("completed", "operator_stop"))
+
+
+def _run_and_report(run: Callable[[], dict[str, Any]], ok: tuple[str, ...]) -> int:
+    """Run on the robot; the incidents on stderr and the summary JSON on stdout; 0 for an
+    outcome in ``ok``, 1 for any other, 130 on Ctrl-C/SIGTERM (the robot already stopped)."""
     try:
-        s = collect(cr)
+        s = run()
     except KeyboardInterrupt:
         print(json.dumps({"outcome": "interrupted"}), flush=True)
         return 130
     _print_incidents(s)
     print(json.dumps(s), flush=True)
-    return 0 if s["outcome"] in ("completed", "operator_stop") else 1
+    return 0 if s["outcome"] in ok else 1
