@@ -62,6 +62,7 @@ from sim_client.g1 import constants as C
 from sim_client.g1.assets import check, resolve_dir
 from sim_client.g1.policy import BatchedPolicy, load_weights
 from sim_client.g1.sim import G1Sim, G1StackedSim, readout_of
+from sim_client.procs import die_with_parent
 
 #: a batch reports its progress every this many policy ticks (0.5 s of simulated time)
 REPORT_TICKS = 25
@@ -341,7 +342,8 @@ _WORKER: dict[str, Any] = {}
 
 
 def _worker_init(cfg: CollectConfig, assets_dir: str, weights: dict[str, np.ndarray],
-                 done: Any) -> None:
+                 done: Any, parent_pid: int) -> None:
+    die_with_parent(parent_pid)
     _WORKER.update(cfg=cfg, assets_dir=assets_dir, weights=weights, done=done)
 
 
@@ -404,7 +406,8 @@ def iter_results(
     try:
         ctx = mp.get_context("spawn")
         counter = ctx.Value("d", 0.0)
-        with ctx.Pool(workers, _worker_init, (cfg, str(assets_dir), weights, counter)) as pool:
+        with ctx.Pool(workers, _worker_init, (cfg, str(assets_dir), weights, counter,
+                                                     os.getpid())) as pool:
             yield from _gather(pool.imap_unordered(_worker_run, work), counter, progress)
     finally:
         for k, v in saved.items():

@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import json
 import multiprocessing as mp
+import os
 import time
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import asdict, dataclass, field, replace
@@ -59,6 +60,7 @@ from sim_client.nav.generate import FAMILIES, write_family
 from sim_client.nav.navigate import NavRun, navigate
 from sim_client.nav.scenarios import Scenario, half_width, load
 from sim_client.nav.verdict import cause, verdict
+from sim_client.procs import die_with_parent
 
 #: Table II's rows and the structured model (the ``_w2`` variants are asked for by name)
 DEFAULT_MODELS: tuple[str, ...] = ("integrator", "linear_np", "linear_pa", "koopman_pa",
@@ -370,7 +372,8 @@ def _run_episodes(cfg: BenchNavConfig, plan: list[tuple[str, float, str, int, st
             done(i, navigate(runs[i]), n)
     else:
         # spawn: MuJoCo and the policy are built per episode; nothing is forked mid-state
-        with ProcessPoolExecutor(cfg.jobs, mp_context=mp.get_context("spawn")) as pool:
+        with ProcessPoolExecutor(cfg.jobs, mp_context=mp.get_context("spawn"),
+                                 initializer=die_with_parent, initargs=(os.getpid(),)) as pool:
             futs = {pool.submit(navigate, runs[i]): i for i in todo}
             for n, f in enumerate(as_completed(futs), 1):
                 done(futs[f], f.result(), n)
