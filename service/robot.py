@@ -102,6 +102,14 @@ PATH_CLEARANCE_EXTRA: tuple[float, ...] = (0.1, 0.05)
 #: (``sim_client.g1.constants.DEFAULT_MARGIN``; a test checks they agree). The pure MPC
 #: (``service.mpc.problem.MPCRequest``) keeps the paper's margin 0 as its own default.
 DEFAULT_MARGIN = 0.02
+#: The MPC's heading weight (``MPCRequest.weight_yaw``, against 10 on position) when a request
+#: to ``/v1/mpc`` or ``/v1/sessions`` gives none. The measured G1 footprint is 0.69 m long and
+#: 0.39 m wide: a robot that reaches a door or a maze opening side-on (yaw weight 1 let the MPC
+#: trade the path's heading for sidesteps) cannot turn there without its long axis hitting the
+#: jambs, and stands in front of the opening until the episode ends stuck. Measured on the 32
+#: generated maps that failed at weight 1 (issue 13; docs/navigation.md, "Heading weight and
+#: relaxed answers"): see the table there. The pure MPC keeps 1 as its own default.
+DEFAULT_WEIGHT_YAW = 4.0
 DEFAULT: RobotProfile = G1
 
 

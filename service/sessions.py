@@ -54,7 +54,7 @@ from service.mpc.problem import (
 )
 from service.mpc.solvers import get_solver
 from service.planning import plan_path
-from service.robot import DEFAULT_MARGIN, PATH_CLEARANCE_EXTRA
+from service.robot import DEFAULT_MARGIN, DEFAULT_WEIGHT_YAW, PATH_CLEARANCE_EXTRA
 
 __all__ = ["TRANSIENT", "Session", "SessionConfig", "SessionManager", "StepResult",
            "check_solver", "new_session_id", "run_mpc"]
@@ -104,6 +104,8 @@ class SessionConfig:
     substeps: int = DEFAULT_SUBSTEPS
     solver: str = DEFAULT_SOLVER
     margin: float = DEFAULT_MARGIN
+    #: MPCRequest.weight_yaw (service.robot.DEFAULT_WEIGHT_YAW)
+    weight_yaw: float = DEFAULT_WEIGHT_YAW
     #: A* inflation; None = the footprint's half width across its heading (max |dy| + r) plus
     #: PATH_CLEARANCE_EXTRA, the first that plans, the half width last (:meth:`plan_clearances`)
     clearance: float | None = None
@@ -353,6 +355,7 @@ class SessionManager:
             "solver": cfg.solver,
             "last_command": session.last_command.copy(),
             "margin": cfg.margin,
+            "weight_yaw": cfg.weight_yaw,
             "time_budget_s": cfg.time_budget_s,
         }
         if cfg.footprint:

@@ -12,7 +12,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from service.geometry import MAX_COORDINATE
 from service.koopman.spec import ModelKind
 from service.mpc.problem import DEFAULT_SOLVER, DEFAULT_SUBSTEPS, MAX_SUBSTEPS
-from service.robot import DEFAULT_MARGIN, PATH_CLEARANCE_EXTRA
+from service.robot import DEFAULT_MARGIN, DEFAULT_WEIGHT_YAW, PATH_CLEARANCE_EXTRA
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 #: a world coordinate, heading or length (m, rad): finite and within +-MAX_COORDINATE, so that
@@ -407,6 +407,13 @@ class _ControllerFields(Body):
         description=f"extra clearance (m) each footprint circle keeps from the obstacles; default "
         f"{DEFAULT_MARGIN}: more than the G1's gait sway (1.2 cm), the smallest margin measured "
         "collision-free in the simulator with the default footprint and path (0 is the paper's)")
+    weight_yaw: float = Field(
+        default=DEFAULT_WEIGHT_YAW, ge=0, le=1e3,
+        description=f"tracking weight on the heading error (rad^2), against 10 on the position "
+        f"error (m^2); default {DEFAULT_WEIGHT_YAW:g}: the G1's measured footprint is 0.69 m long "
+        "and 0.39 m wide, and with a weak heading weight the MPC sidesteps up to doors side-on, "
+        "where the robot cannot turn (measured on generated maps, docs/navigation.md: 7 of 11 "
+        "stuck episodes went through with 4); 1 is the pure MPC's default")
 
 
 class MPCBody(_ControllerFields):

@@ -19,10 +19,15 @@ interpolated between them; the IPOPT path: the knots only), the command box is t
 
 Sequential QPs. The half-planes (and, for se2_koopman / integrator, the dynamics) are
 linearised around the previous iterate's prediction (first iterate: the warm start, or the
-last command held). After each QP the true model rollout of the new commands is checked: the
-iteration stops when it is consistent (every distance constraint holds to ``tolerance`` and the
-linearised dynamics match the true rollout to ``tolerance``), when the commands stop changing,
-after ``max_iterations`` or when ``time_budget_s`` is spent.
+last command held); for those two kinds each QP's commands also stay in a trust region
+(``trust_region``) around the commands linearised around. After each QP the true model
+rollout of the new commands is checked: the iteration stops when it is consistent (every
+distance constraint holds to ``tolerance`` and the linearised dynamics match the true rollout
+to ``tolerance``), when the commands stop changing, after ``max_iterations`` or when
+``time_budget_s`` is spent. The answer is the iterate with the least excess violation (the
+latest on a tie); the initial guess (warm start, or the last command held) competes too when
+its own rollout keeps every constraint, so that a step taken far from its linearisation never
+replaces a feasible plan with a relaxed one.
 
 Infeasibility. A hard QP that the backend reports infeasible is re-solved with one slack
 s >= 0 per distance row (with sub-knots: per knot row, shared with the sub-knot rows of the
@@ -165,6 +170,10 @@ def _check_iterations(req: MPCRequest) -> None:
         raise InvalidInput("max_iterations must be >= 1", field="max_iterations")
     if req.time_budget_s is not None and not (req.time_budget_s > 0):
         raise InvalidInput("time_budget_s must be > 0", field="time_budget_s")
+    if req.trust_region is not None:
+        tr = _vec(req.trust_region, 3, "trust_region")
+        if not np.all(np.isfinite(tr) & (tr > 0)):
+            raise InvalidInput("trust_region must be 3 numbers > 0", field="trust_region")
     if req.warm_start is not None:
         w = np.asarray(req.warm_start, dtype=np.float64)
         if w.ndim != 2 or w.shape[1] != 3 or w.shape[0] < 1 or not np.all(np.isfinite(w)):
@@ -280,10 +289,13 @@ def _tracking_terms(J: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArra
 
 def build_qp(ctx: Context, X: FloatArray, J: FloatArray, U_bar: FloatArray,
              G: FloatArray, b: FloatArray, relaxed: bool,
-             groups: tuple[IndexArray, int] | None = None) -> QP:
+             groups: tuple[IndexArray, int] | None = None,
+             box: tuple[FloatArray, FloatArray] | None = None) -> QP:
     """The condensed QP around (U_bar, X = X(U_bar), J = dX/dU) with rows G U >= b;
-    relaxed: slack ``groups[0][r]`` of ``groups[1]`` on row r (default one per row)."""
+    relaxed: slack ``groups[0][r]`` of ``groups[1]`` on row r (default one per row); ``box``:
+    the variable box (default the command box)."""
     H, N = ctx.H, 3 * ctx.H
+    lo, hi = (ctx.lo, ctx.hi) if box is None else box
     keep = ctx.w > 0
     Jk, JW, JWJ = _tracking_terms(J, ctx.w)
     c = (X[:, keep] - (Jk @ U_bar) - ctx.xref[:, keep]).reshape(-1)
@@ -292,7 +304,7 @@ def build_qp(ctx: Context, X: FloatArray, J: FloatArray, U_bar: FloatArray,
     q = 2.0 * (JW @ c - DRe)
     m = G.shape[0]
     if not relaxed or m == 0:
-        return QP(P, q, G, b, np.full(m, np.inf), ctx.lo, ctx.hi)
+        return QP(P, q, G, b, np.full(m, np.inf), lo, hi)
     # slack s_g >= 0 per group (default per row): G U + E s >= b, cost rho_2 s^2 + rho_1 s
     if groups is None:
         ns, E = m, np.eye(m)
@@ -305,8 +317,8 @@ def build_qp(ctx: Context, X: FloatArray, J: FloatArray, U_bar: FloatArray,
     Ps[N:, N:] = 2.0 * ctx.req.slack_l2 * np.eye(ns)
     qs = np.concatenate([q, np.full(ns, ctx.req.slack_l1)])
     Gs = np.hstack([G, E])
-    return QP(Ps, qs, Gs, b, np.full(m, np.inf), np.concatenate([ctx.lo, np.zeros(ns)]),
-              np.concatenate([ctx.hi, np.full(ns, np.inf)]))
+    return QP(Ps, qs, Gs, b, np.full(m, np.inf), np.concatenate([lo, np.zeros(ns)]),
+              np.concatenate([hi, np.full(ns, np.inf)]))
 
 
 # --------------------------------------------------------------------------- the loop
@@ -320,6 +332,17 @@ class Iterate:
     violation: float
     cost: float
     relaxed: bool
+
+
+def _trust_box(ctx: Context, U_bar: FloatArray) -> tuple[FloatArray, FloatArray] | None:
+    """The command box intersected with the trust region around U_bar (nonlinear kinds
+    only: an affine prediction is exact everywhere), or None for the plain command box."""
+    assert ctx.predictor is not None
+    tr = ctx.req.trust_region
+    if tr is None or ctx.predictor.affine:
+        return None
+    d = np.tile(np.asarray(tr, dtype=np.float64), ctx.H)
+    return np.maximum(ctx.lo, U_bar - d), np.minimum(ctx.hi, U_bar + d)
 
 
 def qp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, relaxed: bool,
@@ -338,7 +361,8 @@ def qp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, rela
         # first factorisation (DAQP spent 27 s in one on a 2150-variable relaxed problem).
         ctx.add_time("build", time.perf_counter() - t)
         return StepOutcome(False, "time_limit")
-    qp = build_qp(ctx, Xl, J, U_bar, G, b, relaxed, groups)
+    box = _trust_box(ctx, U_bar)
+    qp = build_qp(ctx, Xl, J, U_bar, G, b, relaxed, groups, box)
     ctx.add_time("build", time.perf_counter() - t)
     remaining = ctx.remaining()
     sol = get_solver(ctx.req.solver)(qp, np.concatenate([U_bar, np.zeros(qp.n - U_bar.shape[0])]),
@@ -346,7 +370,8 @@ def qp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, rela
     ctx.add_time("solver", sol.solve_time)
     if not sol.found or sol.x is None:
         return StepOutcome(False, sol.status, solve_s=sol.solve_time)
-    U = np.minimum(np.maximum(sol.x[: 3 * ctx.H], ctx.lo), ctx.hi)  # clip
+    lo, hi = (ctx.lo, ctx.hi) if box is None else box
+    U = np.minimum(np.maximum(sol.x[: 3 * ctx.H], lo), hi)  # clip
     lin = Xl + J @ (U - U_bar)
     ws["_linearised"] = lin
     return StepOutcome(True, sol.status, U, solve_s=sol.solve_time)
@@ -372,8 +397,20 @@ def run_iterations(ctx: Context, step: StepFn) -> tuple[Iterate | None, int, str
     req, tol = ctx.req, ctx.req.tolerance
     U_bar = _initial_commands(req, ctx.H, ctx.lo, ctx.hi)
     X_bar = _true_prediction(ctx, U_bar)
-    near = ctx.field.near(ctx.field.centres(X_bar))
+    centres = ctx.field.centres(X_bar)
+    near = ctx.field.near(centres)
     relaxed, best, message = False, None, ""
+    # The initial guess (the warm start: the previous answer shifted, or the last command
+    # held) is a candidate when its own rollout keeps every constraint: an answer is then never
+    # less safe than it. Without it a sequential QP step taken far from its linearisation
+    # (no trust region) could replace a feasible plan with a relaxed one: measured on a
+    # generated L corridor, a session's third step from one state answered 0.34 m of violation
+    # (full-speed commands) where its warm start kept the margin.
+    viol = ctx.field.violation(near)
+    start = None
+    if viol <= tol:
+        start = best = Iterate(U_bar, X_bar, near, centres, viol,
+                               ctx.tracking_cost(X_bar, U_bar), False)
     ws: dict[str, Any] = {}
     it = 0
     for it in range(1, req.max_iterations + 1):
@@ -420,6 +457,8 @@ def run_iterations(ctx: Context, step: StepFn) -> tuple[Iterate | None, int, str
             break
     else:
         message = message or f"max_iterations ({req.max_iterations}) reached"
+    if best is not None and best is start:
+        message = f"{message}; no iterate kept the constraints, the initial guess did: kept it"
     return best, it, message, relaxed
 
 

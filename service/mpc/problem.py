@@ -58,6 +58,15 @@ MAX_SUBSTEPS = 8
 #: (benchmarks/bench_mpc_overhead.py --only-substeps: x1.35-1.71 the whole call)
 DEFAULT_SUBSTEPS = 3
 
+#: Trust region of the sequential QPs for the nonlinear kinds (se2_koopman, integrator): each
+#: QP's commands stay within this much (vx m/s, vy m/s, wz rad/s) of the commands it was
+#: linearised around. Without it a step could land far from its linearisation (full-speed
+#: commands, the true rollout 0.34 m into a wall), the next linearisation around that rollout
+#: turned infeasible, and the answer was relaxed where a nearby plan kept the margin. The
+#: lifted-linear kinds' prediction is exact, so they get none. Measured on generated maps
+#: (issue 13, docs/navigation.md "Trust region"): see the table there.
+DEFAULT_TRUST_REGION: tuple[float, float, float] = (0.3, 0.15, 0.4)
+
 
 def _zeros3() -> FloatArray:
     return np.zeros(3)
@@ -124,6 +133,8 @@ class MPCRequest:
     tolerance: float = 1e-3
     dynamics_tolerance: float = 1e-2
     max_iterations: int = 5  # SQP / linearisation iterations
+    #: per-QP bound on |U - U_bar| (vx, vy, wz) for the nonlinear kinds; None: no trust region
+    trust_region: tuple[float, float, float] | None = DEFAULT_TRUST_REGION
     time_budget_s: float | None = None
     warm_start: FloatArray | None = None  # (H, 3) previous commands (already shifted)
 

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from sim_client.errors import ConfigError
+from sim_client.nav.loop import ON_RELAXED
 
 ASSETS_HELP = "G1 assets dir (default: $KOOPNAV_G1_ASSETS, then the user cache)"
 LATENCY_HELP = ("latency-faithful: the robot walks on the old command while the service "
@@ -103,6 +104,17 @@ def optional_path(value: str | None) -> Path | None:
 def add_server(p: argparse.ArgumentParser) -> None:
     p.add_argument("--server", required=True,
                    help="service base URL, e.g. http://127.0.0.1:8000")
+
+
+def add_controller(p: argparse.ArgumentParser) -> None:
+    """--weight-yaw and --on-relaxed (NavConfig's weight_yaw and on_relaxed)."""
+    p.add_argument("--weight-yaw", type=float, default=None,
+                   help="MPC heading weight (the sessions API's weight_yaw); default: the "
+                   "service's")
+    p.add_argument("--on-relaxed", choices=ON_RELAXED, default=ON_RELAXED[0],
+                   help="what a relaxed MPC answer does: within_margin follows it when its "
+                   "violation is at most the margin and stands otherwise, stand always stands, "
+                   "follow always follows (default within_margin, docs/navigation.md)")
 
 
 def add_assets(p: argparse.ArgumentParser) -> None:

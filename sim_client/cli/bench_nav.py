@@ -10,6 +10,7 @@ from pathlib import Path
 from sim_client.cli.args import (
     add_assets,
     add_command,
+    add_controller,
     add_dataset,
     add_model_id,
     add_no_progress,
@@ -72,6 +73,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     b.add_argument("--replan-hz", type=float, default=10.0, help="replanning rate, robot time")
     add_dataset(b, trajectories=30, duration=60.0)
     b.add_argument("--collect-seed", type=int, default=0, help="collection seed")
+    add_controller(b)
     add_assets(b)
     b.add_argument("--jobs", type=int, default=1, help="episodes at once (processes)")
     b.add_argument("--fresh", action="store_true",
@@ -101,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
         maps=tuple(maps), pairs_corridor=args.pairs_corridor, pairs_maze=args.pairs_maze,
         seed0=args.seed, footprints=tuple(footprints), margins=tuple(args.margin),
         solver=args.solver, substeps=args.substeps, replan_hz=args.replan_hz,
+        weight_yaw=args.weight_yaw, on_relaxed=args.on_relaxed,
         logs=optional_path(args.logs),
         trajectories=args.trajectories, duration_s=args.duration,
         collect_seed=args.collect_seed, workers=args.workers, assets=args.assets,

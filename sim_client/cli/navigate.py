@@ -10,6 +10,7 @@ from sim_client.cli.args import (
     LATENCY_HELP,
     add_assets,
     add_command,
+    add_controller,
     add_server,
     optional_path,
 )
@@ -37,6 +38,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     n.add_argument("--solver", default="daqp", help="MPC QP backend (daqp, osqp, ...)")
     n.add_argument("--replan-hz", type=float, default=10.0, help="replanning rate, robot time")
     n.add_argument("--deadline", type=float, default=0.25, help="per-request deadline, s")
+    add_controller(n)
     add_assets(n)
     n.add_argument("--latency", action="store_true", help=LATENCY_HELP)
     n.add_argument("--record", metavar="FILE.mcap",
@@ -51,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     s = navigate(NavRun(
         server=args.server, model_id=args.model, scenario=args.scenario, seed=args.seed,
         out=optional_path(args.out), footprint=args.footprint, margin=args.margin,
-        substeps=args.substeps,
+        substeps=args.substeps, weight_yaw=args.weight_yaw, on_relaxed=args.on_relaxed,
         solver=args.solver, replan_hz=args.replan_hz, deadline_s=args.deadline,
         assets=args.assets, latency=args.latency, record=optional_path(args.record),
     ))

@@ -10,7 +10,7 @@ import sys
 from collections.abc import Callable
 from typing import Any
 
-from sim_client.cli.args import add_command, parse_range
+from sim_client.cli.args import add_command, add_controller, parse_range
 from sim_client.data.commands import CommandConfig
 from sim_client.g1 import constants as C
 from sim_client.relay.collect import CollectRun, collect
@@ -90,6 +90,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     r.add_argument("--solver", default="daqp", help="MPC QP backend")
     r.add_argument("--margin", type=float, default=C.DEFAULT_MARGIN,
                    help=f"MPC safety margin, m (default {C.DEFAULT_MARGIN:g})")
+    add_controller(r)
     r.add_argument("--footprint", default=C.DEFAULT_FOOTPRINT,
                    help="footprint: a built-in name or paper (the scenario's own); default "
                    f"{C.DEFAULT_FOOTPRINT} (the G1 measured in MuJoCo)")
@@ -174,6 +175,7 @@ def run(args: argparse.Namespace) -> int:
     rr = _robot(args, model_id=args.model, request_deadline_s=args.request_deadline,
                 replan_hz=args.replan_hz, goal=args.goal, seed=args.seed, solver=args.solver,
                 margin=args.margin, footprint=args.footprint,
+                weight_yaw=args.weight_yaw, on_relaxed=args.on_relaxed,
                 record=args.record)
     return _run_and_report(lambda: relay(rr), ("goal_reached",))
 

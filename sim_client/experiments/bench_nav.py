@@ -57,6 +57,7 @@ from sim_client.experiments.common import (
 )
 from sim_client.experiments.plots import plot_paths
 from sim_client.nav.generate import FAMILIES, write_family
+from sim_client.nav.loop import ON_RELAXED
 from sim_client.nav.navigate import NavRun, navigate
 from sim_client.nav.scenarios import Scenario, half_width, load
 from sim_client.nav.verdict import cause, verdict
@@ -90,6 +91,9 @@ class BenchNavConfig:
     solver: str = "daqp"
     #: MPC sub-knots per segment; None: the service's default
     substeps: int | None = None
+    #: NavConfig's (None: the service's default heading weight)
+    weight_yaw: float | None = None
+    on_relaxed: str = ON_RELAXED[0]
     replan_hz: float = 10.0
     logs: Path | None = None
     trajectories: int = 30
@@ -167,6 +171,8 @@ def _finished(run: NavRun) -> dict[str, Any] | None:
             and s.get("margin") == run.margin and s.get("solver") == run.solver
             and (s.get("config") or {}).get("replan_hz") == run.replan_hz
             and (s.get("config") or {}).get("substeps") == run.substeps
+            and (s.get("config") or {}).get("weight_yaw") == run.weight_yaw
+            and (s.get("config") or {}).get("on_relaxed", "stand") == run.on_relaxed
             and s.get("sample_clearance") == run.sample_clearance
             and (out / "trajectory.csv").exists()
             # a generated map file rewritten since (another generator version) is run again
@@ -344,6 +350,7 @@ def _plan(cfg: BenchNavConfig, ids: dict[str, str]
                    record=(_episode_dir(cfg, fp, mg, sc, seed, key) / "episode.mcap"
                            if cfg.record else None),
                    solver=cfg.solver, substeps=cfg.substeps, replan_hz=cfg.replan_hz,
+                   weight_yaw=cfg.weight_yaw, on_relaxed=cfg.on_relaxed,
                    assets=cfg.assets,
                    sample_clearance=clearance[sc]) for fp, mg, sc, seed, key in plan]
     return plan, runs

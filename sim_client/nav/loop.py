@@ -104,6 +104,13 @@ class SessionAPI(Protocol):
     def delete_session(self, session_id: str) -> None: ...
 
 
+#: What the loop does with a ``relaxed`` answer (its predicted footprint misses the margin by
+#: ``violation``): "within_margin" follows it when the violation is at most the margin (the
+#: predicted body still clears the walls) and stands otherwise; "stand" always stands (the
+#: behaviour before issue 13 part E); "follow" always follows it.
+ON_RELAXED: tuple[str, ...] = ("within_margin", "stand", "follow")
+
+
 @dataclass
 class NavConfig:
     """Settings of one episode (CLI flags of ``koopnav-sim navigate``)."""
@@ -140,6 +147,17 @@ class NavConfig:
     #: latency-faithful simulation: the robot keeps walking on the previous command for as
     #: long as each answer took (wall time), instead of the physics waiting for it
     latency: bool = False
+    #: the MPC's heading weight sent with the session; None: the service's default
+    #: (``service.robot.DEFAULT_WEIGHT_YAW``)
+    weight_yaw: float | None = None
+    #: what a ``relaxed`` answer does (see :meth:`_Loop.take_answer`): one of
+    #: :data:`ON_RELAXED`
+    on_relaxed: str = "within_margin"
+
+    def __post_init__(self) -> None:
+        if self.on_relaxed not in ON_RELAXED:
+            raise ValueError(f"on_relaxed must be one of {', '.join(ON_RELAXED)}, "
+                             f"got {self.on_relaxed!r}")
 
 
 @dataclass
@@ -179,6 +197,8 @@ def session_body(sc: Scenario, cfg: NavConfig, start: tuple[float, float],
     # Command bounds only when given: left out, the service uses the model's robot profile.
     if cfg.substeps is not None:
         body["substeps"] = cfg.substeps
+    if cfg.weight_yaw is not None:
+        body["weight_yaw"] = cfg.weight_yaw
     if cfg.u_min is not None:
         body["u_min"] = list(cfg.u_min)
     if cfg.u_max is not None:
@@ -399,7 +419,7 @@ class _Loop:
         self.service_goal = bool(resp.get("goal_reached"))
         if isinstance(resp.get("path_remaining"), int | float):
             self.remaining.append((s.t, float(resp["path_remaining"])))
-        if resp["status"] == "optimal" and resp.get("commands"):
+        if resp.get("commands") and self.follows(resp):
             vx, vy, wz = map(float, resp["commands"][0])
             self.cmd = (vx, vy, wz)
             self.backoff = self.cfg.backoff_s[0]
@@ -407,10 +427,33 @@ class _Loop:
         if self.cmd != ZERO or not self.incidents or self.incidents[-1]["kind"] != "status":
             self.incident(s.t, "status", f"MPC status {resp['status']!r} "
                           f"(violation {resp.get('violation')}); standing until the next "
-                          "optimal answer")
+                          "answer to follow")
         # Keep replanning at the normal rate: standing usually restores feasibility, and a
         # non-optimal answer still proves the service is up.
         self.cmd = ZERO
+
+    def follows(self, resp: dict[str, Any]) -> bool:
+        """Whether the loop takes the answer's first command (else it stands): an optimal
+        answer always; a relaxed one as ``cfg.on_relaxed`` says; an infeasible one never.
+
+        Why follow a relaxed answer within the margin: ``violation`` is the largest miss of the
+        constraints sd - r - margin >= 0 by the predicted footprint, so at most ``margin`` means
+        the predicted body still clears the walls (by the CBF's decay condition instead when
+        ``cbf_gamma`` is set). Standing is a manoeuvre the MPC never evaluated: a robot walking
+        at 0.4 m/s or turning at 0.8 rad/s takes about 0.5 s to stop and drifts on meanwhile.
+        Measured on generated maps (docs/navigation.md, "Heading weight and relaxed answers"):
+        the contact ticks of 14 of the 25 episodes that touched a wall began while the robot was
+        standing after a relaxed answer; following every relaxed answer ("follow") cleared more
+        of them but went 0.16 m into a wall where the relaxed plan itself did."""
+        status = resp["status"]
+        if status == "optimal":
+            return True
+        if status != "relaxed" or self.cfg.on_relaxed == "stand":
+            return False
+        if self.cfg.on_relaxed == "follow":
+            return True
+        violation = resp.get("violation")
+        return isinstance(violation, int | float) and float(violation) <= self.cfg.margin
 
     def retry_later(self, s: RobotState) -> None:
         """Exponential backoff (robot time) before the next request after a failure."""

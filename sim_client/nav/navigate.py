@@ -65,6 +65,9 @@ class NavRun:
     latency: bool = False
     #: write an episode recording (MCAP, :func:`sim_client.bags.write_episode`) to this file
     record: Path | None = None
+    #: NavConfig's
+    weight_yaw: float | None = None
+    on_relaxed: str = "within_margin"
 
 
 def navigate(run: NavRun) -> dict[str, Any]:
@@ -76,7 +79,8 @@ def navigate(run: NavRun) -> dict[str, Any]:
     cfg = NavConfig(model_id=run.model_id, solver=run.solver, margin=run.margin,
                     u_min=run.u_min, u_max=run.u_max,
                     path_clearance_extra=run.path_clearance_extra, replan_hz=run.replan_hz,
-                    deadline_s=run.deadline_s, latency=run.latency, substeps=run.substeps)
+                    deadline_s=run.deadline_s, latency=run.latency, substeps=run.substeps,
+                    weight_yaw=run.weight_yaw, on_relaxed=run.on_relaxed)
     ep, rows = drive(sc, cfg, run.server, start, goal, run.seed, run.assets)
     summary = summarize(sc, ep, rows)
     summary.update({"seed": run.seed, "start": [round(v, 3) for v in start],

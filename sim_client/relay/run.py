@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, Any
 from sim_client.bags import loop_trace, write_episode
 from sim_client.client import ServiceClient
 from sim_client.g1 import constants as C
-from sim_client.nav.loop import Episode, NavConfig, run_episode
+from sim_client.nav.loop import ON_RELAXED, Episode, NavConfig, run_episode
 from sim_client.nav.scenarios import load
 from sim_client.relay.base import Backend, PoseSource, RelayError
 from sim_client.relay.homie import DEFAULT_MEMBER, HomieBackend
@@ -50,6 +50,9 @@ class RelayRun:
     #: a built-in footprint name, or "paper" (the scenario's own); the MPC and the A* clearance
     #: use it, as in the simulator's episodes
     footprint: str = C.DEFAULT_FOOTPRINT
+    #: NavConfig's: None, the service's heading weight; what a relaxed answer does
+    weight_yaw: float | None = None
+    on_relaxed: str = ON_RELAXED[0]
     domain: int = 0
     interface: str | None = None
     peers: list[str] | None = None
@@ -134,7 +137,8 @@ def relay(run: RelayRun) -> dict[str, Any]:
         sc = sc.with_footprint(run.footprint)
     goal = run.goal if run.goal is not None else sc.sample(run.seed)[1]
     cfg = NavConfig(model_id=run.model_id, solver=run.solver, margin=run.margin,
-                    replan_hz=run.replan_hz, deadline_s=run.request_deadline_s)
+                    replan_hz=run.replan_hz, deadline_s=run.request_deadline_s,
+                    weight_yaw=run.weight_yaw, on_relaxed=run.on_relaxed)
     with ExitStack() as stack:
         wd = open_robot(run, stack)
         backend = wd.backend

@@ -18,7 +18,7 @@ from service.koopman.fitting import run_fit
 from service.koopman.models import DynamicsModel
 from service.koopman.spec import DatasetSpec, ModelSpec
 from service.mpc.problem import FootprintCircle
-from service.robot import PATH_CLEARANCE_EXTRA
+from service.robot import DEFAULT_WEIGHT_YAW, PATH_CLEARANCE_EXTRA
 from service.sessions import SessionConfig, SessionManager, _advance
 from tests.helpers import polyline_min_distance, synthetic_trajectory
 
@@ -240,3 +240,18 @@ def test_window_end_keeps_two_points_and_the_reach() -> None:
     assert _window_end(arc, 0, 2.5) == 4  # vertices 0..2 within 2.5 m, plus the next one
     assert _window_end(arc, 11, 2.5) == 13  # the end of the path
     assert _window_end(arc, 5, 0.0) == 7  # at least one segment
+
+
+def test_the_session_heading_weight_reaches_the_mpc(model: DynamicsModel) -> None:
+    """A session's MPC requests carry its ``weight_yaw``, DEFAULT_WEIGHT_YAW unless given; the
+    answers differ with it (the path leaves the start at a right angle to the robot)."""
+    mgr = SessionManager(4, 60.0)
+    ours = _config(model, obstacles=(), goal=(0.5, 2.5))
+    assert ours.weight_yaw == DEFAULT_WEIGHT_YAW and DEFAULT_WEIGHT_YAW != 1.0
+    answers = []
+    for cfg in (ours, _config(model, obstacles=(), goal=(0.5, 2.5), weight_yaw=1.0)):
+        s = mgr.create(cfg, start=START)
+        answers.append(mgr.step(s.id, _state(*START)).result)
+        assert mgr._request(mgr.get(s.id), _state(*START), np.zeros((7, 6))).weight_yaw == \
+            cfg.weight_yaw
+    assert not np.allclose(answers[0].commands, answers[1].commands)

@@ -51,6 +51,7 @@ def mpc(body: MPCBody, store: StoreDep, cache: ModelCacheDep, settings: Settings
         "solver": body.solver,
         "last_command": np.asarray(body.last_command, dtype=np.float64),
         "margin": body.margin,
+        "weight_yaw": body.weight_yaw,
         "time_budget_s": settings.mpc_time_budget_s,
     }
     convert.check_mpc_size(body.horizon, len(kwargs["footprint"]), len(kwargs["obstacles"]),

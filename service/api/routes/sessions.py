@@ -97,6 +97,7 @@ def create_session(
         substeps=body.substeps,
         solver=body.solver,
         margin=body.margin,
+        weight_yaw=body.weight_yaw,
         clearance=body.clearance,
         resolution=body.resolution or settings.plan_resolution,
         goal_tolerance=body.goal_tolerance,

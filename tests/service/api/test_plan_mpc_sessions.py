@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from service.geometry import Box, Circle, signed_distance
-from service.robot import DEFAULT_MARGIN
+from service.robot import DEFAULT_MARGIN, DEFAULT_WEIGHT_YAW
 from tests.helpers import (
     MAZE_BOUNDS,
     MAZE_GOAL,
@@ -183,6 +183,28 @@ def test_mpc_without_a_margin_keeps_the_default_one(client: httpx.Client,
     assert default["status"] == paper["status"] == "optimal", (default, paper)
     assert default["min_clearance"] >= DEFAULT_MARGIN - 1e-3
     assert paper["min_clearance"] < DEFAULT_MARGIN / 2  # the constraint binds there
+
+
+def test_mpc_without_a_heading_weight_uses_the_default_one(client: httpx.Client,
+                                                          model_id: str) -> None:
+    """Left out, ``weight_yaw`` is DEFAULT_WEIGHT_YAW; a larger heading weight can only lower
+    the optimum's heading error (a property of the exact optimum of a weighted convex cost:
+    the Koopman model's MPC without obstacles is one QP). The reference runs to the robot's
+    left, so every reference heading is pi / 2 and the robot starts at 0."""
+    body = _mpc_body(model_id, reference=[[0, 0], [0, 3]])
+
+    def heading_error(**kw: Any) -> float:
+        r = client.post("/v1/mpc", json={**body, **kw})
+        assert r.status_code == 200 and r.json()["status"] == "optimal", r.text
+        yaw = np.asarray(r.json()["predicted"])[:, 2]
+        return float(np.sum((yaw - np.pi / 2) ** 2))
+
+    default, weak = heading_error(), heading_error(weight_yaw=1.0)
+    assert DEFAULT_WEIGHT_YAW > 1.0
+    assert default == pytest.approx(heading_error(weight_yaw=DEFAULT_WEIGHT_YAW), abs=1e-9)
+    assert default < weak - 1e-3, (default, weak)
+    r = client.post("/v1/mpc", json={**body, "weight_yaw": -1})
+    assert r.status_code == 422 and _detail(r)["field"] == "weight_yaw", r.text
 
 
 def test_mpc_substeps_constrain_the_chord_between_steps(client: httpx.Client,

@@ -233,3 +233,64 @@ def test_sub_knots_refuse_walking_through_a_thin_wall(kind: str) -> None:
     assert fine0 < 0.0  # the accepted plan walks through the wall between two knots
     assert r3.status == "relaxed" and r3.violation > 1e-3  # refused as planned
     assert pts3 > pts0 + 0.01  # and pushed out at the same fractions of the segments
+
+
+def test_a_feasible_initial_guess_is_never_replaced_by_a_worse_iterate(koopman) -> None:
+    """run_iterations with a stand-in step: a step that drives into the wall ahead (full
+    speed; its rollout misses the margin) does not replace the initial guess (the last command
+    held: standing, which keeps it), so the answer stays optimal and says so; a step whose
+    rollout keeps the constraints wins over the initial guess."""
+    import time
+
+    from service.geometry import Box
+    from service.mpc.controller import _result, _true_prediction, build_context, run_iterations
+    from service.mpc.loop import StepOutcome
+
+    H = 6
+    req = MPCRequest(model=koopman, state=np.array([0, 0, 0, 0, 0, 0, 0.0]),
+                     reference=np.array([[0.0, 0.0], [3.0, 0.0]]),
+                     obstacles=(Box((0.9, 0.0), (0.1, 1.0), 0.0),),
+                     footprint=(FootprintCircle((0.0, 0.0), 0.2),), horizon=H, margin=0.05,
+                     last_command=np.zeros(3))
+
+    def step_to(U: np.ndarray):
+        return lambda *_: StepOutcome(True, "optimal", U.copy())
+
+    ctx = build_context(req, time.perf_counter())
+    into_the_wall = np.tile([0.8, 0.0, 0.0], H)
+    best, _, message, _ = run_iterations(ctx, step_to(into_the_wall))
+    assert best is not None and best.violation == 0.0
+    np.testing.assert_array_equal(best.U, np.zeros(3 * H))
+    res = _result(ctx, best, 1, message, False)
+    assert res.status == "optimal" and "the initial guess did: kept it" in res.message
+    # what the step alone would have answered: deep into the margin and the wall
+    X = _true_prediction(ctx, into_the_wall)
+    assert ctx.field.violation(ctx.field.near(ctx.field.centres(X))) > 0.1
+
+    ctx = build_context(req, time.perf_counter())
+    back_off = np.tile([-0.1, 0.0, 0.0], H)
+    best, _, message, _ = run_iterations(ctx, step_to(back_off))
+    assert best is not None and best.violation == 0.0 and "initial guess" not in message
+    np.testing.assert_array_equal(best.U, back_off)
+
+
+def test_the_trust_region_bounds_each_step_of_the_nonlinear_kinds() -> None:
+    """One SQP iteration from standing with a goal 3 m ahead: se2_koopman's first QP commands
+    stay within the trust region of the last command held (zeros), the exact kind ignores
+    it, and a bad trust region names its field."""
+    tr = (0.1, 0.05, 0.2)
+    for kind, bounded in (("se2_koopman", True), ("koopman", False)):
+        req = MPCRequest(model=fitted(kind), state=np.array([0, 0, 0, 0, 0, 0, 0.0]),
+                         reference=np.array([[0.0, 0.0], [3.0, 0.5]]), horizon=6, speed=0.8,
+                         max_iterations=1, trust_region=tr)
+        res = solve_mpc(req)
+        step = np.max(np.abs(res.commands), axis=0)
+        if bounded:
+            assert np.all(step <= np.asarray(tr) + 1e-9), step
+            free = solve_mpc(replace(req, trust_region=None))
+            assert np.max(np.abs(free.commands[:, 0])) > tr[0] + 0.1  # it would go further
+        else:
+            assert step[0] > tr[0] + 0.1, step
+    with pytest.raises(InvalidInput) as err:
+        solve_mpc(replace(req, trust_region=(0.1, 0.0, 0.1)))
+    assert err.value.field == "trust_region"

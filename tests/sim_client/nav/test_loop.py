@@ -240,3 +240,56 @@ def test_substeps_are_sent_only_when_given() -> None:
     assert "substeps" not in session_body(sc, NavConfig(model_id="m"), (0.5, 0.5), (1.5, 1.5))
     body = session_body(sc, NavConfig(model_id="m", substeps=0), (0.5, 0.5), (1.5, 1.5))
     assert body["substeps"] == 0
+
+
+def test_weight_yaw_is_sent_only_when_given() -> None:
+    """``--weight-yaw`` reaches the session body; left out, the service's default applies."""
+    from sim_client.nav.loop import session_body
+
+    sc = S.load("corridor_70").with_footprint("g1_measured")
+    assert "weight_yaw" not in session_body(sc, NavConfig(model_id="m"), (0.5, 0.5), (1.5, 1.5))
+    body = session_body(sc, NavConfig(model_id="m", weight_yaw=1.0), (0.5, 0.5), (1.5, 1.5))
+    assert body["weight_yaw"] == 1.0
+
+
+@pytest.mark.parametrize(("on_relaxed", "violation", "follows"), [
+    ("within_margin", 0.01, True),    # the predicted body still clears the walls
+    ("within_margin", 0.02, True),    # exactly the margin
+    ("within_margin", 0.03, False),   # the predicted body would touch: stand
+    ("within_margin", None, False),   # no violation reported: stand
+    ("stand", 0.0, False),
+    ("follow", 0.5, True),
+])
+def test_relaxed_answers_are_followed_as_on_relaxed_says(
+        on_relaxed: str, violation: float | None, follows: bool) -> None:
+    """The first relaxed answer (at x >= 1.0) decides the command held next: its own first
+    command (0.3 m/s) when followed, zero when the loop stands."""
+    sc = S.load("corridor_70")
+
+    def answers(state: dict[str, Any]) -> Answer:
+        if state["px"] < 1.0:
+            return {"status": "optimal", "commands": [[0.5, 0.0, 0.0]]}
+        return {"status": "relaxed", "commands": [[0.3, 0.0, 0.0]], "violation": violation}
+
+    robot = _Point()
+    cfg = NavConfig(model_id="m", margin=0.02, on_relaxed=on_relaxed, max_recoveries=0)
+    ep = run_episode(sc, cfg, _FakeClient(answers), robot, robot, (1.3, 1.5))
+    first = next(i for i, c in enumerate(robot.applied) if c != (0.5, 0.0, 0.0))
+    assert robot.applied[first] == ((0.3, 0.0, 0.0) if follows else (0.0, 0.0, 0.0))
+    assert (ep.summary["outcome"] == "goal_reached") == follows
+    assert any(i["kind"] == "status" for i in ep.incidents) != follows
+
+
+def test_infeasible_answers_are_never_followed() -> None:
+    sc = S.load("corridor_70")
+    robot = _Point()
+    client = _FakeClient(lambda s: {"status": "infeasible", "commands": [[0.4, 0.0, 0.0]],
+                                    "violation": 0.0})
+    ep = run_episode(sc, NavConfig(model_id="m", on_relaxed="follow", max_recoveries=0), client,
+                     robot, robot, (3.0, 1.5))
+    assert set(robot.applied) == {(0.0, 0.0, 0.0)} and ep.summary["outcome"] == "stuck"
+
+
+def test_an_unknown_on_relaxed_is_refused() -> None:
+    with pytest.raises(ValueError, match="on_relaxed must be one of within_margin"):
+        NavConfig(model_id="m", on_relaxed="walk")
