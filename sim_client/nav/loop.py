@@ -134,6 +134,12 @@ class NavConfig:
     max_recoveries: int = 3
     back_off_m: float = 0.15
     back_off_speed: float = 0.2
+    #: escape (see :meth:`_Loop.escape`): a relaxed answer the loop does not follow while the
+    #: footprint is inside its margin steps ``escape_m`` at ``escape_speed`` the way the
+    #: clearance grows most, at most ``max_escapes`` times an episode; 0 escapes: stand there
+    max_escapes: int = 10
+    escape_m: float = 0.08
+    escape_speed: float = 0.15
     cbf_gamma: float | None = None
     #: MPC sub-knots per segment (the sessions API's ``substeps``); None: the service's default
     substeps: int | None = None
@@ -234,6 +240,7 @@ class _Loop:
         self.recoveries = 0
         self.failing = False  # the last request failed (transport or HTTP error)
         self.recovered_at = -math.inf  # robot time the last recovery ended
+        self.escapes = 0
         self.t0 = math.inf  # robot time of the first state read
         #: (robot time, path_remaining) of every answer since the last recovery
         self.remaining: list[tuple[float, float]] = []
@@ -424,13 +431,15 @@ class _Loop:
             self.cmd = (vx, vy, wz)
             self.backoff = self.cfg.backoff_s[0]
             return
-        if self.cmd != ZERO or not self.incidents or self.incidents[-1]["kind"] != "status":
+        held, self.cmd = self.cmd, ZERO
+        if self.escape(s, resp):
+            return
+        if held != ZERO or not self.incidents or self.incidents[-1]["kind"] != "status":
             self.incident(s.t, "status", f"MPC status {resp['status']!r} "
                           f"(violation {resp.get('violation')}); standing until the next "
                           "answer to follow")
         # Keep replanning at the normal rate: standing usually restores feasibility, and a
         # non-optimal answer still proves the service is up.
-        self.cmd = ZERO
 
     def follows(self, resp: dict[str, Any]) -> bool:
         """Whether the loop takes the answer's first command (else it stands): an optimal
@@ -454,6 +463,53 @@ class _Loop:
             return True
         violation = resp.get("violation")
         return isinstance(violation, int | float) and float(violation) <= self.cfg.margin
+
+    def escape(self, s: RobotState, resp: dict[str, Any]) -> bool:
+        """Step out of the margin instead of standing in it: whether it did.
+
+        On an answer the loop does not follow (relaxed beyond the margin, or infeasible) while
+        the footprint at the current pose is closer than ``margin`` to the map's walls, try the
+        8 body-frame directions (every 45 degrees, heading kept) and walk ``escape_m`` at
+        ``escape_speed`` along the one whose end clears the walls most, provided no point on
+        the way (checked every cm) comes closer to them than the start and the end gains at
+        least 5 mm. Why: standing is not still (the policy's gait clock runs on, and the robot
+        steps in place). Measured on generated L/Z corridors (issue 13 part E,
+        docs/navigation.md): the remaining wall contacts were the hands (0.35 m ahead of the
+        pelvis, 0.15 m to the side: the front corners of the footprint) touching a wall
+        0.5-1.5 s after the robot stood on such an answer with its footprint already inside the
+        margin.
+        """
+        if self.body is not None or self.escapes >= self.cfg.max_escapes:
+            return False
+        fp, obs = self.sc.footprint, self.sc.obstacles
+        c0 = clearance(fp, obs, s.px, s.py, s.yaw)
+        if not c0 < self.cfg.margin:
+            return False
+        n = max(2, math.ceil(self.cfg.escape_m / 0.01) + 1)
+        c, sn = math.cos(s.yaw), math.sin(s.yaw)
+        best: tuple[float, float, float] | None = None
+        for k in range(8):
+            # rounded: the axis directions exactly (a command of 1.8e-17 m/s reads as noise)
+            bx, by = round(math.cos(k * math.pi / 4), 6), round(math.sin(k * math.pi / 4), 6)
+            wx, wy = c * bx - sn * by, sn * bx + c * by  # the direction in the world frame
+            ends = [clearance(fp, obs, s.px + d * wx, s.py + d * wy, s.yaw)
+                    for d in np.linspace(0.0, self.cfg.escape_m, n)[1:]]
+            if min(ends) >= c0 - 1e-9 and ends[-1] >= c0 + 0.005 and (
+                    best is None or ends[-1] > best[2]):
+                best = (bx, by, ends[-1])
+        if best is None:
+            return False
+        self.escapes += 1
+        v = self.cfg.escape_speed
+        self.incidents.append({
+            "t": round(s.t, 3), "kind": "escape",
+            "message": f"MPC status {resp['status']!r} (violation {resp.get('violation')}) with "
+                       f"the footprint {c0:.3f} m from the walls, inside the margin (escape "
+                       f"{self.escapes}/{self.cfg.max_escapes})",
+            "action": f"step {self.cfg.escape_m:g} m along body ({best[0]:.2f}, {best[1]:.2f}) "
+                      f"to {best[2]:.3f} m, then re-plan"})
+        self.sink.apply((v * best[0], v * best[1], 0.0), self.cfg.escape_m / v)
+        return True
 
     def retry_later(self, s: RobotState) -> None:
         """Exponential backoff (robot time) before the next request after a failure."""
@@ -504,7 +560,7 @@ def run_episode(sc: Scenario, cfg: NavConfig, client: SessionAPI, source: StateS
         client.delete_session(loop.session)
     final = source.read()
     return Episode(summary={"outcome": outcome, "t_end": round(final.t, 3),
-                            "recoveries": loop.recoveries,
+                            "recoveries": loop.recoveries, "escapes": loop.escapes,
                             "path_clearance": loop.path_clearance},
                    incidents=loop.incidents, replans=loop.replans, plans=loop.plans,
                    trace=loop.trace)
@@ -551,6 +607,8 @@ def summarize(sc: Scenario, ep: Episode, rows: list[dict[str, float]]) -> dict[s
         "footprint": sc.footprint_name,
         #: recoveries from no progress (back off, re-plan); ``stuck``: the outcome was stuck
         "recoveries": int(ep.summary.get("recoveries", 0)),
+        #: steps out of the margin on refused relaxed answers (:meth:`_Loop.escape`)
+        "escapes": int(ep.summary.get("escapes", 0)),
         "stuck": ep.summary["outcome"] == "stuck",
         #: the A* clearance (m) of the last session (:meth:`_Loop.open`)
         "path_clearance": None if ep.summary.get("path_clearance") is None

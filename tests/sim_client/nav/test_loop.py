@@ -293,3 +293,48 @@ def test_infeasible_answers_are_never_followed() -> None:
 def test_an_unknown_on_relaxed_is_refused() -> None:
     with pytest.raises(ValueError, match="on_relaxed must be one of within_margin"):
         NavConfig(model_id="m", on_relaxed="walk")
+
+
+class _Planar(_Point):
+    """A _Point that also integrates the lateral command (heading 0: body = world)."""
+
+    def __init__(self, x: float, y: float) -> None:
+        super().__init__()
+        self.x, self.y = x, y
+
+    def apply(self, command: Command, duration_s: float) -> None:
+        self.y += command[1] * duration_s
+        super().apply(command, duration_s)
+
+
+@pytest.mark.parametrize(("y", "max_escapes", "escapes"), [
+    (1.36, 10, True),    # 1 cm from the wall at y = 1.15: inside the 2 cm margin
+    (1.36, 0, False),    # escapes switched off: it stands there
+    (1.50, 10, False),   # the corridor's middle: outside the margin, standing is safe
+])
+def test_a_refused_relaxed_answer_inside_the_margin_steps_away_from_the_wall(
+        y: float, max_escapes: int, escapes: bool) -> None:
+    """corridor_70 (walls at y = 1.15 and 1.85 for 1.8 <= x <= 2.8, the paper's 0.2 m circle):
+    every answer is relaxed beyond the margin. Inside the margin the loop steps escape_m
+    straight away from the near wall (body +y: the direction whose end clears the walls most),
+    once: from there standing keeps the margin."""
+    from sim_client.nav.scenarios import clearance
+
+    sc = S.load("corridor_70")
+    answers = lambda s: {"status": "relaxed", "commands": [[0.5, 0.0, 0.0]],  # noqa: E731
+                         "violation": 0.05}
+    robot = _Planar(2.3, y)
+    before = clearance(sc.footprint, sc.obstacles, robot.x, robot.y, 0.0)
+    cfg = NavConfig(model_id="m", margin=0.02, max_recoveries=0, max_escapes=max_escapes)
+    ep = run_episode(sc, cfg, _FakeClient(answers), robot, robot, (4.0, 1.5))
+    kinds = [i["kind"] for i in ep.incidents]
+    assert kinds.count("escape") == (1 if escapes else 0), ep.incidents
+    assert robot.x == pytest.approx(2.3)  # never followed the relaxed answers
+    if escapes:
+        assert robot.applied[0] == pytest.approx((0.0, cfg.escape_speed, 0.0))
+        assert robot.y == pytest.approx(y + cfg.escape_m)
+        after = clearance(sc.footprint, sc.obstacles, robot.x, robot.y, 0.0)
+        assert after >= cfg.margin > before
+    else:
+        assert robot.y == y and set(robot.applied) == {(0.0, 0.0, 0.0)}
+    assert ep.summary["outcome"] == "stuck"
