@@ -107,8 +107,9 @@ DEFAULT_MARGIN = 0.02
 #: 0.39 m wide: a robot that reaches a door or a maze opening side-on (yaw weight 1 let the MPC
 #: trade the path's heading for sidesteps) cannot turn there without its long axis hitting the
 #: jambs, and stands in front of the opening until the episode ends stuck. Measured on the 32
-#: generated maps that failed at weight 1 (issue 13; docs/navigation.md, "Heading weight and
-#: relaxed answers"): see the table there. The pure MPC keeps 1 as its own default.
+#: generated maps that failed at weight 1 (issue 13 part E; docs/navigation.md, "Heading
+#: weight, relaxed answers and the trust region"): of the 11 stuck there, 2 with 4 (and 25 of
+#: the 32 collision-free with the relaxed-answer rule). The pure MPC keeps 1 as its own default.
 DEFAULT_WEIGHT_YAW = 4.0
 DEFAULT: RobotProfile = G1
 

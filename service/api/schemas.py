@@ -412,8 +412,8 @@ class _ControllerFields(Body):
         description=f"tracking weight on the heading error (rad^2), against 10 on the position "
         f"error (m^2); default {DEFAULT_WEIGHT_YAW:g}: the G1's measured footprint is 0.69 m long "
         "and 0.39 m wide, and with a weak heading weight the MPC sidesteps up to doors side-on, "
-        "where the robot cannot turn (measured on generated maps, docs/navigation.md: 7 of 11 "
-        "stuck episodes went through with 4); 1 is the pure MPC's default")
+        "where the robot cannot turn (measured on generated maps, docs/navigation.md: of the 11 "
+        "maps where the robot ended stuck with 1, 2 with 4); 1 is the pure MPC's default")
 
 
 class MPCBody(_ControllerFields):

@@ -64,7 +64,9 @@ DEFAULT_SUBSTEPS = 3
 #: commands, the true rollout 0.34 m into a wall), the next linearisation around that rollout
 #: turned infeasible, and the answer was relaxed where a nearby plan kept the margin. The
 #: lifted-linear kinds' prediction is exact, so they get none. Measured on generated maps
-#: (issue 13, docs/navigation.md "Trust region"): see the table there.
+#: (issue 13 part E, docs/navigation.md "Heading weight, relaxed answers and the trust
+#: region"): 27 of the 32 maps that had failed collision-free against 25 without it, the
+#: fewest contact ticks of the three sizes tried (0.2/0.1/0.3, this, 0.45/0.2/0.6).
 DEFAULT_TRUST_REGION: tuple[float, float, float] = (0.3, 0.15, 0.4)
 
 

@@ -450,10 +450,11 @@ class _Loop:
         the predicted body still clears the walls (by the CBF's decay condition instead when
         ``cbf_gamma`` is set). Standing is a manoeuvre the MPC never evaluated: a robot walking
         at 0.4 m/s or turning at 0.8 rad/s takes about 0.5 s to stop and drifts on meanwhile.
-        Measured on generated maps (docs/navigation.md, "Heading weight and relaxed answers"):
-        the contact ticks of 14 of the 25 episodes that touched a wall began while the robot was
-        standing after a relaxed answer; following every relaxed answer ("follow") cleared more
-        of them but went 0.16 m into a wall where the relaxed plan itself did."""
+        Measured on generated maps (docs/navigation.md, "Heading weight, relaxed answers and
+        the trust region"): the contact ticks of 21 of the 25 episodes that touched a wall began
+        while the robot stood after a relaxed answer; following every relaxed answer
+        ("follow") cleared more of those but broke mazes that had passed (0.16 m into a wall):
+        a relaxed plan trades violation against tracking."""
         status = resp["status"]
         if status == "optimal":
             return True
