@@ -104,6 +104,13 @@ class SessionAPI(Protocol):
     def delete_session(self, session_id: str) -> None: ...
 
 
+#: What the loop does with a ``relaxed`` answer (its predicted footprint misses the margin by
+#: ``violation``): "within_margin" follows it when the violation is at most the margin (the
+#: predicted body still clears the walls) and stands otherwise; "stand" always stands (the
+#: behaviour before issue 13 part E); "follow" always follows it.
+ON_RELAXED: tuple[str, ...] = ("within_margin", "stand", "follow")
+
+
 @dataclass
 class NavConfig:
     """Settings of one episode (CLI flags of ``koopnav-sim navigate``)."""
@@ -127,6 +134,12 @@ class NavConfig:
     max_recoveries: int = 3
     back_off_m: float = 0.15
     back_off_speed: float = 0.2
+    #: escape (see :meth:`_Loop.escape`): a relaxed answer the loop does not follow while the
+    #: footprint is inside its margin steps ``escape_m`` at ``escape_speed`` the way the
+    #: clearance grows most, at most ``max_escapes`` times an episode; 0 escapes: stand there
+    max_escapes: int = 10
+    escape_m: float = 0.08
+    escape_speed: float = 0.15
     cbf_gamma: float | None = None
     #: MPC sub-knots per segment (the sessions API's ``substeps``); None: the service's default
     substeps: int | None = None
@@ -140,6 +153,17 @@ class NavConfig:
     #: latency-faithful simulation: the robot keeps walking on the previous command for as
     #: long as each answer took (wall time), instead of the physics waiting for it
     latency: bool = False
+    #: the MPC's heading weight sent with the session; None: the service's default
+    #: (``service.robot.DEFAULT_WEIGHT_YAW``)
+    weight_yaw: float | None = None
+    #: what a ``relaxed`` answer does (see :meth:`_Loop.take_answer`): one of
+    #: :data:`ON_RELAXED`
+    on_relaxed: str = "within_margin"
+
+    def __post_init__(self) -> None:
+        if self.on_relaxed not in ON_RELAXED:
+            raise ValueError(f"on_relaxed must be one of {', '.join(ON_RELAXED)}, "
+                             f"got {self.on_relaxed!r}")
 
 
 @dataclass
@@ -179,6 +203,8 @@ def session_body(sc: Scenario, cfg: NavConfig, start: tuple[float, float],
     # Command bounds only when given: left out, the service uses the model's robot profile.
     if cfg.substeps is not None:
         body["substeps"] = cfg.substeps
+    if cfg.weight_yaw is not None:
+        body["weight_yaw"] = cfg.weight_yaw
     if cfg.u_min is not None:
         body["u_min"] = list(cfg.u_min)
     if cfg.u_max is not None:
@@ -214,6 +240,7 @@ class _Loop:
         self.recoveries = 0
         self.failing = False  # the last request failed (transport or HTTP error)
         self.recovered_at = -math.inf  # robot time the last recovery ended
+        self.escapes = 0
         self.t0 = math.inf  # robot time of the first state read
         #: (robot time, path_remaining) of every answer since the last recovery
         self.remaining: list[tuple[float, float]] = []
@@ -399,18 +426,91 @@ class _Loop:
         self.service_goal = bool(resp.get("goal_reached"))
         if isinstance(resp.get("path_remaining"), int | float):
             self.remaining.append((s.t, float(resp["path_remaining"])))
-        if resp["status"] == "optimal" and resp.get("commands"):
+        if resp.get("commands") and self.follows(resp):
             vx, vy, wz = map(float, resp["commands"][0])
             self.cmd = (vx, vy, wz)
             self.backoff = self.cfg.backoff_s[0]
             return
-        if self.cmd != ZERO or not self.incidents or self.incidents[-1]["kind"] != "status":
+        held, self.cmd = self.cmd, ZERO
+        if self.escape(s, resp):
+            return
+        if held != ZERO or not self.incidents or self.incidents[-1]["kind"] != "status":
             self.incident(s.t, "status", f"MPC status {resp['status']!r} "
                           f"(violation {resp.get('violation')}); standing until the next "
-                          "optimal answer")
+                          "answer to follow")
         # Keep replanning at the normal rate: standing usually restores feasibility, and a
         # non-optimal answer still proves the service is up.
-        self.cmd = ZERO
+
+    def follows(self, resp: dict[str, Any]) -> bool:
+        """Whether the loop takes the answer's first command (else it stands): an optimal
+        answer always; a relaxed one as ``cfg.on_relaxed`` says; an infeasible one never.
+
+        Why follow a relaxed answer within the margin: ``violation`` is the largest miss of the
+        constraints sd - r - margin >= 0 by the predicted footprint, so at most ``margin`` means
+        the predicted body still clears the walls (by the CBF's decay condition instead when
+        ``cbf_gamma`` is set). Standing is a manoeuvre the MPC never evaluated: a robot walking
+        at 0.4 m/s or turning at 0.8 rad/s takes about 0.5 s to stop and drifts on meanwhile.
+        Measured on generated maps (docs/navigation.md, "Heading weight, relaxed answers and
+        the trust region"): the contact ticks of 21 of the 25 episodes that touched a wall began
+        while the robot stood after a relaxed answer; following every relaxed answer
+        ("follow") cleared more of those but broke mazes that had passed (0.16 m into a wall):
+        a relaxed plan trades violation against tracking."""
+        status = resp["status"]
+        if status == "optimal":
+            return True
+        if status != "relaxed" or self.cfg.on_relaxed == "stand":
+            return False
+        if self.cfg.on_relaxed == "follow":
+            return True
+        violation = resp.get("violation")
+        return isinstance(violation, int | float) and float(violation) <= self.cfg.margin
+
+    def escape(self, s: RobotState, resp: dict[str, Any]) -> bool:
+        """Step out of the margin instead of standing in it: whether it did.
+
+        On an answer the loop does not follow (relaxed beyond the margin, or infeasible) while
+        the footprint at the current pose is closer than ``margin`` to the map's walls, try the
+        8 body-frame directions (every 45 degrees, heading kept) and walk ``escape_m`` at
+        ``escape_speed`` along the one whose end clears the walls most, provided no point on
+        the way (checked every cm) comes closer to them than the start and the end gains at
+        least 5 mm. Why: standing is not still (the policy's gait clock runs on, and the robot
+        steps in place). Measured on generated L/Z corridors (issue 13 part E,
+        docs/navigation.md): the remaining wall contacts were the hands (0.35 m ahead of the
+        pelvis, 0.15 m to the side: the front corners of the footprint) touching a wall
+        0.5-1.5 s after the robot stood on such an answer with its footprint already inside the
+        margin.
+        """
+        if self.body is not None or self.escapes >= self.cfg.max_escapes:
+            return False
+        fp, obs = self.sc.footprint, self.sc.obstacles
+        c0 = clearance(fp, obs, s.px, s.py, s.yaw)
+        if not c0 < self.cfg.margin:
+            return False
+        n = max(2, math.ceil(self.cfg.escape_m / 0.01) + 1)
+        c, sn = math.cos(s.yaw), math.sin(s.yaw)
+        best: tuple[float, float, float] | None = None
+        for k in range(8):
+            # rounded: the axis directions exactly (a command of 1.8e-17 m/s reads as noise)
+            bx, by = round(math.cos(k * math.pi / 4), 6), round(math.sin(k * math.pi / 4), 6)
+            wx, wy = c * bx - sn * by, sn * bx + c * by  # the direction in the world frame
+            ends = [clearance(fp, obs, s.px + d * wx, s.py + d * wy, s.yaw)
+                    for d in np.linspace(0.0, self.cfg.escape_m, n)[1:]]
+            if min(ends) >= c0 - 1e-9 and ends[-1] >= c0 + 0.005 and (
+                    best is None or ends[-1] > best[2]):
+                best = (bx, by, ends[-1])
+        if best is None:
+            return False
+        self.escapes += 1
+        v = self.cfg.escape_speed
+        self.incidents.append({
+            "t": round(s.t, 3), "kind": "escape",
+            "message": f"MPC status {resp['status']!r} (violation {resp.get('violation')}) with "
+                       f"the footprint {c0:.3f} m from the walls, inside the margin (escape "
+                       f"{self.escapes}/{self.cfg.max_escapes})",
+            "action": f"step {self.cfg.escape_m:g} m along body ({best[0]:.2f}, {best[1]:.2f}) "
+                      f"to {best[2]:.3f} m, then re-plan"})
+        self.sink.apply((v * best[0], v * best[1], 0.0), self.cfg.escape_m / v)
+        return True
 
     def retry_later(self, s: RobotState) -> None:
         """Exponential backoff (robot time) before the next request after a failure."""
@@ -461,7 +561,7 @@ def run_episode(sc: Scenario, cfg: NavConfig, client: SessionAPI, source: StateS
         client.delete_session(loop.session)
     final = source.read()
     return Episode(summary={"outcome": outcome, "t_end": round(final.t, 3),
-                            "recoveries": loop.recoveries,
+                            "recoveries": loop.recoveries, "escapes": loop.escapes,
                             "path_clearance": loop.path_clearance},
                    incidents=loop.incidents, replans=loop.replans, plans=loop.plans,
                    trace=loop.trace)
@@ -508,6 +608,8 @@ def summarize(sc: Scenario, ep: Episode, rows: list[dict[str, float]]) -> dict[s
         "footprint": sc.footprint_name,
         #: recoveries from no progress (back off, re-plan); ``stuck``: the outcome was stuck
         "recoveries": int(ep.summary.get("recoveries", 0)),
+        #: steps out of the margin on refused relaxed answers (:meth:`_Loop.escape`)
+        "escapes": int(ep.summary.get("escapes", 0)),
         "stuck": ep.summary["outcome"] == "stuck",
         #: the A* clearance (m) of the last session (:meth:`_Loop.open`)
         "path_clearance": None if ep.summary.get("path_clearance") is None
