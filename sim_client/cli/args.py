@@ -106,8 +106,19 @@ def add_server(p: argparse.ArgumentParser) -> None:
                    help="service base URL, e.g. http://127.0.0.1:8000")
 
 
+def nonnegative_int(text: str) -> int:
+    """argparse type: an integer >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
 def add_controller(p: argparse.ArgumentParser) -> None:
-    """--weight-yaw and --on-relaxed (NavConfig's weight_yaw and on_relaxed)."""
+    """--weight-yaw, --on-relaxed and --max-escapes (NavConfig's)."""
     p.add_argument("--weight-yaw", type=float, default=None,
                    help="MPC heading weight (the sessions API's weight_yaw); default: the "
                    "service's")
@@ -115,6 +126,11 @@ def add_controller(p: argparse.ArgumentParser) -> None:
                    help="what a relaxed MPC answer does: within_margin follows it when its "
                    "violation is at most the margin and stands otherwise, stand always stands, "
                    "follow always follows (default within_margin, docs/navigation.md)")
+    p.add_argument("--max-escapes", type=nonnegative_int, default=10,
+                   help="steps out of the margin an episode: on a relaxed answer it does not "
+                   "follow while the footprint is inside its margin, the robot steps 0.08 m "
+                   "at 0.15 m/s the way the map's clearance grows most instead of standing "
+                   "there; 0: stand (default 10, docs/navigation.md)")
 
 
 def add_assets(p: argparse.ArgumentParser) -> None:

@@ -104,6 +104,7 @@ def run(args: argparse.Namespace) -> int:
         seed0=args.seed, footprints=tuple(footprints), margins=tuple(args.margin),
         solver=args.solver, substeps=args.substeps, replan_hz=args.replan_hz,
         weight_yaw=args.weight_yaw, on_relaxed=args.on_relaxed,
+        max_escapes=args.max_escapes,
         logs=optional_path(args.logs),
         trajectories=args.trajectories, duration_s=args.duration,
         collect_seed=args.collect_seed, workers=args.workers, assets=args.assets,

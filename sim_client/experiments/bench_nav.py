@@ -94,6 +94,7 @@ class BenchNavConfig:
     #: NavConfig's (None: the service's default heading weight)
     weight_yaw: float | None = None
     on_relaxed: str = ON_RELAXED[0]
+    max_escapes: int = 10
     replan_hz: float = 10.0
     logs: Path | None = None
     trajectories: int = 30
@@ -173,6 +174,7 @@ def _finished(run: NavRun) -> dict[str, Any] | None:
             and (s.get("config") or {}).get("substeps") == run.substeps
             and (s.get("config") or {}).get("weight_yaw") == run.weight_yaw
             and (s.get("config") or {}).get("on_relaxed", "stand") == run.on_relaxed
+            and (s.get("config") or {}).get("max_escapes", 0) == run.max_escapes
             and s.get("sample_clearance") == run.sample_clearance
             and (out / "trajectory.csv").exists()
             # a generated map file rewritten since (another generator version) is run again
@@ -351,6 +353,7 @@ def _plan(cfg: BenchNavConfig, ids: dict[str, str]
                            if cfg.record else None),
                    solver=cfg.solver, substeps=cfg.substeps, replan_hz=cfg.replan_hz,
                    weight_yaw=cfg.weight_yaw, on_relaxed=cfg.on_relaxed,
+                   max_escapes=cfg.max_escapes,
                    assets=cfg.assets,
                    sample_clearance=clearance[sc]) for fp, mg, sc, seed, key in plan]
     return plan, runs

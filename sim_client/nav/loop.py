@@ -164,6 +164,8 @@ class NavConfig:
         if self.on_relaxed not in ON_RELAXED:
             raise ValueError(f"on_relaxed must be one of {', '.join(ON_RELAXED)}, "
                              f"got {self.on_relaxed!r}")
+        if self.max_escapes < 0:
+            raise ValueError(f"max_escapes must be >= 0, got {self.max_escapes}")
 
 
 @dataclass

@@ -68,6 +68,7 @@ class NavRun:
     #: NavConfig's
     weight_yaw: float | None = None
     on_relaxed: str = "within_margin"
+    max_escapes: int = 10
 
 
 def navigate(run: NavRun) -> dict[str, Any]:
@@ -80,7 +81,8 @@ def navigate(run: NavRun) -> dict[str, Any]:
                     u_min=run.u_min, u_max=run.u_max,
                     path_clearance_extra=run.path_clearance_extra, replan_hz=run.replan_hz,
                     deadline_s=run.deadline_s, latency=run.latency, substeps=run.substeps,
-                    weight_yaw=run.weight_yaw, on_relaxed=run.on_relaxed)
+                    weight_yaw=run.weight_yaw, on_relaxed=run.on_relaxed,
+                    max_escapes=run.max_escapes)
     ep, rows = drive(sc, cfg, run.server, start, goal, run.seed, run.assets)
     summary = summarize(sc, ep, rows)
     summary.update({"seed": run.seed, "start": [round(v, 3) for v in start],

@@ -338,3 +338,20 @@ def test_a_refused_relaxed_answer_inside_the_margin_steps_away_from_the_wall(
     else:
         assert robot.y == y and set(robot.applied) == {(0.0, 0.0, 0.0)}
     assert ep.summary["outcome"] == "stuck"
+
+
+def test_max_escapes_reaches_the_loop_from_every_command() -> None:
+    """--max-escapes parses on navigate, bench-nav and relay (0 allowed, negatives refused by
+    argparse with the flag's name), and a negative NavConfig is refused."""
+    from sim_client.cli import build_parser
+
+    p = build_parser()
+    for cmd in (["navigate", "--server", "u", "--model", "m", "--scenario", "corridor_70"],
+                ["bench-nav", "--server", "u", "--out", "o"],
+                ["relay", "--server", "u", "--model", "m", "--scenario", "corridor_70"]):
+        assert p.parse_args(cmd).max_escapes == 10, cmd
+        assert p.parse_args([*cmd, "--max-escapes", "0"]).max_escapes == 0
+        with pytest.raises(SystemExit):
+            p.parse_args([*cmd, "--max-escapes", "-1"])
+    with pytest.raises(ValueError, match="max_escapes must be >= 0"):
+        NavConfig(model_id="m", max_escapes=-1)
