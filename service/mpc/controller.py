@@ -334,13 +334,13 @@ class Iterate:
     relaxed: bool
 
 
-def _trust_box(ctx: Context, U_bar: FloatArray) -> tuple[FloatArray, FloatArray] | None:
-    """The command box intersected with the trust region around U_bar (nonlinear kinds
-    only: an affine prediction is exact everywhere), or None for the plain command box."""
+def _trust_box(ctx: Context, U_bar: FloatArray) -> tuple[FloatArray, FloatArray]:
+    """The QP's variable box: the command box, intersected with the trust region around U_bar
+    for the nonlinear kinds (an affine prediction is exact everywhere)."""
     assert ctx.predictor is not None
     tr = ctx.req.trust_region
     if tr is None or ctx.predictor.affine:
-        return None
+        return ctx.lo, ctx.hi
     d = np.tile(np.asarray(tr, dtype=np.float64), ctx.H)
     return np.maximum(ctx.lo, U_bar - d), np.minimum(ctx.hi, U_bar + d)
 
@@ -361,8 +361,8 @@ def qp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, rela
         # first factorisation (DAQP spent 27 s in one on a 2150-variable relaxed problem).
         ctx.add_time("build", time.perf_counter() - t)
         return StepOutcome(False, "time_limit")
-    box = _trust_box(ctx, U_bar)
-    qp = build_qp(ctx, Xl, J, U_bar, G, b, relaxed, groups, box)
+    lo, hi = _trust_box(ctx, U_bar)
+    qp = build_qp(ctx, Xl, J, U_bar, G, b, relaxed, groups, (lo, hi))
     ctx.add_time("build", time.perf_counter() - t)
     remaining = ctx.remaining()
     sol = get_solver(ctx.req.solver)(qp, np.concatenate([U_bar, np.zeros(qp.n - U_bar.shape[0])]),
@@ -370,7 +370,6 @@ def qp_step(ctx: Context, U_bar: FloatArray, X_bar: FloatArray, near: Near, rela
     ctx.add_time("solver", sol.solve_time)
     if not sol.found or sol.x is None:
         return StepOutcome(False, sol.status, solve_s=sol.solve_time)
-    lo, hi = (ctx.lo, ctx.hi) if box is None else box
     U = np.minimum(np.maximum(sol.x[: 3 * ctx.H], lo), hi)  # clip
     lin = Xl + J @ (U - U_bar)
     ws["_linearised"] = lin

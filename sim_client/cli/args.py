@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from sim_client.errors import ConfigError
-from sim_client.nav.loop import ON_RELAXED
+from sim_client.nav.loop import DEFAULT_MAX_ESCAPES, ON_RELAXED, NavConfig
 
 ASSETS_HELP = "G1 assets dir (default: $KOOPNAV_G1_ASSETS, then the user cache)"
 LATENCY_HELP = ("latency-faithful: the robot walks on the old command while the service "
@@ -126,11 +126,12 @@ def add_controller(p: argparse.ArgumentParser) -> None:
                    help="what a relaxed MPC answer does: within_margin follows it when its "
                    "violation is at most the margin and stands otherwise, stand always stands, "
                    "follow always follows (default within_margin, docs/navigation.md)")
-    p.add_argument("--max-escapes", type=nonnegative_int, default=10,
+    p.add_argument("--max-escapes", type=nonnegative_int, default=DEFAULT_MAX_ESCAPES,
                    help="steps out of the margin an episode: on a relaxed answer it does not "
-                   "follow while the footprint is inside its margin, the robot steps 0.08 m "
-                   "at 0.15 m/s the way the map's clearance grows most instead of standing "
-                   "there; 0: stand (default 10, docs/navigation.md)")
+                   f"follow while the footprint is inside its margin, the robot steps "
+                   f"{NavConfig.escape_m:g} m at {NavConfig.escape_speed:g} m/s the way the "
+                   "map's clearance grows most instead of standing there; 0: stand (default "
+                   f"{DEFAULT_MAX_ESCAPES}, docs/navigation.md)")
 
 
 def add_assets(p: argparse.ArgumentParser) -> None:

@@ -57,7 +57,7 @@ from sim_client.experiments.common import (
 )
 from sim_client.experiments.plots import plot_paths
 from sim_client.nav.generate import FAMILIES, write_family
-from sim_client.nav.loop import ON_RELAXED
+from sim_client.nav.loop import DEFAULT_MAX_ESCAPES, ON_RELAXED
 from sim_client.nav.navigate import NavRun, navigate
 from sim_client.nav.scenarios import Scenario, half_width, load
 from sim_client.nav.verdict import cause, verdict
@@ -94,7 +94,7 @@ class BenchNavConfig:
     #: NavConfig's (None: the service's default heading weight)
     weight_yaw: float | None = None
     on_relaxed: str = ON_RELAXED[0]
-    max_escapes: int = 10
+    max_escapes: int = DEFAULT_MAX_ESCAPES
     replan_hz: float = 10.0
     logs: Path | None = None
     trajectories: int = 30
@@ -168,13 +168,15 @@ def _finished(run: NavRun) -> dict[str, Any] | None:
     s = read_summary(out)
     if s is None:
         return None
+    conf = s.get("config") or {}
     same = (s.get("model_id") == run.model_id and s.get("seed") == run.seed
             and s.get("margin") == run.margin and s.get("solver") == run.solver
-            and (s.get("config") or {}).get("replan_hz") == run.replan_hz
-            and (s.get("config") or {}).get("substeps") == run.substeps
-            and (s.get("config") or {}).get("weight_yaw") == run.weight_yaw
-            and (s.get("config") or {}).get("on_relaxed", "stand") == run.on_relaxed
-            and (s.get("config") or {}).get("max_escapes", 0) == run.max_escapes
+            and conf.get("replan_hz") == run.replan_hz
+            and conf.get("substeps") == run.substeps
+            and conf.get("weight_yaw") == run.weight_yaw
+            # episodes from before these settings existed ran as "stand" and without escapes
+            and conf.get("on_relaxed", "stand") == run.on_relaxed
+            and conf.get("max_escapes", 0) == run.max_escapes
             and s.get("sample_clearance") == run.sample_clearance
             and (out / "trajectory.csv").exists()
             # a generated map file rewritten since (another generator version) is run again

@@ -109,6 +109,8 @@ class SessionAPI(Protocol):
 #: predicted body still clears the walls) and stands otherwise; "stand" always stands (the
 #: behaviour before issue 13 part E); "follow" always follows it.
 ON_RELAXED: tuple[str, ...] = ("within_margin", "stand", "follow")
+#: steps out of the margin an episode (NavConfig.max_escapes; every command's default)
+DEFAULT_MAX_ESCAPES = 10
 
 
 @dataclass
@@ -137,7 +139,7 @@ class NavConfig:
     #: escape (see :meth:`_Loop.escape`): a relaxed answer the loop does not follow while the
     #: footprint is inside its margin steps ``escape_m`` at ``escape_speed`` the way the
     #: clearance grows most, at most ``max_escapes`` times an episode; 0 escapes: stand there
-    max_escapes: int = 10
+    max_escapes: int = DEFAULT_MAX_ESCAPES
     escape_m: float = 0.08
     escape_speed: float = 0.15
     cbf_gamma: float | None = None
@@ -158,7 +160,7 @@ class NavConfig:
     weight_yaw: float | None = None
     #: what a ``relaxed`` answer does (see :meth:`_Loop.take_answer`): one of
     #: :data:`ON_RELAXED`
-    on_relaxed: str = "within_margin"
+    on_relaxed: str = ON_RELAXED[0]
 
     def __post_init__(self) -> None:
         if self.on_relaxed not in ON_RELAXED:

@@ -18,7 +18,15 @@ import numpy as np
 from sim_client.bags import STATE_FIELDS, EpisodeTrace, write_episode
 from sim_client.client import ServiceClient
 from sim_client.g1 import constants as C
-from sim_client.nav.loop import Episode, NavConfig, run_episode, summarize, write_outputs
+from sim_client.nav.loop import (
+    DEFAULT_MAX_ESCAPES,
+    ON_RELAXED,
+    Episode,
+    NavConfig,
+    run_episode,
+    summarize,
+    write_outputs,
+)
 from sim_client.nav.scenarios import Scenario, load
 from sim_client.nav.sim_robot import SimRobot
 
@@ -67,8 +75,8 @@ class NavRun:
     record: Path | None = None
     #: NavConfig's
     weight_yaw: float | None = None
-    on_relaxed: str = "within_margin"
-    max_escapes: int = 10
+    on_relaxed: str = ON_RELAXED[0]
+    max_escapes: int = DEFAULT_MAX_ESCAPES
 
 
 def navigate(run: NavRun) -> dict[str, Any]:

@@ -16,7 +16,13 @@ from typing import TYPE_CHECKING, Any
 from sim_client.bags import loop_trace, write_episode
 from sim_client.client import ServiceClient
 from sim_client.g1 import constants as C
-from sim_client.nav.loop import ON_RELAXED, Episode, NavConfig, run_episode
+from sim_client.nav.loop import (
+    DEFAULT_MAX_ESCAPES,
+    ON_RELAXED,
+    Episode,
+    NavConfig,
+    run_episode,
+)
 from sim_client.nav.scenarios import load
 from sim_client.relay.base import Backend, PoseSource, RelayError
 from sim_client.relay.homie import DEFAULT_MEMBER, HomieBackend
@@ -54,7 +60,7 @@ class RelayRun:
     weight_yaw: float | None = None
     on_relaxed: str = ON_RELAXED[0]
     #: NavConfig's: steps out of the margin on refused relaxed answers (0: stand instead)
-    max_escapes: int = 10
+    max_escapes: int = DEFAULT_MAX_ESCAPES
     domain: int = 0
     interface: str | None = None
     peers: list[str] | None = None
