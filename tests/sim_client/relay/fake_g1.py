@@ -46,10 +46,13 @@ def main() -> int:
         logf.write(json.dumps({"t": time.monotonic(), **kw}) + "\n")
 
     paused = [False]
+    logged_paused = False  # what the log last said; the main loop writes the change
 
     def toggle(signum: int, frame: object) -> None:
+        # Only the flag: a handler that wrote the log could run while the main loop was inside
+        # logf.write (a reentrant call on its buffer: the process died, and every event after
+        # it was missing). The SIGTERM handler below does the same for the same reason.
         paused[0] = not paused[0]
-        event(event="odom_paused" if paused[0] else "odom_resumed")
 
     signal.signal(signal.SIGUSR1, toggle)
     signal.signal(signal.SIGTERM, lambda s, f: sys.exit(0))
@@ -65,6 +68,9 @@ def main() -> int:
     print("ready", flush=True)
     while True:
         now = time.monotonic()
+        if paused[0] != logged_paused:
+            logged_paused = paused[0]
+            event(event="odom_paused" if logged_paused else "odom_resumed")
         for r in reqs.take(64):
             if not isinstance(r, U.Request_):
                 continue
