@@ -52,6 +52,10 @@ ODOM_TOPIC = "rt/odommodestate"
 API_GET_FSM_ID = 7001
 API_SET_FSM_ID = 7101
 API_SET_VELOCITY = 7105
+#: apis that change nothing on the robot: :meth:`UnitreeLoco.call` may ask them again
+READ_ONLY_APIS = frozenset({API_GET_FSM_ID})
+#: how long :meth:`UnitreeLoco.call` waits for an answer to a read-only query before asking again
+REASK_S = 0.5
 #: the SDK's ``LocoClient.Start()`` (SetFsmId 500)
 FSM_START = 500
 #: FSM ids in which the G1 walks on SetVelocity (500 walk, 501 walk/run, 801 run: the ids
@@ -365,28 +369,54 @@ class UnitreeLoco:
         self.writer.write(req)
         return rid
 
+    def matched(self) -> bool:
+        """Whether discovery has paired our request writer with the service's reader and our
+        response reader with its writer. A request written before that is lost (volatile
+        durability: nobody to deliver it to), so :meth:`call` waits for it first."""
+        return bool(self.writer.get_matched_subscriptions()
+                    and self.reader.get_matched_publications())
+
     def call(self, api_id: int, parameter: dict[str, Any] | None = None,
              timeout: float = 2.0) -> dict[str, Any]:
-        """Send one request and wait for its answer; the answer's JSON ``data`` (or ``{}``)."""
-        rid = self.request(api_id, parameter, wait=True)
-        deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
+        """Send one request and wait for its answer; the answer's JSON ``data`` (or ``{}``).
+
+        Like the SDK's ``ClientStub`` (``ChannelPublisher.Write(sample, timeout)`` waits for a
+        matched subscriber, then ``future.GetResult(timeout)`` for the answer), up to
+        ``timeout`` goes to discovery and another ``timeout`` to the answer. A read-only query
+        (GetFsmId) is asked again every :data:`REASK_S` while unanswered: discovery can pair
+        our side before the service's side (its response writer may not know our reader yet),
+        and its answer to the first ask is then lost; a command (SetFsmId) is sent once.
+        """
+        start = time.monotonic()
+        while not self.matched() and time.monotonic() - start < timeout:
+            time.sleep(0.01)
+        rids = [self.request(api_id, parameter, wait=True)]
+        asked = time.monotonic()
+        deadline = asked + timeout
+        try:
+            while time.monotonic() < deadline:
+                with self._lock:
+                    r = next((self._answers.pop(i) for i in rids if i in self._answers), None)
+                if r is not None:
+                    if r.header.status.code != 0:
+                        raise RelayError(f"{self.service} api {api_id} answered code "
+                                         f"{describe(r.header.status.code)}")
+                    return json.loads(r.data) if r.data else {}
+                if api_id in READ_ONLY_APIS and time.monotonic() - asked >= REASK_S:
+                    rids.append(self.request(api_id, parameter, wait=True))
+                    asked = time.monotonic()
+                time.sleep(0.005)
+        finally:
             with self._lock:
-                r = self._answers.pop(rid, None)
-            if r is not None:
-                self._pending.discard(rid)
-                if r.header.status.code != 0:
-                    raise RelayError(f"{self.service} api {api_id} answered code "
-                                     f"{describe(r.header.status.code)}")
-                return json.loads(r.data) if r.data else {}
-            time.sleep(0.005)
-        self._pending.discard(rid)
+                for rid in rids:
+                    self._pending.discard(rid)
+                    self._answers.pop(rid, None)
         other = "loco" if self.service == "sport" else "sport"
         raise RelayError(
-            f"no answer from the {self.service!r} service to api {api_id} in {timeout:.1f} s "
-            "(is the robot on this DDS domain/interface and in its built-in locomotion? The "
-            f"G1's service is 'sport' from ai_sport 8.2 on, 'loco' before: try "
-            f"--service-name {other})")
+            f"no answer from the {self.service!r} service to api {api_id} in "
+            f"{time.monotonic() - start:.1f} s (is the robot on this DDS domain/interface and "
+            "in its built-in locomotion? The G1's service is 'sport' from ai_sport 8.2 on, "
+            f"'loco' before: try --service-name {other})")
 
     def get_fsm(self) -> int:
         self.fsm = int(self.call(API_GET_FSM_ID).get("data", -1))

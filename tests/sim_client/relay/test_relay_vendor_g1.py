@@ -106,3 +106,34 @@ def test_relay_reaches_the_goal_on_the_vendor_g1(tmp_path: Path) -> None:
         assert relay.returncode == 2, text[-2000:]
         assert "--service-name sport" in text
         _survives(r.g1, r.log)
+
+
+def test_the_first_call_waits_for_a_robot_that_comes_up_later(tmp_path: Path) -> None:
+    """A CI failure (no answer to GetFsmId in 2 s): the relay wrote its first request before
+    discovery had paired it with the robot's server, and a request nobody reads is gone. Now
+    :meth:`UnitreeLoco.call` waits for the pairing, as the SDK's ``Write(sample, timeout)``
+    does. Here the vendor's server starts only after the call was made."""
+    import random
+    import subprocess
+    import threading
+
+    from sim_client.relay.unitree import DdsDomain, UnitreeLoco, dds_config
+
+    domain = random.randint(1, 200)
+    loco = UnitreeLoco(DdsDomain(domain, dds_config("lo", ["127.0.0.1"])))
+    got: list[object] = []
+    caller = threading.Thread(target=lambda: got.append(loco.call(7001, timeout=20.0)))
+    caller.start()
+    time.sleep(0.5)  # the request would have been written (and lost) by now
+    log = tmp_path / "g1.jsonl"
+    g1 = subprocess.Popen([*_vendor_g1(), "--domain", str(domain), "--log", str(log),
+                           "--fsm", "501"], stdout=subprocess.DEVNULL,
+                          stderr=subprocess.DEVNULL)
+    try:
+        caller.join(30)
+        assert got == [{"data": 501}], got
+        assert len([e for e in events(log) if e.get("api") == 7001]) >= 1
+    finally:
+        loco.close()
+        g1.terminate()
+        g1.wait(10)
