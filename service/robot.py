@@ -111,6 +111,17 @@ DEFAULT_MARGIN = 0.02
 #: weight, relaxed answers and the trust region"): of the 11 stuck there, 2 with 4 (and 25 of
 #: the 32 collision-free with the relaxed-answer rule). The pure MPC keeps 1 as its own default.
 DEFAULT_WEIGHT_YAW = 4.0
+#: The speed limit near the walls (``MPCRequest.slow_distance`` / ``slow_floor``) when a
+#: request to ``/v1/mpc`` or ``/v1/sessions`` gives none: within 0.05 m of clearance beyond
+#: the margin the command box shrinks in proportion, at the margin to 0.6 of itself forward
+#: and 0.4 sideways and turning. The model's error grows with speed; the walls' constraints
+#: hold only for its prediction. Measured on the 500 generated maps and the paper's (issue 13
+#: part F; docs/navigation.md, "Slower near the walls"): the L and Z corridors' 3 failures
+#: with the box unscaled became none; a floor of 0.4 forward let corridor_46 (always in the
+#: slow zone) run out of its time limit, 0.6 on every command let the robot touch walls
+#: turning. The pure MPC keeps 0 (off) as its own default.
+DEFAULT_SLOW_DISTANCE = 0.05
+DEFAULT_SLOW_FLOOR: tuple[float, float, float] = (0.6, 0.4, 0.4)
 DEFAULT: RobotProfile = G1
 
 

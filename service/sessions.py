@@ -54,7 +54,13 @@ from service.mpc.problem import (
 )
 from service.mpc.solvers import get_solver
 from service.planning import plan_path
-from service.robot import DEFAULT_MARGIN, DEFAULT_WEIGHT_YAW, PATH_CLEARANCE_EXTRA
+from service.robot import (
+    DEFAULT_MARGIN,
+    DEFAULT_SLOW_DISTANCE,
+    DEFAULT_SLOW_FLOOR,
+    DEFAULT_WEIGHT_YAW,
+    PATH_CLEARANCE_EXTRA,
+)
 
 __all__ = ["TRANSIENT", "Session", "SessionConfig", "SessionManager", "StepResult",
            "check_solver", "new_session_id", "run_mpc"]
@@ -106,6 +112,9 @@ class SessionConfig:
     margin: float = DEFAULT_MARGIN
     #: MPCRequest.weight_yaw (service.robot.DEFAULT_WEIGHT_YAW)
     weight_yaw: float = DEFAULT_WEIGHT_YAW
+    #: MPCRequest.slow_distance / slow_floor (service.robot.DEFAULT_SLOW_*)
+    slow_distance: float = DEFAULT_SLOW_DISTANCE
+    slow_floor: tuple[float, float, float] = DEFAULT_SLOW_FLOOR
     #: A* inflation; None = the footprint's half width across its heading (max |dy| + r) plus
     #: PATH_CLEARANCE_EXTRA, the first that plans, the half width last (:meth:`plan_clearances`)
     clearance: float | None = None
@@ -356,6 +365,8 @@ class SessionManager:
             "last_command": session.last_command.copy(),
             "margin": cfg.margin,
             "weight_yaw": cfg.weight_yaw,
+            "slow_distance": cfg.slow_distance,
+            "slow_floor": cfg.slow_floor,
             "time_budget_s": cfg.time_budget_s,
         }
         if cfg.footprint:

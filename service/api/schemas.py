@@ -12,7 +12,13 @@ from pydantic import BaseModel, ConfigDict, Field
 from service.geometry import MAX_COORDINATE
 from service.koopman.spec import ModelKind
 from service.mpc.problem import DEFAULT_SOLVER, DEFAULT_SUBSTEPS, MAX_SUBSTEPS
-from service.robot import DEFAULT_MARGIN, DEFAULT_WEIGHT_YAW, PATH_CLEARANCE_EXTRA
+from service.robot import (
+    DEFAULT_MARGIN,
+    DEFAULT_SLOW_DISTANCE,
+    DEFAULT_SLOW_FLOOR,
+    DEFAULT_WEIGHT_YAW,
+    PATH_CLEARANCE_EXTRA,
+)
 
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 #: a world coordinate, heading or length (m, rad): finite and within +-MAX_COORDINATE, so that
@@ -414,6 +420,21 @@ class _ControllerFields(Body):
         "and 0.39 m wide, and with a weak heading weight the MPC sidesteps up to doors side-on, "
         "where the robot cannot turn (measured on generated maps, docs/navigation.md: of the 11 "
         "maps where the robot ended stuck with 1, 2 with 4); 1 is the pure MPC's default")
+    slow_distance: float = Field(
+        default=DEFAULT_SLOW_DISTANCE, ge=0, le=10,
+        description="speed limit near the walls: when the current pose's clearance c (the "
+        "footprint's least distance to an obstacle, beyond radius and margin) is below this (m), "
+        "the command box [u_min, u_max] is scaled by max(slow_floor, c / slow_distance) per "
+        "command. "
+        f"Default {DEFAULT_SLOW_DISTANCE:g}: the model's error grows with speed, and on generated "
+        "L and Z corridors (docs/navigation.md) it took the failures from 3 in 100 to none; 0 "
+        "switches it off (the pure MPC's default)")
+    slow_floor: list[Annotated[float, Field(gt=0, le=1)]] = Field(
+        default_factory=lambda: list(DEFAULT_SLOW_FLOOR), min_length=3, max_length=3,
+        description="the smallest scale of the command box near the walls, per command [vx, vy, "
+        f"wz] (default {list(DEFAULT_SLOW_FLOOR)}: with the g1 profile at the margin "
+        f"{DEFAULT_SLOW_FLOOR[0] * 0.8:.2f} m/s forward, {DEFAULT_SLOW_FLOOR[1] * 0.3:.2f} m/s "
+        f"sideways, {DEFAULT_SLOW_FLOOR[2] * 0.8:.2f} rad/s)")
 
 
 class MPCBody(_ControllerFields):

@@ -235,6 +235,23 @@ class ObstacleField:
         out: FloatArray = w[:, None, None] * np.minimum(near.h[0], 0.0)[None]
         return out
 
+    def clearance_now(self, within: float = float("inf")) -> float:
+        """min over circles i and obstacles j of sd_j(o_i) - r_i - margin at the current pose
+        (the local origin, where circle i's centre is its offset o_i): exact when it is below
+        ``within``, else a lower bound that is at least ``within``; inf without obstacles.
+
+        Only obstacles whose bounding-circle bound (:meth:`lower_bounds`) is below ``within``
+        get the exact query: in the open that is none, and the answer costs one norm."""
+        if not self.obstacles:
+            return float("inf")
+        pts = np.array([f.offset for f in self.footprint], dtype=np.float64)
+        lb = self.lower_bounds(pts)
+        idx = np.flatnonzero(lb < within)
+        if idx.shape[0] == 0:
+            return float(lb.min())
+        d, _ = self._sd_all(idx, pts)
+        return float((d - self.radii[:, None]).min()) - self.margin
+
     def lower_bounds(self, centres: FloatArray) -> FloatArray:
         """Lower bound (J,) of min over centres of sd_j - r_i - margin."""
         if not self.obstacles:

@@ -66,7 +66,8 @@ from service.mpc.solvers import available, check_ipopt, get_solver
 MAX_HORIZON = 100
 #: the request fields that must be finite and >= 0
 NONNEGATIVE_FIELDS: tuple[str, ...] = ("margin", "weight_pos", "weight_yaw", "weight_vel",
-                                       "slack_l2", "slack_l1", "prune_distance")
+                                       "slack_l2", "slack_l1", "prune_distance",
+                                       "slow_distance")
 #: the request fields that must be finite and > 0
 POSITIVE_FIELDS: tuple[str, ...] = ("tolerance", "dynamics_tolerance")
 
@@ -155,6 +156,9 @@ def _check_weights(req: MPCRequest) -> None:
         v = float(getattr(req, name))
         if not (math.isfinite(v) and v >= 0):
             raise InvalidInput(f"{name} must be >= 0", field=name)
+    floor = _vec(req.slow_floor, 3, "slow_floor")
+    if not np.all(np.isfinite(floor) & (floor > 0.0) & (floor <= 1.0)):
+        raise InvalidInput("slow_floor must be 3 numbers in (0, 1]", field="slow_floor")
     du = _vec(req.weight_du, 3, "weight_du")
     if not (np.all(np.isfinite(du)) and np.all(du > 0)):
         # R > 0 keeps the QP strictly convex (unique commands)
@@ -218,6 +222,28 @@ def _initial_commands(req: MPCRequest, H: int, lo: FloatArray, hi: FloatArray) -
     return np.minimum(np.maximum(w.reshape(-1), lo), hi)  # np.clip, in a third of the time
 
 
+def near_wall_scale(req: MPCRequest, fld: ObstacleField) -> FloatArray | float:
+    """The factors (vx, vy, wz) on the command box near the walls: min(1, max(f, c / d)) with
+    c the current pose's clearance (:meth:`ObstacleField.clearance_now`, margin included),
+    d = ``slow_distance`` and f = ``slow_floor``; 1 when d = 0 (off).
+
+    Why: the model's prediction error grows with speed, and the constraints hold only for the
+    prediction. Close to a wall a plan the model predicted clear at 0.28 m/s sideways and
+    0.7 rad/s was not (a G1 in a 0.55 m Z corner touched the wall 4.7 cm deep), and neither
+    standing nor stepping away stops a robot at that speed in time. With the box scaled, the
+    same plans run slower where the margin is small and at full speed in the open. Measured
+    on generated maps, docs/navigation.md ("Slower near the walls")."""
+    d = float(req.slow_distance)
+    if d <= 0.0:
+        return 1.0
+    c = fld.clearance_now(within=d)
+    if c >= d:
+        return 1.0
+    out: FloatArray = np.minimum(1.0, np.maximum(np.asarray(req.slow_floor, dtype=np.float64),
+                                                 c / d))
+    return out
+
+
 def build_context(req: MPCRequest, t0: float) -> Context:
     H = int(req.horizon)
     state = np.asarray(req.state, dtype=np.float64).reshape(7)
@@ -233,8 +259,9 @@ def build_context(req: MPCRequest, t0: float) -> Context:
                         req.prune_distance, gamma, origin, substeps)
     w = np.array([req.weight_pos, req.weight_pos, req.weight_yaw,
                   req.weight_vel, req.weight_vel, req.weight_vel], dtype=np.float64)
-    lo = np.tile(np.asarray(req.u_min, dtype=np.float64), H)
-    hi = np.tile(np.asarray(req.u_max, dtype=np.float64), H)
+    scale = near_wall_scale(req, fld)
+    lo = np.tile(np.asarray(req.u_min, dtype=np.float64) * scale, H)
+    hi = np.tile(np.asarray(req.u_max, dtype=np.float64) * scale, H)
     predictor = None if req.solver == "ipopt" else Predictor(req.model, x0, H)
     return Context(req, H, origin, x0, xref, ref_world[:, :3], fld, w,
                    np.asarray(req.weight_du, dtype=np.float64), lo, hi,

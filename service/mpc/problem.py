@@ -94,7 +94,7 @@ class MPCRequest:
                sd(c_{k,i}, obstacle_j) >= r_i + margin      (every step, circle, obstacle;
                                            with ``substeps``, also between the steps)
                or, with ``cbf_gamma``,  h(x_{k+1}) >= gamma h(x_k),  h = sd - r_i - margin
-               u_min <= u_k <= u_max
+               u_min s <= u_k <= u_max s    (s = 1, or < 1 near the walls: ``slow_distance``)
 
     with P = diag(weight_pos, weight_pos, weight_yaw, weight_vel, weight_vel, weight_vel),
     R = diag(weight_du) and u_{-1} = ``last_command``.
@@ -135,6 +135,12 @@ class MPCRequest:
     tolerance: float = 1e-3
     dynamics_tolerance: float = 1e-2
     max_iterations: int = 5  # SQP / linearisation iterations
+    #: speed limit near the walls: with the current pose's clearance c (min over circles i and
+    #: obstacles j of sd_j - r_i - margin) below ``slow_distance`` (m), the whole command box
+    #: is scaled by max(``slow_floor``, c / ``slow_distance``) per command (vx, vy, wz); 0 =
+    #: off (the paper's box)
+    slow_distance: float = 0.0
+    slow_floor: tuple[float, float, float] = (0.4, 0.4, 0.4)
     #: per-QP bound on |U - U_bar| (vx, vy, wz) for the nonlinear kinds; None: no trust region
     trust_region: tuple[float, float, float] | None = DEFAULT_TRUST_REGION
     time_budget_s: float | None = None

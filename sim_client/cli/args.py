@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import shlex
 from collections.abc import Sequence
 from pathlib import Path
@@ -117,11 +118,26 @@ def nonnegative_int(text: str) -> int:
     return v
 
 
+def nonnegative_float(text: str) -> float:
+    """argparse type: a finite number >= 0."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(v) and v >= 0):
+        raise argparse.ArgumentTypeError(f"must be a finite number >= 0, got {text}")
+    return v
+
+
 def add_controller(p: argparse.ArgumentParser) -> None:
-    """--weight-yaw, --on-relaxed and --max-escapes (NavConfig's)."""
+    """--weight-yaw, --slow-distance, --on-relaxed and --max-escapes (NavConfig's)."""
     p.add_argument("--weight-yaw", type=float, default=None,
                    help="MPC heading weight (the sessions API's weight_yaw); default: the "
                    "service's")
+    p.add_argument("--slow-distance", type=nonnegative_float, default=None,
+                   help="speed limit near the walls (the sessions API's slow_distance, m): "
+                   "within this clearance beyond the margin the MPC's command box shrinks in "
+                   "proportion; 0: off; default: the service's (docs/navigation.md)")
     p.add_argument("--on-relaxed", choices=ON_RELAXED, default=ON_RELAXED[0],
                    help="what a relaxed MPC answer does: within_margin follows it when its "
                    "violation is at most the margin and stands otherwise, stand always stands, "

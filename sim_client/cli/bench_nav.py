@@ -103,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
         maps=tuple(maps), pairs_corridor=args.pairs_corridor, pairs_maze=args.pairs_maze,
         seed0=args.seed, footprints=tuple(footprints), margins=tuple(args.margin),
         solver=args.solver, substeps=args.substeps, replan_hz=args.replan_hz,
-        weight_yaw=args.weight_yaw, on_relaxed=args.on_relaxed,
+        weight_yaw=args.weight_yaw, slow_distance=args.slow_distance, on_relaxed=args.on_relaxed,
         max_escapes=args.max_escapes,
         logs=optional_path(args.logs),
         trajectories=args.trajectories, duration_s=args.duration,

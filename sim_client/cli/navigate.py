@@ -53,7 +53,8 @@ def run(args: argparse.Namespace) -> int:
     s = navigate(NavRun(
         server=args.server, model_id=args.model, scenario=args.scenario, seed=args.seed,
         out=optional_path(args.out), footprint=args.footprint, margin=args.margin,
-        substeps=args.substeps, weight_yaw=args.weight_yaw, on_relaxed=args.on_relaxed,
+        substeps=args.substeps, weight_yaw=args.weight_yaw, slow_distance=args.slow_distance,
+        on_relaxed=args.on_relaxed,
         max_escapes=args.max_escapes,
         solver=args.solver, replan_hz=args.replan_hz, deadline_s=args.deadline,
         assets=args.assets, latency=args.latency, record=optional_path(args.record),

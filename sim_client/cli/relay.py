@@ -175,7 +175,8 @@ def run(args: argparse.Namespace) -> int:
     rr = _robot(args, model_id=args.model, request_deadline_s=args.request_deadline,
                 replan_hz=args.replan_hz, goal=args.goal, seed=args.seed, solver=args.solver,
                 margin=args.margin, footprint=args.footprint,
-                weight_yaw=args.weight_yaw, on_relaxed=args.on_relaxed,
+                weight_yaw=args.weight_yaw, slow_distance=args.slow_distance,
+                on_relaxed=args.on_relaxed,
                 max_escapes=args.max_escapes,
                 record=args.record)
     return _run_and_report(lambda: relay(rr), ("goal_reached",))

@@ -93,6 +93,7 @@ class BenchNavConfig:
     substeps: int | None = None
     #: NavConfig's (None: the service's default heading weight)
     weight_yaw: float | None = None
+    slow_distance: float | None = None
     on_relaxed: str = ON_RELAXED[0]
     max_escapes: int = DEFAULT_MAX_ESCAPES
     replan_hz: float = 10.0
@@ -174,6 +175,7 @@ def _finished(run: NavRun) -> dict[str, Any] | None:
             and conf.get("replan_hz") == run.replan_hz
             and conf.get("substeps") == run.substeps
             and conf.get("weight_yaw") == run.weight_yaw
+            and conf.get("slow_distance") == run.slow_distance
             # episodes from before these settings existed ran as "stand" and without escapes
             and conf.get("on_relaxed", "stand") == run.on_relaxed
             and conf.get("max_escapes", 0) == run.max_escapes
@@ -354,7 +356,8 @@ def _plan(cfg: BenchNavConfig, ids: dict[str, str]
                    record=(_episode_dir(cfg, fp, mg, sc, seed, key) / "episode.mcap"
                            if cfg.record else None),
                    solver=cfg.solver, substeps=cfg.substeps, replan_hz=cfg.replan_hz,
-                   weight_yaw=cfg.weight_yaw, on_relaxed=cfg.on_relaxed,
+                   weight_yaw=cfg.weight_yaw, slow_distance=cfg.slow_distance,
+                   on_relaxed=cfg.on_relaxed,
                    max_escapes=cfg.max_escapes,
                    assets=cfg.assets,
                    sample_clearance=clearance[sc]) for fp, mg, sc, seed, key in plan]

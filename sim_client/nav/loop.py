@@ -158,6 +158,9 @@ class NavConfig:
     #: the MPC's heading weight sent with the session; None: the service's default
     #: (``service.robot.DEFAULT_WEIGHT_YAW``)
     weight_yaw: float | None = None
+    #: the MPC's speed limit near the walls (m) sent with the session; None: the service's
+    #: default (``service.robot.DEFAULT_SLOW_DISTANCE``)
+    slow_distance: float | None = None
     #: what a ``relaxed`` answer does (see :meth:`_Loop.take_answer`): one of
     #: :data:`ON_RELAXED`
     on_relaxed: str = ON_RELAXED[0]
@@ -209,6 +212,8 @@ def session_body(sc: Scenario, cfg: NavConfig, start: tuple[float, float],
         body["substeps"] = cfg.substeps
     if cfg.weight_yaw is not None:
         body["weight_yaw"] = cfg.weight_yaw
+    if cfg.slow_distance is not None:
+        body["slow_distance"] = cfg.slow_distance
     if cfg.u_min is not None:
         body["u_min"] = list(cfg.u_min)
     if cfg.u_max is not None:

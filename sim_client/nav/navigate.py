@@ -75,6 +75,7 @@ class NavRun:
     record: Path | None = None
     #: NavConfig's
     weight_yaw: float | None = None
+    slow_distance: float | None = None
     on_relaxed: str = ON_RELAXED[0]
     max_escapes: int = DEFAULT_MAX_ESCAPES
 
@@ -89,7 +90,8 @@ def navigate(run: NavRun) -> dict[str, Any]:
                     u_min=run.u_min, u_max=run.u_max,
                     path_clearance_extra=run.path_clearance_extra, replan_hz=run.replan_hz,
                     deadline_s=run.deadline_s, latency=run.latency, substeps=run.substeps,
-                    weight_yaw=run.weight_yaw, on_relaxed=run.on_relaxed,
+                    weight_yaw=run.weight_yaw, slow_distance=run.slow_distance,
+                    on_relaxed=run.on_relaxed,
                     max_escapes=run.max_escapes)
     ep, rows = drive(sc, cfg, run.server, start, goal, run.seed, run.assets)
     summary = summarize(sc, ep, rows)

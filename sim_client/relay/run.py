@@ -58,6 +58,7 @@ class RelayRun:
     footprint: str = C.DEFAULT_FOOTPRINT
     #: NavConfig's: None, the service's heading weight; what a relaxed answer does
     weight_yaw: float | None = None
+    slow_distance: float | None = None
     on_relaxed: str = ON_RELAXED[0]
     #: NavConfig's: steps out of the margin on refused relaxed answers (0: stand instead)
     max_escapes: int = DEFAULT_MAX_ESCAPES
@@ -146,7 +147,8 @@ def relay(run: RelayRun) -> dict[str, Any]:
     goal = run.goal if run.goal is not None else sc.sample(run.seed)[1]
     cfg = NavConfig(model_id=run.model_id, solver=run.solver, margin=run.margin,
                     replan_hz=run.replan_hz, deadline_s=run.request_deadline_s,
-                    weight_yaw=run.weight_yaw, on_relaxed=run.on_relaxed,
+                    weight_yaw=run.weight_yaw, slow_distance=run.slow_distance,
+                    on_relaxed=run.on_relaxed,
                     max_escapes=run.max_escapes)
     with ExitStack() as stack:
         wd = open_robot(run, stack)

@@ -18,7 +18,12 @@ from service.koopman.fitting import run_fit
 from service.koopman.models import DynamicsModel
 from service.koopman.spec import DatasetSpec, ModelSpec
 from service.mpc.problem import FootprintCircle
-from service.robot import DEFAULT_WEIGHT_YAW, PATH_CLEARANCE_EXTRA
+from service.robot import (
+    DEFAULT_SLOW_DISTANCE,
+    DEFAULT_SLOW_FLOOR,
+    DEFAULT_WEIGHT_YAW,
+    PATH_CLEARANCE_EXTRA,
+)
 from service.sessions import SessionConfig, SessionManager, _advance
 from tests.helpers import polyline_min_distance, synthetic_trajectory
 
@@ -255,3 +260,16 @@ def test_the_session_heading_weight_reaches_the_mpc(model: DynamicsModel) -> Non
         assert mgr._request(mgr.get(s.id), _state(*START), np.zeros((7, 6))).weight_yaw == \
             cfg.weight_yaw
     assert not np.allclose(answers[0].commands, answers[1].commands)
+
+
+def test_the_session_speed_limit_near_walls_reaches_the_mpc(model: DynamicsModel) -> None:
+    """A session's MPC requests carry its ``slow_distance`` / ``slow_floor``, the service's
+    defaults unless given."""
+    mgr = SessionManager(4, 60.0)
+    for cfg, want in ((_config(model), (DEFAULT_SLOW_DISTANCE, DEFAULT_SLOW_FLOOR)),
+                      (_config(model, slow_distance=0.0, slow_floor=(0.7, 0.5, 0.5)),
+                       (0.0, (0.7, 0.5, 0.5)))):
+        s = mgr.create(cfg, start=START)
+        req = mgr._request(mgr.get(s.id), _state(*START), np.zeros((7, 6)))
+        assert (req.slow_distance, req.slow_floor) == want
+    assert DEFAULT_SLOW_DISTANCE > 0

@@ -52,6 +52,8 @@ def mpc(body: MPCBody, store: StoreDep, cache: ModelCacheDep, settings: Settings
         "last_command": np.asarray(body.last_command, dtype=np.float64),
         "margin": body.margin,
         "weight_yaw": body.weight_yaw,
+        "slow_distance": body.slow_distance,
+        "slow_floor": (body.slow_floor[0], body.slow_floor[1], body.slow_floor[2]),
         "time_budget_s": settings.mpc_time_budget_s,
     }
     convert.check_mpc_size(body.horizon, len(kwargs["footprint"]), len(kwargs["obstacles"]),

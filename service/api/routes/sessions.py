@@ -98,6 +98,8 @@ def create_session(
         solver=body.solver,
         margin=body.margin,
         weight_yaw=body.weight_yaw,
+        slow_distance=body.slow_distance,
+        slow_floor=(body.slow_floor[0], body.slow_floor[1], body.slow_floor[2]),
         clearance=body.clearance,
         resolution=body.resolution or settings.plan_resolution,
         goal_tolerance=body.goal_tolerance,

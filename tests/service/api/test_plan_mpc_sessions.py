@@ -15,7 +15,12 @@ import numpy as np
 import pytest
 
 from service.geometry import Box, Circle, signed_distance
-from service.robot import DEFAULT_MARGIN, DEFAULT_WEIGHT_YAW
+from service.robot import (
+    DEFAULT_MARGIN,
+    DEFAULT_SLOW_DISTANCE,
+    DEFAULT_SLOW_FLOOR,
+    DEFAULT_WEIGHT_YAW,
+)
 from tests.helpers import (
     MAZE_BOUNDS,
     MAZE_GOAL,
@@ -205,6 +210,31 @@ def test_mpc_without_a_heading_weight_uses_the_default_one(client: httpx.Client,
     assert default < weak - 1e-3, (default, weak)
     r = client.post("/v1/mpc", json={**body, "weight_yaw": -1})
     assert r.status_code == 422 and _detail(r)["field"] == "weight_yaw", r.text
+
+
+def test_mpc_slows_near_a_wall_by_default(client: httpx.Client, model_id: str) -> None:
+    """A wall along the path, its face half of DEFAULT_SLOW_DISTANCE beyond a 0.2 m circle and
+    the default margin: left out, slow_distance / slow_floor are the defaults and the forward
+    command tops out at max(floor, 0.5) of the box; 0 switches it off (the full box)."""
+    face = 0.2 + DEFAULT_MARGIN + 0.5 * DEFAULT_SLOW_DISTANCE
+    wall = Box((5.0, face + 0.05), (30.0, 0.1))
+    body = _mpc_body(model_id, obstacles=[obstacle_json(wall)], reference=[[0, 0], [20, 0]],
+                     footprint=[{"offset": [0, 0], "radius": 0.2}], speed=2.0, horizon=6)
+
+    def top_vx(**kw: Any) -> float:
+        r = client.post("/v1/mpc", json={**body, **kw})
+        assert r.status_code == 200 and r.json()["status"] == "optimal", r.text
+        return float(np.max(np.asarray(r.json()["commands"])[:, 0]))
+
+    scale = max(DEFAULT_SLOW_FLOOR[0], 0.5)
+    assert top_vx() == pytest.approx(scale * 0.8, abs=1e-3)
+    assert top_vx(slow_distance=0) == pytest.approx(0.8, abs=1e-3)
+    assert top_vx(slow_floor=[0.3, 0.3, 0.3]) == pytest.approx(0.5 * 0.8, abs=1e-3)
+    for bad in ({"slow_floor": [0, 1, 1]}, {"slow_floor": [1, 1.5, 1]},
+                {"slow_floor": [0.5, 0.5]}, {"slow_distance": -0.1}):
+        r = client.post("/v1/mpc", json={**body, **bad})
+        # the field, and the entry where there is one ("slow_floor[1]")
+        assert r.status_code == 422 and _detail(r)["field"].startswith(next(iter(bad))), r.text
 
 
 def test_mpc_substeps_constrain_the_chord_between_steps(client: httpx.Client,

@@ -6,7 +6,8 @@ import pytest
 from service.errors import InvalidInput
 from service.geometry import Circle, Segment, signed_distance
 from service.koopman.spec import MODEL_KINDS
-from service.mpc.controller import solve_mpc
+from service.mpc.constraints import ObstacleField
+from service.mpc.controller import near_wall_scale, solve_mpc
 from service.mpc.problem import NO_OBSTACLE_CLEARANCE, STATUSES, FootprintCircle, MPCRequest
 from service.mpc.solvers import SOLVERS
 from tests.service.mpc.models import fitted
@@ -198,6 +199,10 @@ def test_a_spent_time_budget_still_answers(koopman) -> None:
     ({"obstacles": (Circle((0.0, 0.0), -1.0),)}, "obstacles[0].radius"),
     ({"u_min": np.array([0.1, -0.3, -0.8])}, "u_min"),
     ({"warm_start": np.full((4, 2), 0.0)}, "warm_start"),
+    ({"slow_distance": -0.1}, "slow_distance"),
+    ({"slow_floor": (0.0, 0.4, 0.4)}, "slow_floor"),
+    ({"slow_floor": (0.4, 1.5, 0.4)}, "slow_floor"),
+    ({"slow_floor": (0.4, 0.4)}, "slow_floor"),
 ])
 def test_bad_requests_name_the_field(koopman, change: dict, field: str) -> None:
     base = MPCRequest(model=koopman, state=np.zeros(7), reference=np.array([[1.0, 0.0]]))
@@ -298,3 +303,38 @@ def test_the_trust_region_bounds_each_step_of_the_nonlinear_kinds() -> None:
     with pytest.raises(InvalidInput) as err:
         solve_mpc(replace(req, trust_region=(0.1, 0.0, 0.1)))
     assert err.value.field == "trust_region"
+
+
+@pytest.mark.parametrize(("gap", "scale"), [(0.35, (1.0, 1.0, 1.0)), (0.25, (0.6, 0.5, 0.5)),
+                                           (0.21, (0.6, 0.4, 0.4)), (0.1, (0.6, 0.4, 0.4))])
+def test_the_command_box_shrinks_near_the_walls(koopman, gap: float,
+                                                scale: tuple[float, float, float]) -> None:
+    """A wall (segment y = gap) beside a 0.2 m circle at margin 0: clearance gap - 0.2; with
+    slow_distance 0.1 and slow_floor (0.6, 0.4, 0.4) the box is scaled by max(floor,
+    (gap - 0.2) / 0.1) per command, capped at 1, and a goal far ahead along the wall is chased
+    at the scaled forward bound."""
+    fp = (FootprintCircle((0.0, 0.0), 0.2),)
+    wall = Segment((-5.0, gap), (20.0, gap))
+    req = MPCRequest(model=koopman, state=np.array([0, 0, 0, 0, 0, 0, 0.0]),
+                     reference=np.array([[0.0, 0.0], [20.0, 0.0]]), obstacles=(wall,),
+                     footprint=fp, horizon=6, speed=2.0, slow_distance=0.1,
+                     slow_floor=(0.6, 0.4, 0.4))
+    fld = ObstacleField((wall,), fp, 0.0, 1.0, 0.0, np.zeros(3))
+    assert fld.clearance_now() == pytest.approx(gap - 0.2)
+    assert np.broadcast_to(near_wall_scale(req, fld), 3) == pytest.approx(scale)
+    res = solve_mpc(req)
+    assert res.status in ("optimal", "relaxed")
+    top, low = np.max(res.commands, axis=0), np.min(res.commands, axis=0)
+    assert np.all(top <= np.asarray(scale) * req.u_max + 1e-9), top
+    assert np.all(low >= np.asarray(scale) * req.u_min - 1e-9), low
+    assert top[0] == pytest.approx(scale[0] * req.u_max[0], abs=1e-3)  # the bound binds
+    off = solve_mpc(replace(req, slow_distance=0.0))  # off: the paper's box
+    assert np.max(off.commands[:, 0]) == pytest.approx(req.u_max[0], abs=1e-3)
+
+
+def test_no_obstacles_no_slowing(koopman) -> None:
+    req = MPCRequest(model=koopman, state=np.zeros(7), reference=np.array([[20.0, 0.0]]),
+                     speed=2.0, slow_distance=0.5)
+    fld = ObstacleField((), req.footprint, 0.0, 1.0, 0.0, np.zeros(3))
+    assert fld.clearance_now() == float("inf") and near_wall_scale(req, fld) == 1.0
+    assert np.max(solve_mpc(req).commands[:, 0]) == pytest.approx(req.u_max[0], abs=1e-3)

@@ -252,6 +252,18 @@ def test_weight_yaw_is_sent_only_when_given() -> None:
     assert body["weight_yaw"] == 1.0
 
 
+def test_slow_distance_is_sent_only_when_given() -> None:
+    """``--slow-distance`` reaches the session body (0 too: it switches the limit off); left
+    out, the service's default applies."""
+    from sim_client.nav.loop import session_body
+
+    sc = S.load("corridor_70").with_footprint("g1_measured")
+    assert "slow_distance" not in session_body(sc, NavConfig(model_id="m"), (0.5, 0.5),
+                                               (1.5, 1.5))
+    body = session_body(sc, NavConfig(model_id="m", slow_distance=0.0), (0.5, 0.5), (1.5, 1.5))
+    assert body["slow_distance"] == 0.0
+
+
 @pytest.mark.parametrize(("on_relaxed", "violation", "follows"), [
     ("within_margin", 0.01, True),    # the predicted body still clears the walls
     ("within_margin", 0.02, True),    # exactly the margin
@@ -341,8 +353,9 @@ def test_a_refused_relaxed_answer_inside_the_margin_steps_away_from_the_wall(
 
 
 def test_max_escapes_reaches_the_loop_from_every_command() -> None:
-    """--max-escapes parses on navigate, bench-nav and relay (0 allowed, negatives refused by
-    argparse with the flag's name), and a negative NavConfig is refused."""
+    """--max-escapes and --slow-distance parse on navigate, bench-nav and relay (0 allowed,
+    negatives refused by argparse with the flag's name), and a negative NavConfig is
+    refused."""
     from sim_client.cli import build_parser
 
     p = build_parser()
@@ -353,5 +366,10 @@ def test_max_escapes_reaches_the_loop_from_every_command() -> None:
         assert p.parse_args([*cmd, "--max-escapes", "0"]).max_escapes == 0
         with pytest.raises(SystemExit):
             p.parse_args([*cmd, "--max-escapes", "-1"])
+        assert p.parse_args(cmd).slow_distance is None  # the service's default
+        assert p.parse_args([*cmd, "--slow-distance", "0"]).slow_distance == 0.0
+        for bad in ("-0.1", "nan", "x"):
+            with pytest.raises(SystemExit):
+                p.parse_args([*cmd, "--slow-distance", bad])
     with pytest.raises(ValueError, match="max_escapes must be >= 0"):
         NavConfig(model_id="m", max_escapes=-1)
