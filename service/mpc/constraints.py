@@ -323,17 +323,21 @@ class ObstacleField:
 
     def slack_groups(self, near: Near) -> tuple[IndexArray, int]:
         """The slack variable of each row of :meth:`rows` in the relaxed problem, and how many
-        there are: one per (segment end knot k, circle i, obstacle j), shared by the knot's row
-        and the sub-knot rows before it on that segment (the relaxed dense QP has a variable
-        per slack, so one per sub-knot row made it several times slower). Without sub-knots:
-        0..m-1, one slack per row as before."""
+        there are: one per (segment end knot k, circle i), shared by that circle's rows for
+        every obstacle at the knot and at the sub-knots before it on that segment (without
+        sub-knots: at the knot). The slack is then the circle's worst miss at that point of the
+        plan, the quantity ``violation`` reports.
+
+        Why not one per row (or per obstacle): the relaxed problem is a dense QP with a variable
+        per slack. Per (knot, circle, obstacle) a maze's relaxed QP had ~320 slacks beside 24
+        commands and took 30-55 ms per solve in DAQP, 150-540 ms per sequential step, and
+        blocked the server's event loop that long (issue 13: the maze episodes lost to a
+        stalled service); per (knot, circle) it has at most H x circles."""
         act = self.active(near)
-        p, i, j = np.nonzero(act)
-        if self.substeps <= 0:
-            return np.arange(p.shape[0]), int(p.shape[0])
-        step = self.substeps + 1
+        p, i, _ = np.nonzero(act)
+        step = max(self.substeps, 0) + 1
         knot = (p + step) // step  # point p (0-based over 1..P) lies on segment ending there
-        key = (knot * act.shape[1] + i) * act.shape[2] + j
+        key = knot * act.shape[1] + i
         uniq, group = np.unique(key, return_inverse=True)
         return group.astype(np.intp), int(uniq.shape[0])
 

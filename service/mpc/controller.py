@@ -30,9 +30,9 @@ its own rollout keeps every constraint, so that a step taken far from its linear
 replaces a feasible plan with a relaxed one.
 
 Infeasibility. A hard QP that the backend reports infeasible is re-solved with one slack
-s >= 0 per distance row (with sub-knots: per knot row, shared with the sub-knot rows of the
-same circle and obstacle before it on its segment; cost rho_2 s^2 + rho_1 s); the answer is
-then "relaxed" and ``violation`` says by how much the true prediction misses the
+s >= 0 per (knot, footprint circle), shared by that circle's rows for every obstacle at the
+knot and (with sub-knots) at the sub-knots before it on its segment (cost rho_2 s^2 + rho_1 s);
+the answer is then "relaxed" and ``violation`` says by how much the true prediction misses the
 constraints. If that fails as well the answer is "infeasible" with stop commands (zeros).
 Nothing here raises for an infeasible problem; only a malformed request raises InvalidInput
 naming its field.

@@ -31,7 +31,14 @@ Client-side safety (the robot must never keep walking on a stale plan):
   session the service no longer knows (404, e.g. after a restart) is re-created from the
   current position;
 * after ``give_up_s`` (3 s) without a usable answer the episode ends ("service_unavailable")
-  with the robot standing.
+  with the robot standing;
+* while the service fails, the robot's time does not run ahead of the wall clock (the loop
+  sleeps the difference before each retry and before giving up). Why: a simulator stands the
+  robot many times faster than real time, while a stalled service recovers in wall time. Without
+  this a simulated episode retried on the robot's clock and gave up after ~1.5 s of wall time, on
+  a stall that a physical robot (whose time is the wall clock) would have waited out; with it the
+  retries and the give-up happen when they would on the robot. In the relay the robot's time is
+  the wall clock, so it never sleeps.
 
 An episode ends on: goal reached (pelvis within the scenario's goal tolerance of the drawn
 goal), fall, time limit, stuck (moved less than 0.1 m in ``stuck_s`` = 5 s), give-up, or
@@ -226,9 +233,9 @@ class _Loop:
 
     def __init__(self, sc: Scenario, cfg: NavConfig, client: SessionAPI, sink: CommandSink,
                  goal: tuple[float, float], body: dict[str, Any] | None,
-                 clock: Callable[[], float]) -> None:
+                 clock: Callable[[], float], sleep: Callable[[float], None]) -> None:
         self.sc, self.cfg, self.client, self.sink = sc, cfg, client, sink
-        self.goal, self.body, self.clock = goal, body, clock
+        self.goal, self.body, self.clock, self.sleep = goal, body, clock, sleep
         #: with a given path the goal is the service's ``goal_reached``
         self.given_path = body is not None and body.get("path") is not None
         self.service_goal = False
@@ -245,6 +252,7 @@ class _Loop:
         self.next_try = 0.0
         self.backoff = cfg.backoff_s[0]
         self.last_ok = 0.0  # robot time of the last answer of the service (any status)
+        self.last_ok_wall = clock()  # and its wall-clock time (see keep_pace)
         self.spent = 0.0  # robot time already simulated in this pass (latency mode)
         self.recoveries = 0
         self.failing = False  # the last request failed (transport or HTTP error)
@@ -273,6 +281,7 @@ class _Loop:
         if self.no_progress(s):
             self.recover(s)
         if s.t - self.last_ok >= self.cfg.give_up_s:
+            self.keep_pace(s)
             self.incident(s.t, "give_up",
                           f"no usable answer for {s.t - self.last_ok:.1f} s; stopping")
             return "service_unavailable"
@@ -425,7 +434,7 @@ class _Loop:
     def take_answer(self, s: RobotState, resp: dict[str, Any], rtt_ms: float) -> None:
         """Log the answer; its first command if optimal, else stand (and say so once)."""
         self.first_step = False
-        self.last_ok = s.t
+        self.last_ok, self.last_ok_wall = s.t, self.clock()
         self.replans.append({"t": round(s.t, 3), "status": resp["status"],
                              "solve_ms": resp.get("solve_ms"), "rtt_ms": rtt_ms,
                              "min_clearance": resp.get("min_clearance"),
@@ -521,6 +530,13 @@ class _Loop:
         self.sink.apply((v * best[0], v * best[1], 0.0), self.cfg.escape_m / v)
         return True
 
+    def keep_pace(self, s: RobotState) -> None:
+        """Sleep until the wall time since the service's last answer is at least the robot's
+        time since then (see the module docstring: a stall is waited out in wall time)."""
+        lag = (s.t - self.last_ok) - (self.clock() - self.last_ok_wall)
+        if lag > 0.0:
+            self.sleep(lag)
+
     def retry_later(self, s: RobotState) -> None:
         """Exponential backoff (robot time) before the next request after a failure."""
         self.next_try = s.t + self.backoff
@@ -530,15 +546,17 @@ class _Loop:
 def run_episode(sc: Scenario, cfg: NavConfig, client: SessionAPI, source: StateSource,
                 sink: CommandSink, goal: tuple[float, float],
                 body: dict[str, Any] | None = None,
-                clock: Callable[[], float] = time.perf_counter) -> Episode:
+                clock: Callable[[], float] = time.perf_counter,
+                sleep: Callable[[float], None] = time.sleep) -> Episode:
     """Drive the robot to ``goal`` through the service (see the module docstring).
 
     ``body``: the session to open instead of :func:`session_body`'s. With a ``path`` in it
     (path tracking) the goal is the service's ``goal_reached`` (the path's end on its last
     segment: a closed loop ends where it starts), not the distance to ``goal``. ``clock``
-    (wall seconds) times each round trip.
+    (wall seconds) times each round trip and, with ``sleep``, paces the retries while the
+    service fails (:meth:`_Loop.keep_pace`).
     """
-    loop = _Loop(sc, cfg, client, sink, goal, body, clock)
+    loop = _Loop(sc, cfg, client, sink, goal, body, clock, sleep)
     period = 1.0 / cfg.replan_hz
     outcome = "time_limit"
     # Bounded: every pass advances the robot's time by one period, and the loop ends at the
@@ -557,6 +575,8 @@ def run_episode(sc: Scenario, cfg: NavConfig, client: SessionAPI, source: StateS
             continue  # it backed off: read the state again before the next replan
         spent = 0.0
         if s.t + 1e-9 >= loop.next_try:
+            if loop.failing:
+                loop.keep_pace(s)
             rejected = loop.replan(s)
             if rejected is not None:
                 outcome = rejected

@@ -161,9 +161,10 @@ def test_sub_knot_rows_are_pruned_closer_and_violations_still_seen() -> None:
     assert fld.violation(near) == full.violation(full.near(full.centres(X)))
 
 
-def test_relaxed_slacks_are_shared_along_a_segment() -> None:
-    """One slack per (segment end knot, circle, obstacle): the knot's row and the sub-knot rows
-    before it; without sub-knots one per row (0..m-1, the relaxed QP as before)."""
+def test_relaxed_slacks_are_one_per_knot_and_circle() -> None:
+    """One slack per (segment end knot, circle): that circle's rows for every obstacle at the
+    knot and at the sub-knots before it (without sub-knots: at the knot), so the relaxed QP has
+    at most H x circles slack variables whatever the number of obstacles."""
     rng = np.random.default_rng(4)
     H = 4
     X, _ = _random_linearisation(rng, H)
@@ -172,17 +173,14 @@ def test_relaxed_slacks_are_shared_along_a_segment() -> None:
         near = fld.near(fld.centres(X))
         group, n = fld.slack_groups(near)
         m = H * (S + 1) * len(FP2) * len(OBSTACLES)
-        assert group.shape == (m,)
-        if S == 0:
-            np.testing.assert_array_equal(group, np.arange(m))
-            continue
-        assert n == H * len(FP2) * len(OBSTACLES)
-        p, i, j = np.nonzero(fld.active(near))
+        assert group.shape == (m,) and len(OBSTACLES) > 1
+        assert n == H * len(FP2)
+        p, i, _ = np.nonzero(fld.active(near))
         seg = p // (S + 1)  # 0-based segment of point p + 1
-        for g in range(n):  # a group is one segment, circle and obstacle, all S + 1 points
+        for g in range(n):  # a group: one segment and circle, all its points and obstacles
             rows = group == g
-            assert rows.sum() == S + 1
-            assert len({*zip(seg[rows], i[rows], j[rows], strict=True)}) == 1
+            assert rows.sum() == (S + 1) * len(OBSTACLES)
+            assert len({*zip(seg[rows], i[rows], strict=True)}) == 1
 
 
 @pytest.mark.parametrize("gamma", [0.0, 0.4])

@@ -338,3 +338,24 @@ def test_no_obstacles_no_slowing(koopman) -> None:
     fld = ObstacleField((), req.footprint, 0.0, 1.0, 0.0, np.zeros(3))
     assert fld.clearance_now() == float("inf") and near_wall_scale(req, fld) == 1.0
     assert np.max(solve_mpc(req).commands[:, 0]) == pytest.approx(req.u_max[0], abs=1e-3)
+
+
+def test_relaxed_answer_does_not_depend_on_how_a_wall_is_split() -> None:
+    """A corridor 4 cm too narrow for the circle (walls at y = +-0.18, radius 0.2): the relaxed
+    answer keeps the robot centred, 2 cm into each wall, also when the left wall is given as
+    three identical obstacles (generated maps build walls from many boxes). The slack is the
+    circle's worst miss per knot (one per knot and circle); with one per obstacle the left
+    wall's miss counted three times and the answer hugged the left wall at the right wall's
+    expense (4 cm into it)."""
+    model = fitted("integrator")
+    left, right = Segment((-1.0, 0.18), (3.0, 0.18)), Segment((-1.0, -0.18), (3.0, -0.18))
+    base = MPCRequest(model=model, state=np.zeros(7), reference=np.array([[0.0, 0.0], [2.0, 0.0]]),
+                      obstacles=(left, right), horizon=4, solver="daqp",
+                      footprint=(FootprintCircle((0.0, 0.0), 0.2),))
+    one = solve_mpc(base)
+    three = solve_mpc(replace(base, obstacles=(left, left, left, right)))
+    for res in (one, three):
+        assert res.status == "relaxed"
+        assert res.violation == pytest.approx(0.02, abs=2e-3)
+        np.testing.assert_allclose(res.predicted[1:, 1], 0.0, atol=2e-3)
+    np.testing.assert_allclose(three.commands, one.commands, atol=1e-6)

@@ -7,7 +7,7 @@ from typing import Any
 
 import pytest
 
-from sim_client.client import ServiceError
+from sim_client.client import ServiceError, ServiceUnavailable
 from sim_client.nav import scenarios as S
 from sim_client.nav.loop import Command, NavConfig, RobotState, run_episode
 
@@ -373,3 +373,81 @@ def test_max_escapes_reaches_the_loop_from_every_command() -> None:
                 p.parse_args([*cmd, "--slow-distance", bad])
     with pytest.raises(ValueError, match="max_escapes must be >= 0"):
         NavConfig(model_id="m", max_escapes=-1)
+
+
+
+class _Stalling(_FakeClient):
+    """A service that stops answering for ``stall_s`` seconds of ``clock`` once the robot
+    passes x = 1.0: each request then times out, spending its deadline (``spend``)."""
+
+    def __init__(self, stall_s: float, clock: Callable[[], float],
+                 spend: Callable[[float], None]) -> None:
+        super().__init__(lambda s: {"status": "optimal", "commands": [[0.5, 0.0, 0.0]],
+                                    "solve_ms": 1.0})
+        self.stall_s, self.clock, self.spend = stall_s, clock, spend
+        self.stall_end: float | None = None
+        self.failed = 0
+
+    def step(self, session_id: str, state: dict[str, float | None],
+             timeout: float) -> dict[str, Any]:
+        x = state["px"]
+        assert isinstance(x, float)
+        if self.stall_end is None and x >= 1.0:
+            self.stall_end = self.clock() + self.stall_s
+        if self.stall_end is not None and self.clock() < self.stall_end:
+            self.spend(timeout)
+            self.failed += 1
+            raise ServiceUnavailable(f"no answer in {timeout} s")
+        return super().step(session_id, state, timeout)
+
+
+@pytest.mark.parametrize(("stall_s", "outcome"), [(2.0, "goal_reached"),
+                                                  (3.5, "service_unavailable")])
+def test_a_stalled_service_is_waited_for_in_wall_time(stall_s: float, outcome: str) -> None:
+    """The fake robot stands in no wall time (as a simulator does, many times faster than
+    real time); the loop still retries and gives up on the wall clock's schedule. A 2 s stall
+    is waited out: on the robot's clock alone the retries (0.1, 0.3, 0.7, 1.5, 2.5 s) came after
+    0.25 s of wall time each and the loop gave up 1.5 s into the stall. A 3.5 s stall ends the
+    episode, no earlier than give_up_s of wall time after the last answer."""
+    sc = S.load("corridor_70")
+    wall = [0.0]
+    slept: list[float] = []
+
+    def spend(dt: float) -> None:
+        wall[0] += dt
+
+    def sleep(dt: float) -> None:
+        slept.append(dt)
+        spend(dt)
+
+    client = _Stalling(stall_s, lambda: wall[0], spend)
+    robot = _Point()
+    cfg = NavConfig(model_id="m", max_recoveries=0, stuck_s=100.0)
+    ep = run_episode(sc, cfg, client, robot, robot, (3.0, 1.5), clock=lambda: wall[0],
+                     sleep=sleep)
+    assert ep.summary["outcome"] == outcome
+    kinds = [i["kind"] for i in ep.incidents]
+    assert kinds.count("unavailable") == client.failed >= 5 and slept
+    assert client.stall_end is not None
+    if outcome == "goal_reached":
+        assert "give_up" not in kinds
+    else:
+        assert kinds[-1] == "give_up"
+        assert wall[0] - (client.stall_end - stall_s) >= cfg.give_up_s - 1e-9
+
+
+def test_a_robot_on_the_wall_clock_never_sleeps() -> None:
+    """Where the robot's time is the wall clock (the relay: a timeout takes the robot's time
+    too), the pacing adds nothing, and the same 2 s stall is waited out."""
+    sc = S.load("corridor_70")
+    robot = _Point()
+    slept: list[float] = []
+
+    def spend(dt: float) -> None:
+        robot.t += dt
+
+    client = _Stalling(2.0, lambda: robot.t, spend)
+    ep = run_episode(sc, NavConfig(model_id="m", max_recoveries=0, stuck_s=100.0), client,
+                     robot, robot, (3.0, 1.5), clock=lambda: robot.t, sleep=slept.append)
+    assert ep.summary["outcome"] == "goal_reached" and client.failed >= 3
+    assert not slept
