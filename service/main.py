@@ -92,7 +92,8 @@ def create_app(settings: Settings | None = None) -> FastAPI:
 def _sessions(settings: Settings) -> SessionManager:
     return SessionManager(settings.max_sessions, settings.session_idle_s,
                           max_grid_cells=settings.max_grid_cells,
-                          max_plan_work=settings.max_plan_work)
+                          max_plan_work=settings.max_plan_work,
+                          loop_step_s=settings.session_loop_step_ms / 1e3)
 
 
 def _single_machine(settings: Settings, store: Store) -> tuple[JobQueue, SessionManager]:

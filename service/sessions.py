@@ -62,7 +62,7 @@ from service.robot import (
     PATH_CLEARANCE_EXTRA,
 )
 
-__all__ = ["TRANSIENT", "Session", "SessionConfig", "SessionManager", "StepResult",
+__all__ = ["LOOP_STEP_S", "TRANSIENT", "Session", "SessionConfig", "SessionManager", "StepResult",
            "check_solver", "new_session_id", "run_mpc"]
 
 #: arc length (m) of path kept beyond what the horizon can cover at the nominal speed
@@ -71,6 +71,11 @@ LOOKAHEAD_M = 1.0
 #: when it is read back (service.cluster.codec): state of one process (a lock, a loaded model)
 #: and a session's config, which Redis keeps once under its own key (it never changes)
 TRANSIENT = {"transient": True}
+#: a session whose last control tick took longer than this (s) steps in a worker thread, not on
+#: the event loop (SessionManager.try_step_now). 10 ms: 2-4x a step's median on the generated
+#: maps (docs/navigation.md, part G), and a step that long pays the hop to a thread and back
+#: (under 1 ms measured, issue 16) at under 10 % of its own time
+LOOP_STEP_S = 0.01
 
 
 def run_mpc(req: MPCRequest) -> MPCResult:
@@ -159,6 +164,8 @@ class Session:
     steps: int = 0
     goal_reached: bool = False
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False, metadata=TRANSIENT)
+    #: wall seconds the last control tick took (see SessionManager.try_step_now)
+    last_step_s: float = field(default=0.0, metadata=TRANSIENT)
 
 
 @dataclass(frozen=True)
@@ -181,10 +188,12 @@ class SessionManager:
         *,
         max_grid_cells: int = 1_000_000,
         max_plan_work: float = 5e7,
+        loop_step_s: float = LOOP_STEP_S,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
         self.max_sessions = max_sessions
         self.idle_s = idle_s
+        self.loop_step_s = loop_step_s
         self.max_grid_cells = max_grid_cells
         self.max_plan_work = max_plan_work
         self._clock = clock
@@ -291,15 +300,22 @@ class SessionManager:
 
     def try_step_now(self, session_id: str, state: FloatArray) -> StepResult | None:
         """:meth:`step`, run by the caller right away when it is a bounded QP solve (the path
-        is planned, the solver is no NLP) and the session is not mid-step; None otherwise, and
-        then the caller runs :meth:`step` in a worker thread.
+        is planned, the solver is no NLP), the session's last tick took at most
+        ``loop_step_s`` and the session is not mid-step; None otherwise, and then the caller
+        runs :meth:`step` in a worker thread.
 
         For the HTTP route (issue 16): the hop to a worker thread and back cost more than a
-        step's QP on the measured machine, and the QP holds the GIL anyway; a planning step or
-        an IPOPT solve still goes to a thread, and a session whose lock is taken is never
-        waited for here."""
+        step's QP on the measured machine, so cheap steps run on the event loop. An expensive
+        one there answers no other request while it runs (issue 13 part G: 150-540 ms
+        slack-relaxed steps in mazes stalled every session); in a worker thread the
+        interpreter hands the GIL back to the loop every switch interval (5 ms), so other
+        sessions' steps go on. The last tick's time predicts the next one's (the warm start
+        and the constraints change little between ticks); a planning step or an IPOPT solve
+        always goes to a thread, and a session whose lock is taken is never waited for here."""
         session = self.get(session_id)
         if session.waypoints is None or session.config.solver == "ipopt":
+            return None
+        if session.last_step_s > self.loop_step_s:
             return None
         if not session.lock.acquire(blocking=False):
             return None
@@ -332,7 +348,9 @@ class SessionManager:
         end = _window_end(arc, session.progress, reach)
         reference = wps[session.progress:end]
         req = self._request(session, state, reference)
+        t0 = time.perf_counter()
         result = run_mpc(req)
+        session.last_step_s = time.perf_counter() - t0  # planning excluded: done once
         cmds = np.asarray(result.commands, dtype=np.float64)
         if result.status == "infeasible" or len(cmds) == 0:
             session.warm_start = None  # a stop command is no guess for the next solve

@@ -14,6 +14,8 @@ from typing import Annotated
 from pydantic import AliasChoices, Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
+from service.sessions import LOOP_STEP_S
+
 MiB = 1024 * 1024
 
 
@@ -106,7 +108,7 @@ class Settings(BaseSettings):
     #: obstacle x its edges), checked before any grid is allocated
     max_plan_work: float = Field(default=5e7, ge=1e4)
     #: most distance constraint rows an MPC problem can have (horizon x footprint circles x
-    #: obstacles): each is a row of the dense QP and a slack of its relaxation
+    #: obstacles): each is a row of the dense QP
     max_mpc_rows: int = Field(default=2000, ge=1, le=1_000_000)
     #: most circles in a robot footprint
     max_footprint_circles: int = Field(default=8, ge=1, le=64)
@@ -122,6 +124,10 @@ class Settings(BaseSettings):
     max_sessions: int = Field(default=64, ge=1, le=100_000)
     #: a session not touched for this many seconds is dropped
     session_idle_s: float = Field(default=300.0, gt=0, le=7 * 86_400)
+    #: a session whose last step took longer than this (ms) steps in a worker thread instead of
+    #: on the event loop, which then keeps answering the other sessions (0: every step in a
+    #: thread); default service.sessions.LOOP_STEP_S
+    session_loop_step_ms: float = Field(default=LOOP_STEP_S * 1e3, ge=0, le=60_000)
 
     # ---- beyond one machine (docs/scaling.md); all off by default
     #: Redis holding the sessions and the fit-job queue (RQ) of a cluster of replicas, e.g.

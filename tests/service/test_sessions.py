@@ -273,3 +273,27 @@ def test_the_session_speed_limit_near_walls_reaches_the_mpc(model: DynamicsModel
         req = mgr._request(mgr.get(s.id), _state(*START), np.zeros((7, 6)))
         assert (req.slow_distance, req.slow_floor) == want
     assert DEFAULT_SLOW_DISTANCE > 0
+
+
+def test_a_slow_step_sends_the_next_one_to_a_thread(model: DynamicsModel) -> None:
+    """try_step_now (the HTTP route's step on the event loop) steps a planned session whose
+    last tick took at most loop_step_s, and hands the next tick of a slower one to the caller's
+    worker thread (None) until a tick is fast again; unplanned sessions always go to a thread.
+    Each tick's time is the controller's own, measured in advance (planning excluded)."""
+    mgr = SessionManager(2, 30.0, loop_step_s=0.05)
+    s = mgr.create(_config(model))  # no start: planned on the first tick
+    assert mgr.try_step_now(s.id, _state(*START)) is None and mgr.get(s.id).steps == 0
+    mgr.step(s.id, _state(*START))
+    sess = mgr.get(s.id)
+    assert 0.0 < sess.last_step_s < 0.05  # the tiny model: a few ms
+    r = mgr.try_step_now(s.id, _state(*START))
+    assert r is not None and sess.steps == 2
+    sess.last_step_s = 0.051  # as if the last tick had been slow
+    assert mgr.try_step_now(s.id, _state(*START)) is None and sess.steps == 2
+    mgr.step(s.id, _state(*START))  # the worker thread's tick: fast again
+    assert sess.last_step_s < 0.05 and mgr.try_step_now(s.id, _state(*START)) is not None
+    # 0: every tick in a thread
+    zero = SessionManager(2, 30.0, loop_step_s=0.0)
+    z = zero.create(_config(model), start=START)
+    zero.step(z.id, _state(*START))
+    assert zero.try_step_now(z.id, _state(*START)) is None
