@@ -143,6 +143,13 @@ class NavConfig:
     max_recoveries: int = 3
     back_off_m: float = 0.15
     back_off_speed: float = 0.2
+    #: each recovery's session follows the path at this fraction of the previous session's
+    #: reference speed (a generated map's 0.4 m/s -> 0.3 -> 0.225 m/s; 1: unchanged). Why: the
+    #: reference runs along the path at that speed, so at a sharp bend its later knots lie past
+    #: the corner and the MPC presses the footprint against the wall towards them (an optimal
+    #: plan that does not move: maze_0079); a slower reference keeps the knots on this side of
+    #: the bend (docs/navigation.md, "Recovering at a bend")
+    recovery_speed_factor: float = 0.75
     #: escape (see :meth:`_Loop.escape`): a relaxed answer the loop does not follow while the
     #: footprint is inside its margin steps ``escape_m`` at ``escape_speed`` the way the
     #: clearance grows most, at most ``max_escapes`` times an episode; 0 escapes: stand there
@@ -199,9 +206,11 @@ TRACE_FIELDS = ("t", "px", "py", "yaw", "vx", "vy", "wz", "phase", "cmd_vx", "cm
 
 
 def session_body(sc: Scenario, cfg: NavConfig, start: tuple[float, float],
-                 goal: tuple[float, float], extra: float = 0.0) -> dict[str, Any]:
+                 goal: tuple[float, float], extra: float = 0.0,
+                 speed: float | None = None) -> dict[str, Any]:
     """The ``POST /v1/sessions`` body for a scenario (docs/planning.md); the A* clearance is
-    the footprint's half width plus ``extra``."""
+    the footprint's half width plus ``extra``, the reference speed ``speed`` (default the
+    scenario's)."""
     # A* clearance: the footprint's half *width*, not its circumscribed radius (the robot moves
     # along the path heading, and the measured footprint is long: 0.45 m circumscribed would
     # close the 70 cm corridors to the planner), and without the margin: the path is only a
@@ -210,7 +219,8 @@ def session_body(sc: Scenario, cfg: NavConfig, start: tuple[float, float],
     body: dict[str, Any] = {
         "model_id": cfg.model_id, "bounds": list(sc.bounds), "obstacles": sc.obstacles,
         "goal": list(goal), "footprint": sc.footprint, "horizon": sc.horizon,
-        "solver": cfg.solver, "cbf_gamma": cfg.cbf_gamma, "speed": sc.speed,
+        "solver": cfg.solver, "cbf_gamma": cfg.cbf_gamma,
+        "speed": sc.speed if speed is None else speed,
         "start": list(start), "clearance": half_width(sc.footprint) + extra, "margin": cfg.margin,
         "goal_tolerance": sc.goal_tolerance,
     }
@@ -255,6 +265,7 @@ class _Loop:
         self.last_ok_wall = clock()  # and its wall-clock time (see keep_pace)
         self.spent = 0.0  # robot time already simulated in this pass (latency mode)
         self.recoveries = 0
+        self.speed = sc.speed  # the reference speed of the next session (see recover)
         self.failing = False  # the last request failed (transport or HTTP error)
         self.recovered_at = -math.inf  # robot time the last recovery ended
         self.escapes = 0
@@ -336,8 +347,10 @@ class _Loop:
 
     def recover(self, s: RobotState) -> None:
         """Back off (if the map allows it) and re-plan from here in a fresh session: a new A*
-        path from the current pose, and no warm start from the solution that got stuck."""
+        path from the current pose, no warm start from the solution that got stuck, and a
+        reference ``recovery_speed_factor`` times slower than the last session's."""
         self.recoveries += 1
+        self.speed *= self.cfg.recovery_speed_factor
         backed = self.cfg.back_off_m > 0 and self.back_off_clear(s)
         dur = self.cfg.back_off_m / self.cfg.back_off_speed if backed else 0.0
         self.incidents.append({
@@ -345,7 +358,8 @@ class _Loop:
             "message": f"no progress for {self.cfg.recover_s:g} s (recovery "
                        f"{self.recoveries}/{self.cfg.max_recoveries})",
             "action": (f"back off {self.cfg.back_off_m:g} m, " if backed else
-                       "no room behind to back off, ") + "re-plan from the current pose"})
+                       "no room behind to back off, ") + "re-plan from the current pose"
+                      + f" at {self.speed:.3g} m/s"})
         if backed:
             self.sink.apply((-self.cfg.back_off_speed, 0.0, 0.0), dur)
         self.cmd = ZERO
@@ -410,7 +424,8 @@ class _Loop:
             return self.client.create_session(self.body)
         for extra in [e for e in self.cfg.path_clearance_extra if e > 0.0]:
             try:
-                body = session_body(self.sc, self.cfg, (s.px, s.py), self.goal, extra)
+                body = session_body(self.sc, self.cfg, (s.px, s.py), self.goal, extra,
+                                    self.speed)
                 sid = self.client.create_session(body)
             except ServiceError as exc:
                 if exc.code != "no_path":
@@ -418,7 +433,7 @@ class _Loop:
                 continue
             self.path_clearance = body["clearance"]
             return sid
-        body = session_body(self.sc, self.cfg, (s.px, s.py), self.goal)
+        body = session_body(self.sc, self.cfg, (s.px, s.py), self.goal, speed=self.speed)
         sid = self.client.create_session(body)
         self.path_clearance = body["clearance"]
         return sid

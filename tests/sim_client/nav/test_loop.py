@@ -159,6 +159,10 @@ def test_no_progress_backs_off_and_replans_from_the_current_pose() -> None:
     # one session at the start and one re-plan per recovery, each from the pose then
     assert len(client.created) == 3 and client.deleted == 3
     assert client.created[1]["start"][0] == pytest.approx(2.0 - 0.15, abs=0.06)
+    # each re-plan follows the path 0.75x as fast as the session before it
+    assert [b["speed"] for b in client.created] == pytest.approx(
+        [sc.speed, 0.75 * sc.speed, 0.75**2 * sc.speed])
+    assert f"at {0.75 * sc.speed:.3g} m/s" in rec[0]["action"]
     # recoveries exhausted: the no-progress rule hands over to stuck
     assert ep.summary["outcome"] == "stuck"
 
