@@ -348,7 +348,7 @@ class _Loop:
     def recover(self, s: RobotState) -> None:
         """Back off (if the map allows it) and re-plan from here in a fresh session: a new A*
         path from the current pose, no warm start from the solution that got stuck, and a
-        reference ``recovery_speed_factor`` times slower than the last session's."""
+        reference speed ``recovery_speed_factor`` times the last session's."""
         self.recoveries += 1
         self.speed *= self.cfg.recovery_speed_factor
         backed = self.cfg.back_off_m > 0 and self.back_off_clear(s)
