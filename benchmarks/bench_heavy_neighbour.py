@@ -78,12 +78,11 @@ def run_server(variant: str, light_steps: int) -> dict[str, Any]:
                 heavy, light = open_session(c, heavy_body(model_id)), open_session(
                     c, light_body(model_id))
             body = json.dumps({"state": STATE}).encode()
-            heavy_state = json.dumps({"state": {**STATE, "px": 1.0, "py": 1.0}}).encode()
             hc, lc = RawConn(port), RawConn(port)
             answers = {}
-            for conn, sid, b in ((hc, heavy, heavy_state), (lc, light, body)):
+            for conn, sid in ((hc, heavy), (lc, light)):
                 for _ in range(3):  # plan, build the solver, warm start
-                    status, raw = conn.request("POST", f"/v1/sessions/{sid}/step", b)
+                    status, raw = conn.request("POST", f"/v1/sessions/{sid}/step", body)
                     assert status == 200, status
                 answers[sid] = json.loads(raw)
             stop = threading.Event()
@@ -92,7 +91,7 @@ def run_server(variant: str, light_steps: int) -> dict[str, Any]:
             def hammer() -> None:
                 while not stop.is_set():
                     t0 = time.perf_counter()
-                    hc.request("POST", f"/v1/sessions/{heavy}/step", heavy_state)
+                    hc.request("POST", f"/v1/sessions/{heavy}/step", body)
                     heavy_ms.append((time.perf_counter() - t0) * 1e3)
 
             th = threading.Thread(target=hammer, daemon=True)

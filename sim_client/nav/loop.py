@@ -265,7 +265,6 @@ class _Loop:
         self.last_ok_wall = clock()  # and its wall-clock time (see keep_pace)
         self.spent = 0.0  # robot time already simulated in this pass (latency mode)
         self.recoveries = 0
-        self.speed = sc.speed  # the reference speed of the next session (see recover)
         self.failing = False  # the last request failed (transport or HTTP error)
         self.recovered_at = -math.inf  # robot time the last recovery ended
         self.escapes = 0
@@ -345,12 +344,17 @@ class _Loop:
                 return False
         return True
 
+    @property
+    def speed(self) -> float:
+        """The reference speed of the next session: the scenario's, times
+        ``recovery_speed_factor`` per recovery so far (see :meth:`recover`)."""
+        return self.sc.speed * self.cfg.recovery_speed_factor ** self.recoveries
+
     def recover(self, s: RobotState) -> None:
         """Back off (if the map allows it) and re-plan from here in a fresh session: a new A*
         path from the current pose, no warm start from the solution that got stuck, and a
         reference speed ``recovery_speed_factor`` times the last session's."""
         self.recoveries += 1
-        self.speed *= self.cfg.recovery_speed_factor
         backed = self.cfg.back_off_m > 0 and self.back_off_clear(s)
         dur = self.cfg.back_off_m / self.cfg.back_off_speed if backed else 0.0
         self.incidents.append({
