@@ -117,9 +117,13 @@ async def _client(
 
 
 async def _run_point(
-    host: str, port: int, paths_bodies: list[tuple[str, bytes]], duration: float
+    host: str, port: int, paths_bodies: list[tuple[str, bytes]], duration: float,
+    lat: list[float] | None = None,
 ) -> dict[str, Any]:
-    lat: list[float] = []
+    """Every path stepped every PERIOD_S for ``duration`` s; ``lat`` (if given) gets the
+    latencies (ms) appended, for pooling several runs."""
+    lat = [] if lat is None else lat
+    first = len(lat)
     errors: list[str] = []
     stop_at = time.perf_counter() + duration
     n = len(paths_bodies)
@@ -129,17 +133,18 @@ async def _run_point(
     ]
     await asyncio.wait_for(asyncio.gather(*tasks), duration + 30)
     expected = n * duration / PERIOD_S
+    done = len(lat) - first
     return {
         "clients": n,
         "duration_s": duration,
-        "requests": len(lat),
-        "achieved_hz_per_client": len(lat) / duration / max(n, 1),
+        "requests": done,
+        "achieved_hz_per_client": done / duration / max(n, 1),
         "expected_requests": int(expected),
         "errors": len(errors),
         "error_kinds": sorted(set(errors))[:5],
-        "p50_ms": _percentile(lat, 50),
-        "p99_ms": _percentile(lat, 99),
-        "max_ms": max(lat) if lat else None,
+        "p50_ms": _percentile(lat[first:], 50),
+        "p99_ms": _percentile(lat[first:], 99),
+        "max_ms": max(lat[first:]) if done else None,
     }
 
 

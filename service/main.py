@@ -26,6 +26,7 @@ from service.logs import ParseSlots
 from service.mpc.problem import DEFAULT_SOLVER
 from service.mpc.solvers import INSTALL_HINT, available
 from service.sessions import SessionManager
+from service.solve_pool import SolvePool
 
 log = logging.getLogger("koopnav")
 
@@ -56,9 +57,19 @@ def create_app(settings: Settings | None = None) -> FastAPI:
                                            settings.upload_wait_s)
         app.state.model_cache = model_cache
         app.state.sessions = sessions
+        pool = None
+        if settings.session_workers > 0 and not settings.redis_url:
+            # a cluster's steps wait on Redis in worker threads: no pool there
+            pool = SolvePool(settings.session_workers,
+                             reply_timeout_s=max(5.0, 2 * settings.mpc_time_budget_s + 2))
+            pool.start()
+            sessions.pool = pool
         try:
             yield
         finally:
+            if pool is not None:
+                sessions.pool = None
+                pool.close()
             jobs.shutdown()
             store.release_owner()
 
@@ -93,7 +104,8 @@ def _sessions(settings: Settings) -> SessionManager:
     return SessionManager(settings.max_sessions, settings.session_idle_s,
                           max_grid_cells=settings.max_grid_cells,
                           max_plan_work=settings.max_plan_work,
-                          loop_step_s=settings.session_loop_step_ms / 1e3)
+                          loop_step_s=settings.session_loop_step_ms / 1e3,
+                          pool_load=settings.session_pool_load)
 
 
 def _single_machine(settings: Settings, store: Store) -> tuple[JobQueue, SessionManager]:

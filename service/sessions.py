@@ -35,7 +35,7 @@ import threading
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -62,8 +62,11 @@ from service.robot import (
     PATH_CLEARANCE_EXTRA,
 )
 
-__all__ = ["LOOP_STEP_S", "TRANSIENT", "Session", "SessionConfig", "SessionManager", "StepResult",
-           "check_solver", "new_session_id", "run_mpc"]
+if TYPE_CHECKING:
+    from service.solve_pool import SolvePool
+
+__all__ = ["LOOP_STEP_S", "POOL_LOAD", "TRANSIENT", "Session", "SessionConfig", "SessionManager",
+           "StepResult", "check_solver", "new_session_id", "run_mpc"]
 
 #: arc length (m) of path kept beyond what the horizon can cover at the nominal speed
 LOOKAHEAD_M = 1.0
@@ -76,6 +79,13 @@ TRANSIENT = {"transient": True}
 #: maps (docs/navigation.md, part G), and a step that long pays the hop to a thread and back
 #: (under 1 ms measured, issue 16) at under 10 % of its own time
 LOOP_STEP_S = 0.01
+#: with a solve pool, cheap ticks' solves go to it only while the sessions' solves (wherever
+#: they ran) took more than this fraction of a core over the last ~``POOL_TAU_S`` (a decaying
+#: sum): a child costs a wake-up on both sides (~0.5 ms of latency per step on an idle machine,
+#: issue 16), which pays only when other requests wait for the loop meanwhile; a robot or two
+#: at 10 Hz (~1-2 % of a core) keep their solves on the loop
+POOL_LOAD = 0.2
+POOL_TAU_S = 0.5
 
 
 def run_mpc(req: MPCRequest) -> MPCResult:
@@ -190,8 +200,17 @@ class SessionManager:
         max_plan_work: float = 5e7,
         loop_step_s: float = LOOP_STEP_S,
         clock: Callable[[], float] = time.monotonic,
+        pool: SolvePool | None = None,
+        pool_load: float = POOL_LOAD,
     ) -> None:
         self.max_sessions = max_sessions
+        #: child processes for the cheap ticks' solves (:meth:`step_async`); None: in process
+        self.pool = pool
+        self.pool_load = pool_load
+        #: decaying sum (s) of step_async's solve times, and when it was last updated
+        #: (time.monotonic; the loop thread only)
+        self._solve_sum = 0.0
+        self._solve_sum_t = time.monotonic()
         self.idle_s = idle_s
         self.loop_step_s = loop_step_s
         self.max_grid_cells = max_grid_cells
@@ -212,6 +231,8 @@ class SessionManager:
         for sid, s in list(self._sessions.items()):
             if now - s.last_access > self.idle_s and not s.lock.locked():
                 del self._sessions[sid]
+                if self.pool is not None:
+                    self.pool.forget(sid)
 
     def _full_error(self, now: float) -> LimitExceeded:
         soonest = min((s.last_access for s in self._sessions.values()), default=now)
@@ -274,6 +295,8 @@ class SessionManager:
             self._sweep(self._clock())
             if self._sessions.pop(session_id, None) is None:
                 raise NotFound(f"no session with id {str(session_id)[:80]!r}", field="id")
+        if self.pool is not None:
+            self.pool.forget(session_id)
 
     # ------------------------------------------------------------ control
 
@@ -298,11 +321,16 @@ class SessionManager:
         with session.lock:
             return self.advance(session, state)
 
+    def _cheap(self, session: Session) -> bool:
+        """A tick that is a bounded QP solve: the path is planned, the solver is no NLP, and
+        the session's last tick took at most ``loop_step_s``."""
+        return (session.waypoints is not None and session.config.solver != "ipopt"
+                and session.last_step_s <= self.loop_step_s)
+
     def try_step_now(self, session_id: str, state: FloatArray) -> StepResult | None:
-        """:meth:`step`, run by the caller right away when it is a bounded QP solve (the path
-        is planned, the solver is no NLP), the session's last tick took at most
-        ``loop_step_s`` and the session is not mid-step; None otherwise, and then the caller
-        runs :meth:`step` in a worker thread.
+        """:meth:`step`, run by the caller right away when it is cheap (:meth:`_cheap`) and the
+        session is not mid-step; None otherwise, and then the caller runs :meth:`step` in a
+        worker thread.
 
         For the HTTP route (issue 16): the hop to a worker thread and back cost more than a
         step's QP on the measured machine, so cheap steps run on the event loop. An expensive
@@ -313,21 +341,70 @@ class SessionManager:
         and the constraints change little between ticks); a planning step or an IPOPT solve
         always goes to a thread, and a session whose lock is taken is never waited for here."""
         session = self.get(session_id)
-        if session.waypoints is None or session.config.solver == "ipopt":
-            return None
-        if session.last_step_s > self.loop_step_s:
-            return None
-        if not session.lock.acquire(blocking=False):
+        if not self._cheap(session) or not session.lock.acquire(blocking=False):
             return None
         try:
             return self.advance(session, state)
         finally:
             session.lock.release()
 
+    async def step_async(self, session_id: str, state: FloatArray) -> StepResult | None:
+        """:meth:`try_step_now` for a coroutine on the event loop: with a :attr:`pool`, a
+        cheap tick's solve runs in the session's child process (:mod:`service.solve_pool`)
+        while the loop serves other requests; the path bookkeeping before and after it runs
+        here, under the session's lock, so ticks stay in order. In process as
+        :meth:`try_step_now` does when there is no pool or its child cannot take the solve
+        now; None for the caller to run :meth:`step` in a worker thread, as there."""
+        pool = self.pool
+        if pool is None:
+            return self.try_step_now(session_id, state)
+        session = self.get(session_id)
+        if not self._cheap(session) or not session.lock.acquire(blocking=False):
+            return None
+        try:
+            state = np.asarray(state, dtype=np.float64)
+            tick = self.begin_tick(session, state)
+            cfg = session.config
+            answer = None
+            if self.solve_load() >= self.pool_load:
+                answer = await pool.solve(session.id, lambda: (cfg.model_id,
+                                                               self.static_request(cfg)), tick)
+            if answer is None:
+                t0 = time.perf_counter()
+                result = run_mpc(MPCRequest(**self.static_request(cfg), **tick))
+                answer = (result, time.perf_counter() - t0)
+            self._note_solve(answer[1])
+            return self.end_tick(session, state, answer[0], answer[1])
+        finally:
+            session.lock.release()
+
+    def solve_load(self) -> float:
+        """The fraction of a core :meth:`step_async`'s solves took lately: the sum of their
+        times, each weighted by exp(-age / ``POOL_TAU_S``), over ``POOL_TAU_S`` (at a steady
+        rate of r solve-seconds per second, r)."""
+        dt = time.monotonic() - self._solve_sum_t
+        return self._solve_sum * math.exp(-dt / POOL_TAU_S) / POOL_TAU_S
+
+    def _note_solve(self, solve_s: float) -> None:
+        now = time.monotonic()
+        self._solve_sum = (self._solve_sum * math.exp(-(now - self._solve_sum_t) / POOL_TAU_S)
+                           + solve_s)
+        self._solve_sum_t = now
+
     def advance(self, session: Session, state: FloatArray) -> StepResult:
         """One control tick of ``session`` (mutated in place; the caller serialises ticks of
         one session: its lock here, a compare-and-set in Redis for a cluster)."""
         state = np.asarray(state, dtype=np.float64)
+        tick = self.begin_tick(session, state)
+        t0 = time.perf_counter()
+        result = run_mpc(MPCRequest(**self.static_request(session.config), **tick))
+        return self.end_tick(session, state, result, time.perf_counter() - t0)
+
+    def begin_tick(self, session: Session, state: FloatArray) -> dict[str, Any]:
+        """First half of :meth:`advance`: plans if the session has no path yet, moves the
+        progress along the path and returns the fields of this tick's :class:`MPCRequest`
+        that change from tick to tick (state, reference window, last command, warm start);
+        :meth:`static_request` gives the others."""
         cfg = session.config
         pos = state[:2]
         if session.waypoints is None:
@@ -346,11 +423,27 @@ class SessionManager:
         end = _window_end(arc, session.progress, reach)
         session.progress = _advance(wps[:end], session.progress, pos)
         end = _window_end(arc, session.progress, reach)
-        reference = wps[session.progress:end]
-        req = self._request(session, state, reference)
-        t0 = time.perf_counter()
-        result = run_mpc(req)
-        session.last_step_s = time.perf_counter() - t0  # planning excluded: done once
+        tick: dict[str, Any] = {
+            "state": state,
+            "reference": np.asarray(wps[session.progress:end], dtype=np.float64),
+            "last_command": session.last_command.copy(),
+        }
+        ws = session.warm_start
+        if ws is not None and ws.shape == (cfg.horizon, 3):
+            tick["warm_start"] = ws
+        return tick
+
+    def end_tick(self, session: Session, state: FloatArray, result: MPCResult,
+                 solve_s: float) -> StepResult:
+        """Second half of :meth:`advance`: keeps the answer's commands (shifted) as the next
+        warm start and its first as the last command, and reports progress to the goal.
+        ``solve_s``: the wall time of the solve (planning excluded: done once), which decides
+        where the next tick runs (:meth:`try_step_now`)."""
+        cfg = session.config
+        pos = state[:2]
+        wps, arc = session.waypoints, session.arc
+        assert wps is not None and arc is not None
+        session.last_step_s = solve_s
         cmds = np.asarray(result.commands, dtype=np.float64)
         if result.status == "infeasible" or len(cmds) == 0:
             session.warm_start = None  # a stop command is no guess for the next solve
@@ -367,20 +460,17 @@ class SessionManager:
         session.last_access = self._clock()
         return StepResult(result, reached, dist, wps, max(0.0, remaining))
 
-    def _request(self, session: Session, state: FloatArray, reference: FloatArray
-                 ) -> MPCRequest:
-        cfg = session.config
+    @staticmethod
+    def static_request(cfg: SessionConfig) -> dict[str, Any]:
+        """The fields of a session's :class:`MPCRequest` that are the same at every tick."""
         kwargs: dict[str, Any] = {
             "model": cfg.model,
-            "state": state,
-            "reference": np.asarray(reference, dtype=np.float64),
             "obstacles": cfg.obstacles,
             "horizon": cfg.horizon,
             "speed": cfg.speed,
             "cbf_gamma": cfg.cbf_gamma,
             "substeps": cfg.substeps,
             "solver": cfg.solver,
-            "last_command": session.last_command.copy(),
             "margin": cfg.margin,
             "weight_yaw": cfg.weight_yaw,
             "slow_distance": cfg.slow_distance,
@@ -393,10 +483,7 @@ class SessionManager:
             kwargs["u_min"] = np.asarray(cfg.u_min, dtype=np.float64)
         if cfg.u_max is not None:
             kwargs["u_max"] = np.asarray(cfg.u_max, dtype=np.float64)
-        ws = session.warm_start
-        if ws is not None and ws.shape == (cfg.horizon, 3):
-            kwargs["warm_start"] = ws
-        return MPCRequest(**kwargs)
+        return kwargs
 
 
 def new_session_id() -> str:

@@ -14,7 +14,7 @@ from typing import Annotated
 from pydantic import AliasChoices, Field, field_validator
 from pydantic_settings import BaseSettings, NoDecode, SettingsConfigDict
 
-from service.sessions import LOOP_STEP_S
+from service.sessions import LOOP_STEP_S, POOL_LOAD
 
 MiB = 1024 * 1024
 
@@ -128,6 +128,12 @@ class Settings(BaseSettings):
     #: on the event loop, which then keeps answering the other sessions (0: every step in a
     #: thread); default service.sessions.LOOP_STEP_S
     session_loop_step_ms: float = Field(default=LOOP_STEP_S * 1e3, ge=0, le=60_000)
+    #: child processes that solve the sessions' cheap ticks beside the event loop
+    #: (service.solve_pool; single machine only); 0: every solve in this process
+    session_workers: int = Field(default=1, ge=0, le=64)
+    #: the pool takes the cheap ticks' solves only while the sessions' solves took more than
+    #: this fraction of a core lately (0: always); default service.sessions.POOL_LOAD
+    session_pool_load: float = Field(default=POOL_LOAD, ge=0, le=1)
 
     # ---- beyond one machine (docs/scaling.md); all off by default
     #: Redis holding the sessions and the fit-job queue (RQ) of a cluster of replicas, e.g.

@@ -39,8 +39,9 @@ def _wait(predicate: Any, what: str, timeout: float = DEADLINE_S) -> None:
         time.sleep(0.05)
 
 
-def _children(pid: int) -> list[int]:
-    """Pids whose parent is ``pid`` (Linux /proc; the spawned fit workers of a server)."""
+def _children(pid: int, solvers: bool = False) -> list[int]:
+    """Pids whose parent is ``pid`` (Linux /proc): the spawned fit workers of a server, or with
+    ``solvers`` its session solver processes (``python -m service.solve_pool``)."""
     out = []
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
@@ -51,7 +52,8 @@ def _children(pid: int) -> list[int]:
         except OSError:
             continue
         ppid = int(stat.rsplit(")", 1)[1].split()[1])
-        if ppid == pid and b"resource_tracker" not in cmd:
+        if ppid == pid and b"resource_tracker" not in cmd and (
+                (b"service.solve_pool" in cmd) == solvers):
             out.append(int(entry.name))
     return out
 

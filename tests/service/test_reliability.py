@@ -1,7 +1,7 @@
-"""Issue 14, data and consistency classes, against real server processes: workers die with
-their server, one server per store, cancellation stops the worker, the delete-vs-fit race, the
-queue cap under concurrency, the job time limit, a full disk (507, failed job, recovery) and
-token settings that yield no token."""
+"""Issue 14, data and consistency classes, against real server processes: workers (fit and
+session solver processes) die with their server, one server per store, cancellation stops the
+worker, the delete-vs-fit race, the queue cap under concurrency, the job time limit, a full
+disk (507, failed job, recovery) and token settings that yield no token."""
 
 from __future__ import annotations
 
@@ -53,6 +53,9 @@ def test_workers_die_with_their_server_and_a_second_server_is_refused(tmp_path: 
             job = _start_slow(c, ids)
             workers = _children(proc.pid)
             assert workers, "no fit worker running"
+            solvers = _children(proc.pid, solvers=True)
+            assert len(solvers) == 1, "no session solver process (KOOPNAV_SESSION_WORKERS=1)"
+            workers += solvers
             # a second server on the same store: refused at once, with a clear message
             second = subprocess.run(
                 [sys.executable, "-m", "service", "--port", str(free_port()), "--store",

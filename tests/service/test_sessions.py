@@ -257,8 +257,7 @@ def test_the_session_heading_weight_reaches_the_mpc(model: DynamicsModel) -> Non
     for cfg in (ours, _config(model, obstacles=(), goal=(0.5, 2.5), weight_yaw=1.0)):
         s = mgr.create(cfg, start=START)
         answers.append(mgr.step(s.id, _state(*START)).result)
-        assert mgr._request(mgr.get(s.id), _state(*START), np.zeros((7, 6))).weight_yaw == \
-            cfg.weight_yaw
+        assert mgr.static_request(mgr.get(s.id).config)["weight_yaw"] == cfg.weight_yaw
     assert not np.allclose(answers[0].commands, answers[1].commands)
 
 
@@ -270,8 +269,8 @@ def test_the_session_speed_limit_near_walls_reaches_the_mpc(model: DynamicsModel
                       (_config(model, slow_distance=0.0, slow_floor=(0.7, 0.5, 0.5)),
                        (0.0, (0.7, 0.5, 0.5)))):
         s = mgr.create(cfg, start=START)
-        req = mgr._request(mgr.get(s.id), _state(*START), np.zeros((7, 6)))
-        assert (req.slow_distance, req.slow_floor) == want
+        req = mgr.static_request(mgr.get(s.id).config)
+        assert (req["slow_distance"], req["slow_floor"]) == want
     assert DEFAULT_SLOW_DISTANCE > 0
 
 

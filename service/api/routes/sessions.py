@@ -117,8 +117,9 @@ def create_session(
 async def step_session(session_id: str, body: StepBody, sessions: SessionsDep) -> StepOut:
     """One control tick: the robot's current state in, the MPC answer (+ ``goal_reached``) out."""
     state = convert.state_vector(body.state)
-    # a bounded QP step runs here, on the loop; planning, IPOPT or Redis go to a worker thread
-    r = sessions.try_step_now(session_id, state)
+    # a bounded QP step is solved in a solver process (or here, on the loop, without one);
+    # planning, IPOPT, an expensive step or Redis go to a worker thread
+    r = await sessions.step_async(session_id, state)
     if r is None:
         r = await run_in_threadpool(sessions.step, session_id, state)
     return StepOut.model_validate({
