@@ -1,15 +1,22 @@
 """Sessions per server at 10 Hz: p99 step latency against the number of sessions (issue 16).
 
     python benchmarks/bench_capacity.py benchmarks/results/capacity.json
-           [--sessions 10,20,30,40,60] [--duration 10] [--solver default]
+           [--sessions 10,20,30,40,60] [--duration 10] [--slices 4] [--workers 0,1]
+           [--solver default]
 
-One real server (``python -m service`` on 127.0.0.1), an se2_koopman model fitted on synthetic
-logs, N sessions opened as ``bench_load.py`` opens them, each stepped by its own keep-alive
-client every 100 ms (``bench_load``'s clients: one asyncio loop, raw streams, skip rather than
-burst) for ``--duration`` s per N. Reported per N: p50 / p99 / max latency, achieved rate,
-errors, and the server's CPU per step (/proc); the largest N with p99 < 50 ms, no errors and
->= 95 % of the rate. The client loop shares the machine with the server (2 cores here): what it
-costs is part of what is measured. Writes the JSON and a PNG of p99 against N next to it.
+One real server (``python -m service`` on 127.0.0.1) per ``--workers`` entry (``W`` sets
+KOOPNAV_SESSION_WORKERS, ``W:LOAD`` also KOOPNAV_SESSION_POOL_LOAD; none: the defaults), each
+with an se2_koopman model fitted on synthetic logs. For each count N, every server gets N
+sessions opened as ``bench_load.py`` opens them, each stepped once (its first, cold solve is
+not what a robot pays at every tick), then each stepped by its own keep-alive client every
+100 ms (``bench_load``'s clients: one asyncio loop, raw streams, skip rather than burst) for
+``--duration`` s in all, cut into ``--slices`` slices that alternate between the servers, so
+that the machine's varying speed weighs on every configuration alike; latencies are pooled.
+Reported per N and configuration: p50 / p99 / max latency, each slice's p99, achieved rate,
+errors, and the CPU per step of the server and its children (/proc); the largest N with
+p99 < 50 ms, no errors and >= 95 % of the rate. The client loop shares the machine with the
+servers (2 cores here): what it costs is part of what is measured. Writes the JSON and a PNG
+of p99 and p50 against N next to it.
 """
 
 from __future__ import annotations

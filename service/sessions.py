@@ -85,6 +85,11 @@ LOOP_STEP_S = 0.01
 #: issue 16), which pays only when other requests wait for the loop meanwhile; a robot or two
 #: at 10 Hz (~1-2 % of a core) keep their solves on the loop
 POOL_LOAD = 0.2
+#: ... and while at least this many sessions stepped within the last ``POOL_TAU_S``: one
+#: session's ticks are sequential (its lock), so with one or two clients stepping in turn the
+#: loop has nothing to do while a child solves and the hop is pure latency (+1.1-1.5 ms p50
+#: for one client stepping back to back, issue 16)
+POOL_MIN_SESSIONS = 3
 POOL_TAU_S = 0.5
 
 
@@ -211,6 +216,11 @@ class SessionManager:
         #: (time.monotonic; the loop thread only)
         self._solve_sum = 0.0
         self._solve_sum_t = time.monotonic()
+        #: when each session last stepped through step_async (pruned every POOL_TAU_S / 2),
+        #: and how many did so within POOL_TAU_S at the last count (the loop thread only)
+        self._recent: dict[str, float] = {}
+        self._recent_t = 0.0
+        self._active = 0
         self.idle_s = idle_s
         self.loop_step_s = loop_step_s
         self.max_grid_cells = max_grid_cells
@@ -366,7 +376,7 @@ class SessionManager:
             tick = self.begin_tick(session, state)
             cfg = session.config
             answer = None
-            if self.solve_load() >= self.pool_load:
+            if self._use_pool(session.id):
                 answer = await pool.solve(session.id, lambda: (cfg.model_id,
                                                                self.static_request(cfg)), tick)
             if answer is None:
@@ -377,6 +387,21 @@ class SessionManager:
             return self.end_tick(session, state, answer[0], answer[1])
         finally:
             session.lock.release()
+
+    def _use_pool(self, session_id: str) -> bool:
+        """Whether step_async sends this tick's solve to the pool: always with ``pool_load``
+        0; else while the solves take ``pool_load`` of a core and at least
+        :data:`POOL_MIN_SESSIONS` sessions step."""
+        now = time.monotonic()
+        self._recent[session_id] = now
+        if now - self._recent_t > POOL_TAU_S / 2:
+            old = now - POOL_TAU_S
+            self._recent = {k: t for k, t in self._recent.items() if t > old}
+            self._active = len(self._recent)
+            self._recent_t = now
+        if self.pool_load == 0.0:
+            return True
+        return self._active >= POOL_MIN_SESSIONS and self.solve_load() >= self.pool_load
 
     def solve_load(self) -> float:
         """The fraction of a core :meth:`step_async`'s solves took lately: the sum of their

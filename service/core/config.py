@@ -132,7 +132,8 @@ class Settings(BaseSettings):
     #: (service.solve_pool; single machine only); 0: every solve in this process
     session_workers: int = Field(default=1, ge=0, le=64)
     #: the pool takes the cheap ticks' solves only while the sessions' solves took more than
-    #: this fraction of a core lately (0: always); default service.sessions.POOL_LOAD
+    #: this fraction of a core lately and several sessions step (0: always); default
+    #: service.sessions.POOL_LOAD
     session_pool_load: float = Field(default=POOL_LOAD, ge=0, le=1)
 
     # ---- beyond one machine (docs/scaling.md); all off by default
