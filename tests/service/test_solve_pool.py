@@ -174,7 +174,7 @@ def test_a_child_that_does_not_answer_is_killed_and_replaced(model: DynamicsMode
         (old,) = pool.pids()
         os.kill(old, signal.SIGSTOP)
         t0 = time.monotonic()
-        with pytest.raises(SolverError, match="did not answer in 0.5 s"):
+        with pytest.raises(SolverError, match=r"did not answer in 0\.5 s"):
             await pool.solve(sid, fields, tick)
         assert 0.4 < time.monotonic() - t0 < 5.0
         await _until(lambda: pool.ready == 1, 60.0)
