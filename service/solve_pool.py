@@ -53,6 +53,9 @@ from pathlib import Path
 from typing import Any
 
 from service.errors import KoopnavError, SolverError
+from service.jobs import die_with_parent
+from service.mpc.problem import MPCRequest
+from service.sessions import run_mpc
 
 __all__ = ["MAX_FRAME_BYTES", "SolvePool"]
 
@@ -87,9 +90,6 @@ def _recv_exact(sock: socket.socket, n: int) -> bytes | None:
 
 def serve(sock: socket.socket) -> None:
     """The child's loop: read a message, act, answer solves; returns at EOF (server gone)."""
-    from service.mpc.problem import MPCRequest
-    from service.sessions import run_mpc
-
     fields: dict[str, dict[str, Any]] = {}
     models: dict[str, Any] = {}  # model id -> the one object every session of it shares
     users: dict[str, int] = {}
@@ -147,8 +147,6 @@ def _release(key: str, fields: dict[str, dict[str, Any]], models: dict[str, Any]
 
 
 def _child_main(argv: list[str]) -> None:
-    from service.jobs import die_with_parent
-
     fd, parent = int(argv[0]), int(argv[1])
     die_with_parent(parent)
     # Ctrl-C in the server's terminal reaches the whole process group: the server shuts down
