@@ -119,14 +119,22 @@ def test_the_first_call_waits_for_a_robot_that_comes_up_later(tmp_path: Path) ->
 
     from sim_client.relay.unitree import DdsDomain, UnitreeLoco, dds_config
 
+    vendor = _vendor_g1()  # skips (or fails) here, before any thread is started
     domain = random.randint(1, 200)
     loco = UnitreeLoco(DdsDomain(domain, dds_config("lo", ["127.0.0.1"])))
     got: list[object] = []
-    caller = threading.Thread(target=lambda: got.append(loco.call(7001, timeout=20.0)))
+
+    def call() -> None:
+        try:
+            got.append(loco.call(7001, timeout=20.0))
+        except Exception as exc:  # reported by the assertion below, not by the thread
+            got.append(exc)
+
+    caller = threading.Thread(target=call, daemon=True)
     caller.start()
     time.sleep(0.5)  # the request would have been written (and lost) by now
     log = tmp_path / "g1.jsonl"
-    g1 = subprocess.Popen([*_vendor_g1(), "--domain", str(domain), "--log", str(log),
+    g1 = subprocess.Popen([*vendor, "--domain", str(domain), "--log", str(log),
                            "--fsm", "501"], stdout=subprocess.DEVNULL,
                           stderr=subprocess.DEVNULL)
     try:
