@@ -75,6 +75,22 @@ def _tick(mgr: SessionManager, session_id: str, state: np.ndarray) -> dict[str, 
     return mgr.begin_tick(mgr.get(session_id), state)
 
 
+class _One:
+    """One planned session, its first tick, and its constant fields as the pool asks for
+    them (``sent`` counts the asks)."""
+
+    def __init__(self, model: DynamicsModel) -> None:
+        self.mgr = SessionManager(4, 60.0)
+        self.cfg = _config(model)
+        self.sid = self.mgr.create(self.cfg, start=(0.5, 1.5)).id
+        self.tick = _tick(self.mgr, self.sid, _state(0.5, 1.5))
+        self.sent = 0
+
+    def fields(self) -> tuple[str, dict[str, Any]]:
+        self.sent += 1
+        return self.cfg.model_id, self.mgr.static_request(self.cfg)
+
+
 def test_a_pooled_solve_is_the_same_solve_as_in_process(model: DynamicsModel) -> None:
     """Ticks of two sessions, solved in the child and here: the same commands to the bit,
     also once the child holds the sessions' fields (the second round sends only the tick)."""
@@ -134,15 +150,8 @@ def test_an_error_in_the_child_comes_back_as_ours(model: DynamicsModel) -> None:
 def test_a_child_that_dies_fails_its_solves_and_is_replaced(model: DynamicsModel) -> None:
     """A child killed with a solve pending: that solve fails with SolverError (503), none is
     retried in the server, a new child starts and takes the session (fields sent again)."""
-    mgr = SessionManager(4, 60.0)
-    cfg = _config(model)
-    sid = mgr.create(cfg, start=(0.5, 1.5)).id
-    tick = _tick(mgr, sid, _state(0.5, 1.5))
-    sent: list[int] = []
-
-    def fields() -> tuple[str, dict[str, Any]]:
-        sent.append(1)
-        return cfg.model_id, mgr.static_request(cfg)
+    one = _One(model)
+    sid, tick, fields = one.sid, one.tick, one.fields
 
     async def body(pool: SolvePool) -> None:
         assert await pool.solve(sid, fields, tick) is not None
@@ -157,18 +166,15 @@ def test_a_child_that_dies_fails_its_solves_and_is_replaced(model: DynamicsModel
         await _until(lambda: pool.ready == 1, 60.0)
         assert pool.pids() != [old]
         assert await pool.solve(sid, fields, tick) is not None
-        assert len(sent) == 2
+        assert one.sent == 2
 
     _run(body)
 
 
 def test_a_child_that_does_not_answer_is_killed_and_replaced(model: DynamicsModel) -> None:
     """A stuck child (SIGSTOP): the solve fails after reply_timeout_s, the child is killed."""
-    mgr = SessionManager(4, 60.0)
-    cfg = _config(model)
-    sid = mgr.create(cfg, start=(0.5, 1.5)).id
-    tick = _tick(mgr, sid, _state(0.5, 1.5))
-    fields = lambda: (cfg.model_id, mgr.static_request(cfg))  # noqa: E731
+    one = _One(model)
+    sid, tick, fields = one.sid, one.tick, one.fields
 
     async def body(pool: SolvePool) -> None:
         (old,) = pool.pids()
@@ -188,11 +194,8 @@ def test_a_child_that_does_not_answer_is_killed_and_replaced(model: DynamicsMode
 
 def test_a_full_queue_hands_the_solve_back(model: DynamicsModel) -> None:
     """At max_pending solves waiting, the next is not queued (None: the caller solves)."""
-    mgr = SessionManager(4, 60.0)
-    cfg = _config(model)
-    sid = mgr.create(cfg, start=(0.5, 1.5)).id
-    tick = _tick(mgr, sid, _state(0.5, 1.5))
-    fields = lambda: (cfg.model_id, mgr.static_request(cfg))  # noqa: E731
+    one = _One(model)
+    sid, tick, fields = one.sid, one.tick, one.fields
 
     async def body(pool: SolvePool) -> None:
         (pid,) = pool.pids()
@@ -211,22 +214,15 @@ def test_a_full_queue_hands_the_solve_back(model: DynamicsModel) -> None:
 def test_forgotten_sessions_are_dropped_in_the_child(model: DynamicsModel) -> None:
     """A deleted session's fields leave the child (the next solve of that id sends them
     again); forget() from another thread is safe."""
-    mgr = SessionManager(4, 60.0)
-    cfg = _config(model)
-    sid = mgr.create(cfg, start=(0.5, 1.5)).id
-    tick = _tick(mgr, sid, _state(0.5, 1.5))
-    sent: list[int] = []
-
-    def fields() -> tuple[str, dict[str, Any]]:
-        sent.append(1)
-        return cfg.model_id, mgr.static_request(cfg)
+    one = _One(model)
+    sid, tick, fields = one.sid, one.tick, one.fields
 
     async def body(pool: SolvePool) -> None:
         assert await pool.solve(sid, fields, tick) is not None
         await asyncio.to_thread(pool.forget, sid)
         await asyncio.sleep(0.05)  # the loop runs the forget
         assert await pool.solve(sid, fields, tick) is not None
-        assert len(sent) == 2
+        assert one.sent == 2
 
     _run(body)
 
