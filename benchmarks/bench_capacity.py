@@ -12,7 +12,8 @@ not what a robot pays at every tick), then each stepped by its own keep-alive cl
 100 ms (``bench_load``'s clients: one asyncio loop, raw streams, skip rather than burst) for
 ``--duration`` s in all, cut into ``--slices`` slices that alternate between the servers, so
 that the machine's varying speed weighs on every configuration alike; latencies are pooled.
-Reported per N and configuration: p50 / p99 / max latency, each slice's p99, achieved rate,
+Reported per N and configuration: p50 / p99 / max latency, each slice's p99 and the CPU time
+the hypervisor stole during it (/proc/stat), achieved rate,
 errors, and the CPU per step of the server and its children (/proc); the largest N with
 p99 < 50 ms, no errors and >= 95 % of the rate. The client loop shares the machine with the
 servers (2 cores here): what it costs is part of what is measured. Writes the JSON and a PNG
@@ -62,6 +63,13 @@ def plot(configs: dict[str, dict[str, Any]], path: Path, title: str) -> None:
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=100)
+
+
+def steal_s() -> float:
+    """CPU seconds the hypervisor ran something else while this VM's CPUs wanted to run, all
+    CPUs together (/proc/stat's ``steal``; 0 on bare metal): the host's share of the noise."""
+    fields = Path("/proc/stat").read_text().split("\n", 1)[0].split()
+    return int(fields[8]) / os.sysconf("SC_CLK_TCK") if len(fields) > 8 else 0.0
 
 
 def tree_cpu_s(pid: int) -> float:
@@ -138,14 +146,16 @@ def main() -> None:
                 lat: dict[str, list[float]] = {w: [] for w in live}
                 parts: dict[str, list[dict[str, Any]]] = {w: [] for w in live}
                 cpu: dict[str, float] = dict.fromkeys(live, 0.0)
+                steal: dict[str, list[float]] = {w: [] for w in live}
                 for _ in range(slices):  # interleaved: host noise weighs on every config
                     for w in live:
                         proc, base = servers[w][0], servers[w][1]
-                        c0 = tree_cpu_s(proc.pid)
+                        c0, s0 = tree_cpu_s(proc.pid), steal_s()
                         parts[w].append(asyncio.run(_run_point(
                             "127.0.0.1", int(base.rsplit(":", 1)[1]), paths[w],
                             duration / slices, lat[w])))
                         cpu[w] += tree_cpu_s(proc.pid) - c0
+                        steal[w].append((steal_s() - s0) / (duration / slices))
                 for w in list(live):
                     done = sum(p["requests"] for p in parts[w])
                     point: dict[str, Any] = {
@@ -158,6 +168,8 @@ def main() -> None:
                         "p99_ms": float(np.percentile(lat[w], 99)) if lat[w] else None,
                         "max_ms": max(lat[w]) if lat[w] else None,
                         "slice_p99_ms": [p["p99_ms"] for p in parts[w]],
+                        # stolen CPU seconds per second of each slice (of 2 on 2 CPUs)
+                        "slice_steal": steal[w],
                         "server_cpu_ms_per_step": 1e3 * cpu[w] / max(done, 1),
                         "load_average": os.getloadavg(),
                     }
