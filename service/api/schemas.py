@@ -59,6 +59,12 @@ class CorruptItem(BaseModel):
 # ---------------------------------------------------------------- health
 
 
+class SolverProcesses(BaseModel):
+    configured: int = Field(description="KOOPNAV_SESSION_WORKERS")
+    ready: int = Field(description="started and answering; fewer while one (re)starts, and "
+                       "then its sessions' steps are solved in the server")
+
+
 class Health(BaseModel):
     status: Literal["ok"] = "ok"
     version: str
@@ -66,6 +72,10 @@ class Health(BaseModel):
         default_factory=list,
         description="QP backends installed on this server (the default, "
         f'"{DEFAULT_SOLVER}", is a core dependency); "ipopt" is listed when CasADi is installed')
+    solver_processes: SolverProcesses | None = Field(
+        default=None, description="the child processes that solve sessions' steps under load "
+        "(docs/planning.md); null when the server runs none (KOOPNAV_SESSION_WORKERS=0, or a "
+        "cluster replica)")
 
 
 # ---------------------------------------------------------------- robot profiles

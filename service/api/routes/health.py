@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import functools
 
-from fastapi import APIRouter
+from fastapi import APIRouter, Request
 
 from service import __version__
 from service.api.routing import JSONRoute
-from service.api.schemas import Health
+from service.api.schemas import Health, SolverProcesses
 from service.mpc.solvers import installed
 
 router = APIRouter(tags=["health"], route_class=JSONRoute)
@@ -21,8 +21,13 @@ def _solvers() -> tuple[str, ...]:
 
 
 @router.get("/healthz", response_model=Health)
-async def healthz() -> Health:
+async def healthz(request: Request) -> Health:
     """Cheap liveness probe (no store access), used by the Docker HEALTHCHECK; lists the
-    solvers this server can run (found once per process)."""
+    solvers this server can run (found once per process) and its solver processes."""
     # async: a sync route costs a hop to a worker thread and back, several times this body
-    return Health(status="ok", version=__version__, solvers=list(_solvers()))
+    sessions = getattr(request.app.state, "sessions", None)
+    pool = getattr(sessions, "pool", None)
+    procs = None if pool is None else SolverProcesses(configured=pool.workers,
+                                                      ready=pool.ready)
+    return Health(status="ok", version=__version__, solvers=list(_solvers()),
+                  solver_processes=procs)

@@ -8,13 +8,22 @@ from __future__ import annotations
 
 import io
 import json
+import time
+from pathlib import Path
 from typing import Any
 
 import httpx
 import numpy as np
 import pytest
 
-from tests.helpers import csv_bytes, npz_bytes, synthetic_trajectory, wait_job
+from tests.helpers import (
+    csv_bytes,
+    npz_bytes,
+    spawn_server,
+    stop_server,
+    synthetic_trajectory,
+    wait_job,
+)
 
 
 def _upload(client: httpx.Client, name: str, data: bytes) -> dict[str, Any]:
@@ -29,6 +38,26 @@ def test_health(client: httpx.Client) -> None:
     assert r.json()["status"] == "ok" and r.json()["version"]
     # dev installs every backend and CasADi; the default one is what a bare install has
     assert {"daqp", "osqp", "ipopt"} <= set(r.json()["solvers"])
+
+
+def test_health_reports_the_solver_processes(tmp_path: Path) -> None:
+    """The default server's one solver process shows up as ready (it starts beside the
+    server); with KOOPNAV_SESSION_WORKERS=0 there is none to report."""
+    proc, base = spawn_server(tmp_path / "a")
+    try:
+        deadline = time.monotonic() + 60
+        while (got := httpx.get(f"{base}/healthz").json()["solver_processes"]) != {
+                "configured": 1, "ready": 1}:
+            assert got is not None and got["configured"] == 1, got
+            assert time.monotonic() < deadline, f"solver process not ready: {got}"
+            time.sleep(0.1)
+    finally:
+        stop_server(proc)
+    proc, base = spawn_server(tmp_path / "b", env={"KOOPNAV_SESSION_WORKERS": "0"})
+    try:
+        assert httpx.get(f"{base}/healthz").json()["solver_processes"] is None
+    finally:
+        stop_server(proc)
 
 
 def test_curl_flow(client: httpx.Client) -> None:
