@@ -403,6 +403,8 @@ class SolvePool:
         if key not in slot.opened:
             model_id, kw = fields()
             self._send(slot, ("open", key, model_id, kw))
+            if slot.sock is None:  # the child went away as we wrote: solve in the server
+                return None
             slot.opened.add(key)
         fut: asyncio.Future[Any] = self._loop.create_future()
         slot.pending.append(fut)
