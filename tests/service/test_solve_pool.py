@@ -171,6 +171,27 @@ def test_a_child_that_dies_fails_its_solves_and_is_replaced(model: DynamicsModel
     _run(body)
 
 
+def test_a_child_lost_while_a_session_is_opened_hands_the_solve_back(
+        model: DynamicsModel) -> None:
+    """The child dies before the loop has seen it go; the next solve's write of a session's
+    fields fails: that solve is handed back (None) at once, not left waiting for an answer
+    until the reply timeout, and the child is replaced."""
+    one = _One(model)
+
+    async def body(pool: SolvePool) -> None:
+        (old,) = pool.pids()
+        os.kill(old, signal.SIGKILL)
+        time.sleep(0.3)  # blocking on purpose: the loop does not run its reader meanwhile
+        t0 = time.monotonic()
+        assert await pool.solve(one.sid, one.fields, one.tick) is None
+        assert time.monotonic() - t0 < 1.0
+        await _until(lambda: pool.ready == 1, 60.0)
+        assert pool.pids() != [old]
+        assert await pool.solve(one.sid, one.fields, one.tick) is not None
+
+    _run(body, reply_timeout_s=5.0)
+
+
 def test_a_child_that_does_not_answer_is_killed_and_replaced(model: DynamicsModel) -> None:
     """A stuck child (SIGSTOP): the solve fails after reply_timeout_s, the child is killed."""
     one = _One(model)
