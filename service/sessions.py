@@ -66,7 +66,7 @@ if TYPE_CHECKING:
     from service.solve_pool import SolvePool
 
 __all__ = ["LOOP_STEP_S", "POOL_LOAD", "TRANSIENT", "Session", "SessionConfig", "SessionManager",
-           "StepResult", "check_solver", "new_session_id", "run_mpc"]
+           "StepResult", "check_solver", "new_session_id", "run_mpc", "timed_solve"]
 
 #: arc length (m) of path kept beyond what the horizon can cover at the nominal speed
 LOOKAHEAD_M = 1.0
@@ -106,6 +106,16 @@ def run_mpc(req: MPCRequest) -> MPCResult:
     except Exception as exc:  # a backend blew up: report it as such, leak no internals
         raise SolverError(f"the {req.solver} solver failed: "
                           f"{type(exc).__name__}") from exc
+
+
+def timed_solve(fields: dict[str, Any], tick: dict[str, Any]) -> tuple[MPCResult, float]:
+    """:func:`run_mpc` of the request made of a session's constant ``fields``
+    (:meth:`SessionManager.static_request`) and one ``tick``'s
+    (:meth:`SessionManager.begin_tick`), and its wall time (s): what decides where the session's
+    next tick runs. Here and in a solver process (service.solve_pool) alike."""
+    t0 = time.perf_counter()
+    result = run_mpc(MPCRequest(**fields, **tick))
+    return result, time.perf_counter() - t0
 
 
 @dataclass(frozen=True)
@@ -380,9 +390,7 @@ class SessionManager:
                 answer = await pool.solve(session.id, lambda: (cfg.model_id,
                                                                self.static_request(cfg)), tick)
             if answer is None:
-                t0 = time.perf_counter()
-                result = run_mpc(MPCRequest(**self.static_request(cfg), **tick))
-                answer = (result, time.perf_counter() - t0)
+                answer = timed_solve(self.static_request(cfg), tick)
             self._note_solve(answer[1])
             return self.end_tick(session, state, answer[0], answer[1])
         finally:
@@ -407,13 +415,14 @@ class SessionManager:
         """The fraction of a core :meth:`step_async`'s solves took lately: the sum of their
         times, each weighted by exp(-age / ``POOL_TAU_S``), over ``POOL_TAU_S`` (at a steady
         rate of r solve-seconds per second, r)."""
-        dt = time.monotonic() - self._solve_sum_t
-        return self._solve_sum * math.exp(-dt / POOL_TAU_S) / POOL_TAU_S
+        return self._decayed_sum(time.monotonic()) / POOL_TAU_S
+
+    def _decayed_sum(self, now: float) -> float:
+        return self._solve_sum * math.exp(-(now - self._solve_sum_t) / POOL_TAU_S)
 
     def _note_solve(self, solve_s: float) -> None:
         now = time.monotonic()
-        self._solve_sum = (self._solve_sum * math.exp(-(now - self._solve_sum_t) / POOL_TAU_S)
-                           + solve_s)
+        self._solve_sum = self._decayed_sum(now) + solve_s
         self._solve_sum_t = now
 
     def advance(self, session: Session, state: FloatArray) -> StepResult:
@@ -421,9 +430,8 @@ class SessionManager:
         one session: its lock here, a compare-and-set in Redis for a cluster)."""
         state = np.asarray(state, dtype=np.float64)
         tick = self.begin_tick(session, state)
-        t0 = time.perf_counter()
-        result = run_mpc(MPCRequest(**self.static_request(session.config), **tick))
-        return self.end_tick(session, state, result, time.perf_counter() - t0)
+        result, solve_s = timed_solve(self.static_request(session.config), tick)
+        return self.end_tick(session, state, result, solve_s)
 
     def begin_tick(self, session: Session, state: FloatArray) -> dict[str, Any]:
         """First half of :meth:`advance`: plans if the session has no path yet, moves the

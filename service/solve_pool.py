@@ -54,8 +54,7 @@ from typing import Any
 
 from service.errors import KoopnavError, SolverError
 from service.jobs import die_with_parent
-from service.mpc.problem import MPCRequest
-from service.sessions import run_mpc
+from service.sessions import timed_solve
 
 __all__ = ["MAX_FRAME_BYTES", "SolvePool"]
 
@@ -123,9 +122,7 @@ def serve(sock: socket.socket) -> None:
             try:
                 if key not in fields:
                     raise SolverError(f"the solver process has no session {key!r}")
-                t0 = time.perf_counter()
-                result = run_mpc(MPCRequest(**fields[key], **tick))
-                reply = ("ok", result, time.perf_counter() - t0)
+                reply = ("ok", *timed_solve(fields[key], tick))
             except KoopnavError as exc:
                 reply = ("err", exc)
             try:
