@@ -296,7 +296,8 @@ class JobManager:
     """Queues jobs, runs each in its own process, watches, times out and cancels them.
 
     All bookkeeping is in memory under one lock and mirrors the store: ``_queue`` (queued job
-    ids, FIFO), ``_running`` (job id -> worker), ``_reserved`` (slots held by submissions still
+    ids, FIFO), ``_starting`` (taken off the queue, worker process starting), ``_running``
+    (job id -> worker), ``_reserved`` (slots held by submissions still
     storing their uploads) and ``_logs`` (active job -> its log ids, for the delete guard).
     The store's owner lock (``Store.acquire_owner``) makes this process the only one that
     queues, so the in-memory view is complete.
@@ -321,6 +322,9 @@ class JobManager:
         self._running: dict[str, _Worker] = {}
         self._logs: dict[str, list[str]] = {}
         self._reserved = 0
+        #: jobs taken off ``_queue`` whose worker process is being started (not yet in
+        #: ``_running``); they still hold their slot
+        self._starting: set[str] = set()
         #: jobs whose failure could not be written yet (full disk): retried every tick
         self._unwritten: dict[str, str] = {}
         self._lock = threading.Lock()
@@ -382,7 +386,13 @@ class JobManager:
     def active_count(self) -> int:
         """Queued + running jobs, plus slots held by submissions in progress."""
         with self._lock:
-            return len(self._queue) + len(self._running) + self._reserved
+            return self._used()
+
+    def _used(self) -> int:
+        """Slots in use (the caller holds ``_lock``): a job counts from its submission until
+        it is reaped, including while its worker process starts (a process start takes tens of
+        milliseconds, and a submission in that gap once went over the cap)."""
+        return len(self._queue) + len(self._starting) + len(self._running) + self._reserved
 
     def jobs_using_log(self, log_id: str) -> list[str]:
         """Ids of queued or running jobs whose request names ``log_id`` (a job whose record
@@ -413,7 +423,7 @@ class JobManager:
         """Hold one queue slot while a submission stores its uploads (atomic with the count,
         so concurrent submissions can never exceed ``max_queued_jobs``)."""
         with self._lock:
-            if len(self._queue) + len(self._running) + self._reserved >= self.max_queued_jobs:
+            if self._used() >= self.max_queued_jobs:
                 raise self._full()
             self._reserved += 1
         try:
@@ -434,8 +444,7 @@ class JobManager:
         with self._refs:
             req = request() if callable(request) else request
             with self._lock:
-                used = len(self._queue) + len(self._running) + self._reserved
-                if used - (1 if reserved else 0) >= self.max_queued_jobs:
+                if self._used() - (1 if reserved else 0) >= self.max_queued_jobs:
                     raise self._full()
             if not self.store.ensure_reserve():
                 raise StoreFull("the store's disk is full: no job can be queued until space "
@@ -549,16 +558,19 @@ class JobManager:
                 if len(self._running) >= self.max_workers or not self._queue:
                     return
                 job_id = self._queue.popleft()
+                self._starting.add(job_id)
             try:
                 worker = self._spawn(job_id)
             except Exception as exc:
                 log.exception("could not start a worker for job %s", job_id)
                 with self._lock:
+                    self._starting.discard(job_id)
                     self._logs.pop(job_id, None)
                 self._fail_if_active(job_id, "internal error: no worker process could be "
                                      f"started for this job ({type(exc).__name__})")
                 continue
             with self._lock:
+                self._starting.discard(job_id)
                 if job_id in self._logs:  # not cancelled while it started
                     self._running[job_id] = worker
                     continue

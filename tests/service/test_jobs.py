@@ -69,6 +69,42 @@ def test_concurrent_submissions_never_exceed_the_cap(store: Store) -> None:
     assert len(store.list_jobs().items) == 4
 
 
+def test_a_job_whose_worker_is_starting_still_holds_its_slot(
+        store: Store, monkeypatch: pytest.MonkeyPatch) -> None:
+    """CI (stop 24): 5 of 24 concurrent sweeps were accepted against a cap of 4. The
+    supervisor had taken a job off the queue and was starting its process (tens of ms), so
+    the job was counted neither queued nor running and its slot looked free."""
+    import threading
+
+    manager = JobManager(store, max_queued_jobs=1)
+    spawning, release = threading.Event(), threading.Event()
+
+    def slow_spawn(job_id: str) -> Any:
+        spawning.set()
+        release.wait(10)
+        raise OSError("no process in this test")
+
+    monkeypatch.setattr(manager, "_spawn", slow_spawn)
+    first = manager.submit("fit", {"logs": []})
+    starter = threading.Thread(target=manager._start_queued)
+    starter.start()
+    try:
+        assert spawning.wait(10)
+        assert manager.active_count() == 1
+        with pytest.raises(LimitExceeded):
+            manager.submit("fit", {"logs": []})
+        with pytest.raises(LimitExceeded), manager.reservation():
+            pass
+    finally:
+        release.set()
+        starter.join(10)
+    # the failed start frees the slot and fails the job, with the reason
+    assert manager.active_count() == 0
+    assert store.get_job(first["id"])["status"] == "failed"
+    assert "no worker process" in store.get_job(first["id"])["error"]
+    assert [j["id"] for j in store.list_jobs().items] == [first["id"]]
+
+
 def test_worker_reports_missing_log_as_failed_job(store: Store) -> None:
     job = store.create_job("fit", {"logs": ["log_0123456789ab"], "model": {}, "dataset": {}})
     run_job(str(store.root), job["id"])  # in-process: the worker function itself
