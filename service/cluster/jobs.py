@@ -15,7 +15,8 @@ records a death (retried or failed, with the reason). Progress goes to the recor
 job meta, so ``GET /v1/jobs/{id}`` reads the same thing on every replica and in both modes.
 
 Queue cap (``max_queued_jobs``), cluster-wide and atomic: one Lua script counts RQ's queue,
-its started and scheduled registries and the reservations of submissions still parsing their
+its intermediate list (jobs a worker has taken but not yet registered as started), its started
+and scheduled registries and the reservations of submissions still parsing their
 uploads (a sorted set whose entries expire, so a replica that died mid-upload leaks nothing),
 and adds a reservation only below the cap. "These logs exist -> a job uses them" against
 "no active job uses this log -> delete it" is serialised by a Redis lock (``<p>:refs``)
@@ -48,12 +49,23 @@ ON_FAILURE = "service.cluster.tasks.on_failure"
 #: a reservation not released within this long (ms) is dropped: its replica died mid-upload
 RESERVATION_MS = 10 * 60 * 1000
 
-# KEYS: queue list, started registry, scheduled registry, reservations. ARGV: cap, token,
-# now ms, expiry ms. 1 = reserved, 0 = full.
+# KEYS: queue list, started registry, scheduled registry, reservations, intermediate list.
+# ARGV: cap, token, now ms, expiry ms. 1 = reserved, 0 = full.
+# A worker takes a job off the queue by LMOVE into "<queue>:intermediate" and only then adds
+# its execution ("<job id>:<execution id>") to the started registry (rq.worker: dequeue, then
+# prepare_execution, then fork; the horse LREMs it from the intermediate list later). A job in
+# the intermediate list whose execution is not registered yet still holds its slot; one in both
+# counts once.
 _RESERVE = """
 redis.call('ZREMRANGEBYSCORE', KEYS[4], '-inf', ARGV[3])
-local used = redis.call('LLEN', KEYS[1]) + redis.call('ZCARD', KEYS[2])
+local started = redis.call('ZRANGE', KEYS[2], 0, -1)
+local used = redis.call('LLEN', KEYS[1]) + #started
     + redis.call('ZCARD', KEYS[3]) + redis.call('ZCARD', KEYS[4])
+local registered = {}
+for _, key in ipairs(started) do registered[string.match(key, '^[^:]*')] = true end
+for _, id in ipairs(redis.call('LRANGE', KEYS[5], 0, -1)) do
+    if not registered[id] then used = used + 1 end
+end
 if used >= tonumber(ARGV[1]) then return 0 end
 redis.call('ZADD', KEYS[4], ARGV[4], ARGV[2])
 return 1
@@ -79,7 +91,7 @@ class RQJobs:
         self.queue = Queue(QUEUE, connection=redis, serializer=JSONSerializer)
         self._counted = [self.queue.key, StartedJobRegistry(queue=self.queue).key,
                          ScheduledJobRegistry(queue=self.queue).key,  # type: ignore[no-untyped-call]  # rq leaves it unannotated
-                         f"{prefix}:reservations"]
+                         f"{prefix}:reservations", self.queue.intermediate_queue_key]
         self._reserve = redis.register_script(_RESERVE)
         self._refs_key = f"{prefix}:refs"
 
