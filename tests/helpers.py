@@ -15,7 +15,7 @@ import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
 import httpx
 import numpy as np
@@ -336,7 +336,8 @@ BOMB_AS_LIMIT = 1_600_000_000
 
 def spawn_server(
     store: Path, env: dict[str, str] | None = None, prefix: Sequence[str] = (),
-    python: str | None = None, cwd: Path | None = None,
+    python: str | None = None, cwd: Path | None = None, log_level: str | None = "warning",
+    stdout: IO[bytes] | None = None,
 ) -> tuple[subprocess.Popen[bytes], str]:
     """Start ``python -m service`` on 127.0.0.1 and wait for ``/healthz``; returns the process
     and its base URL. The server leads its own process group (``start_new_session``), so a
@@ -344,13 +345,15 @@ def spawn_server(
     under another command (``prlimit --as=... --``). ``python``: another interpreter, running
     the package installed in its own environment (no PYTHONPATH to the checkout; ``cwd``
     should then be outside the repository, which ``-m`` would otherwise import first).
+    ``log_level`` None: the CLI's default; ``stdout``: where uvicorn's access log goes.
     """
     port = free_port()
     base_env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     proc = subprocess.Popen(
         [*prefix, python or sys.executable, "-m", "service", "--host", "127.0.0.1", "--port",
-         str(port), "--store", str(store), "--log-level", "warning"],
-        cwd=cwd or ROOT,
+         str(port), "--store", str(store),
+         *(() if log_level is None else ("--log-level", log_level))],
+        cwd=cwd or ROOT, stdout=stdout,
         env={**base_env, **({} if python else {"PYTHONPATH": str(ROOT)}), **(env or {})},
         start_new_session=True,
     )

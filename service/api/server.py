@@ -13,6 +13,13 @@ idle connections keep their slots. Six hundred silent connections (past a 512 fd
   longest-idle one (no request in flight) is closed to make room, as nginx does with its
   keep-alive connections; only when every connection is busy is the newcomer answered 503.
 
+Successful session steps are not written to uvicorn's access log below ``--log-level debug``
+(:class:`QuietSteps`): a robot steps at 10 Hz, so sixty sessions would write 600 lines a second,
+which buries the server's own warnings and trips journald's default rate limit (10,000
+messages per 30 s per service, RateLimitBurst), after which journald drops *every* message
+of the service, warnings included, for the rest of the interval. A step that fails (4xx, 5xx)
+is still logged; ``GET /v1/sessions/{id}`` counts a session's steps.
+
 ``serve`` also raises the soft file-descriptor limit to the hard one and keeps the cap below
 it, and sets uvicorn's keep-alive timeout and graceful-shutdown timeout (a slow client can hold
 a SIGTERMed server for at most ``shutdown_timeout_s``).
@@ -42,6 +49,33 @@ _BUSY = json.dumps({"detail": {"code": "overloaded", "message": "every connectio
 _BUSY_RESPONSE = (b"HTTP/1.1 503 Service Unavailable\r\ncontent-type: application/json\r\n"
                   b"retry-after: 1\r\nconnection: close\r\ncontent-length: "
                   + str(len(_BUSY)).encode() + b"\r\n\r\n" + _BUSY)
+
+
+class QuietSteps(logging.Filter):
+    """Drops uvicorn's access-log records of successful ``POST /v1/sessions/{id}/step``
+    (module doc). uvicorn logs each request as ``(client, method, path, http version,
+    status)`` in ``record.args``."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        args = record.args
+        if not isinstance(args, tuple) or len(args) != 5:
+            return True
+        _, method, path, _, status = args
+        if method != "POST" or not isinstance(path, str) or not isinstance(status, int):
+            return True
+        parts = path.split("?", 1)[0].split("/")  # ["", "v1", "sessions", id, "step"]
+        step = len(parts) == 5 and parts[1:3] == ["v1", "sessions"] and parts[4] == "step"
+        return not (step and 200 <= status < 300)
+
+
+def quiet_steps(log_level: str) -> None:
+    """Attach :class:`QuietSteps` to uvicorn's access logger unless ``log_level`` is debug
+    (or lower); idempotent."""
+    logger = logging.getLogger("uvicorn.access")
+    if logging.getLevelName(log_level.upper()) == logging.DEBUG or any(
+            isinstance(f, QuietSteps) for f in logger.filters):
+        return
+    logger.addFilter(QuietSteps())
 
 
 def connection_cap(wanted: int) -> int:
@@ -129,7 +163,7 @@ def uvicorn_config(app: FastAPI, settings: Settings, log_level: str = "info") ->
     import uvicorn
 
     cap = connection_cap(settings.max_connections)
-    return uvicorn.Config(
+    config = uvicorn.Config(
         app,
         host=settings.host,
         port=settings.port,
@@ -141,6 +175,8 @@ def uvicorn_config(app: FastAPI, settings: Settings, log_level: str = "info") ->
         # per-connection cap above (requests are pipelined at most one per connection).
         limit_concurrency=cap + FD_RESERVE // 2,
     )
+    quiet_steps(log_level)  # after Config(): its dictConfig (re)creates uvicorn's loggers
+    return config
 
 
 def serve(app: FastAPI, settings: Settings, log_level: str = "info") -> None:
