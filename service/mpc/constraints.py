@@ -182,6 +182,7 @@ class ObstacleField:
         self.packed = obstacle_set(obstacles)
         self.br = self.packed.br
         self.bc = (self.packed.bc - self.origin[:2]) @ self._R  # centres in the local frame
+        self._bcx, self._bcy = self.bc[:, 0].copy(), self.bc[:, 1].copy()
 
     @property
     def obstacles(self) -> tuple[Obstacle, ...]:
@@ -252,13 +253,25 @@ class ObstacleField:
         d, _ = self._sd_all(idx, pts)
         return float((d - self.radii[:, None]).min()) - self.margin
 
+    def _bounds(self, pts: FloatArray) -> FloatArray:
+        """|p - c_j| - R_j (P, J) for points ``pts`` (P, 2) and the obstacles' bounding circles
+        (centre c_j, radius R_j), a lower bound of sd_j(p).
+
+        As sqrt(dx dx + dy dy) on the x and y columns: the arithmetic ``np.linalg.norm(axis=2)``
+        does on 2 components (the same bits), without its (P, J, 2) temporaries. Issue 16:
+        the bound is taken 3-4 times per solve, and on 13 points x 40 obstacles the norm's
+        numpy calls were ~15 % of a lifted-Koopman ``solve_mpc``."""
+        dx = pts[:, 0:1] - self._bcx
+        dy = pts[:, 1:2] - self._bcy
+        out: FloatArray = np.sqrt(dx * dx + dy * dy) - self.br
+        return out
+
     def lower_bounds(self, centres: FloatArray) -> FloatArray:
         """Lower bound (J,) of min over centres of sd_j - r_i - margin."""
         if not self.obstacles:
             return np.zeros(0)
-        pts = centres.reshape(-1, 2)
-        d = np.linalg.norm(pts[:, None, :] - self.bc[None], axis=2) - self.br[None]
-        lb: FloatArray = d.min(axis=0) - self.radii.max() - self.margin
+        lb: FloatArray = (self._bounds(centres.reshape(-1, 2)).min(axis=0) - self.radii.max()
+                          - self.margin)
         return lb
 
     def near(self, centres: FloatArray, within: float | None = None) -> Near:
@@ -358,8 +371,7 @@ class ObstacleField:
         pts = centres[1:]
         nc = pts.shape[1]
         flat = pts.reshape(-1, 2)
-        lb = np.linalg.norm(flat[:, None, :] - self.bc[None], axis=2) - self.br[None]
-        lb = lb.min(axis=0) - self.radii.max()
+        lb = self._bounds(flat).min(axis=0) - self.radii.max()
         # bound: the exact value of the obstacle with the lowest lower bound; only obstacles
         # whose lower bound is below it can hold the minimum (one vectorised query for them)
         first = np.array([int(np.argmin(lb))])

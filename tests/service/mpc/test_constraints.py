@@ -30,6 +30,23 @@ def test_local_obstacles_keep_their_distances() -> None:
                                    signed_distance(o, pts), atol=1e-12)
 
 
+def test_lower_bounds_are_below_every_distance_and_the_norm_bit_for_bit() -> None:
+    """The bounding-circle bound holds (<= sd - r - margin for every circle and point), and
+    its sqrt(dx dx + dy dy) form gives the same bits as the np.linalg.norm it replaced (issue
+    16: no behaviour change)."""
+    fp = (FootprintCircle((0.2, 0.0), 0.2), FootprintCircle((-0.2, 0.0), 0.15))
+    fld = ObstacleField(OBSTACLES, fp, 0.05, 0.5, 0.0, np.array([0.4, -0.3, 1.1]))
+    cen = footprint_centres(np.random.default_rng(11).uniform(-3, 3, size=(9, 6)), fp)
+    lb = fld.lower_bounds(cen)
+    pts = cen.reshape(-1, 2)
+    norm = np.linalg.norm(pts[:, None, :] - fld.bc[None], axis=2) - fld.br[None]
+    np.testing.assert_array_equal(lb, norm.min(axis=0) - fld.radii.max() - fld.margin)
+    for j in range(len(OBSTACLES)):
+        for i, f in enumerate(fp):
+            sd = signed_distance(fld.local(j), cen[:, i])
+            assert np.all(lb[j] <= sd - f.radius - fld.margin + 1e-12)
+
+
 def test_min_clearance_is_exact_despite_pruning() -> None:
     fp = (FootprintCircle((0.2, 0.0), 0.2), FootprintCircle((-0.2, 0.0), 0.15))
     fld = ObstacleField(OBSTACLES, fp, 0.05, 0.5, 0.0)
