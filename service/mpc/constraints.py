@@ -100,15 +100,26 @@ def bounding_circles(obstacles: tuple[Obstacle, ...]) -> tuple[FloatArray, Float
     return cen, rad
 
 
-def footprint_centres(X: FloatArray, footprint: tuple[FootprintCircle, ...]) -> FloatArray:
+def footprint_offsets(footprint: tuple[FootprintCircle, ...]) -> FloatArray:
+    """The circles' offsets (nc, 2), robot frame."""
+    return np.array([f.offset for f in footprint], dtype=np.float64).reshape(-1, 2)
+
+
+def footprint_centres(X: FloatArray, footprint: tuple[FootprintCircle, ...],
+                      off: FloatArray | None = None) -> FloatArray:
     """Centres (H + 1, nc, 2) of the footprint circles at the current pose (the local origin)
-    and at the predicted local states X (H, >=3)."""
-    poses = np.vstack([np.zeros(3), X[:, :3]])
-    off = np.array([f.offset for f in footprint], dtype=np.float64)  # (nc, 2)
+    and at the predicted local states X (H, >=3); ``off``: :func:`footprint_offsets`, if at
+    hand (the field keeps it: it is asked 2-4 times per solve)."""
+    off = footprint_offsets(footprint) if off is None else off
+    H = X.shape[0]
+    poses = np.zeros((H + 1, 3))  # the current pose (the origin), then X's
+    poses[1:] = X[:, :3]
     c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-    rx = c * off[None, :, 0] - s * off[None, :, 1]
-    ry = s * off[None, :, 0] + c * off[None, :, 1]
-    centres: FloatArray = poses[:, None, :2] + np.stack([rx, ry], axis=-1)
+    # written into one array instead of np.stack([rx, ry]) + poses: the same sums, fewer calls
+    centres: FloatArray = np.empty((H + 1, off.shape[0], 2))
+    centres[..., 0] = c * off[None, :, 0] - s * off[None, :, 1]
+    centres[..., 1] = s * off[None, :, 0] + c * off[None, :, 1]
+    centres += poses[:, None, :2]
     return centres
 
 
@@ -125,16 +136,17 @@ def interpolate_knots(A: FloatArray, substeps: int) -> FloatArray:
     return out
 
 
-def centre_jacobian(X: FloatArray, J: FloatArray, footprint: tuple[FootprintCircle, ...]
-                    ) -> FloatArray:
-    """d c_{k,i} / dU (H + 1, nc, 2, 3H): dp_k + dR(yaw_k) o_i dyaw_k (zero at k = 0)."""
+def centre_jacobian(X: FloatArray, J: FloatArray, footprint: tuple[FootprintCircle, ...],
+                    off: FloatArray | None = None) -> FloatArray:
+    """d c_{k,i} / dU (H + 1, nc, 2, 3H): dp_k + dR(yaw_k) o_i dyaw_k (zero at k = 0);
+    ``off`` as in :func:`footprint_centres`."""
     H, _, N = J.shape
-    off = np.array([f.offset for f in footprint], dtype=np.float64)
+    off = footprint_offsets(footprint) if off is None else off
     c, s = np.cos(X[:, 2])[:, None], np.sin(X[:, 2])[:, None]
     # dR/dyaw o = [-s ox - c oy, c ox - s oy]
-    drx = -s * off[None, :, 0] - c * off[None, :, 1]
-    dry = c * off[None, :, 0] - s * off[None, :, 1]
-    dro = np.stack([drx, dry], axis=-1)  # (H, nc, 2)
+    dro = np.empty((H, off.shape[0], 2))  # (H, nc, 2)
+    dro[..., 0] = -s * off[None, :, 0] - c * off[None, :, 1]
+    dro[..., 1] = c * off[None, :, 0] - s * off[None, :, 1]
     out = np.zeros((H + 1, off.shape[0], 2, N))
     out[1:] = J[:, None, :2, :] + dro[..., None] * J[:, None, None, 2, :]
     return out
@@ -173,6 +185,7 @@ class ObstacleField:
         self._local: dict[int, Obstacle] = {}
         self.radii = np.array([f.radius for f in footprint], dtype=np.float64)
         self.footprint = footprint
+        self._off = footprint_offsets(footprint)
         self.margin = float(margin)
         self.prune = float(prune_distance)
         self.gamma = float(gamma)
@@ -208,11 +221,13 @@ class ObstacleField:
     def centres(self, X: FloatArray) -> FloatArray:
         """The constrained centres (H (S + 1) + 1, nc, 2) of the predicted local states X: the
         knots' (:func:`footprint_centres`) with the sub-knots between them."""
-        return interpolate_knots(footprint_centres(X, self.footprint), self.substeps)
+        return interpolate_knots(footprint_centres(X, self.footprint, self._off),
+                                 self.substeps)
 
     def centre_jacobian(self, X: FloatArray, J: FloatArray) -> FloatArray:
         """d c / dU (H (S + 1) + 1, nc, 2, 3H) at the points of :meth:`centres`."""
-        return interpolate_knots(centre_jacobian(X, J, self.footprint), self.substeps)
+        return interpolate_knots(centre_jacobian(X, J, self.footprint, self._off),
+                                 self.substeps)
 
     def _pairs(self, n_points: int) -> tuple[IndexArray, FloatArray]:
         """For the points p = 1..P of a sequence of ``n_points`` = P + 1: the index of the
@@ -229,7 +244,7 @@ class ObstacleField:
         """The right-hand side (P, nc, m) of the points' constraints beyond the CBF term:
         (1 - s) min(h_0, 0) at the sub-knots of segment 0 (s = p / (S + 1), p = 1..S), 0
         elsewhere; None without sub-knots or when the current pose keeps its margin."""
-        if self.substeps <= 0 or not np.any(near.h[0] < 0):
+        if self.substeps <= 0 or not (near.h[0] < 0).any():
             return None
         w = np.zeros(near.h.shape[0] - 1)
         w[: self.substeps] = 1.0 - np.arange(1, self.substeps + 1) / (self.substeps + 1)
@@ -247,7 +262,7 @@ class ObstacleField:
             return float("inf")
         pts = np.array([f.offset for f in self.footprint], dtype=np.float64)
         lb = self.lower_bounds(pts)
-        idx = np.flatnonzero(lb < within)
+        idx = (lb < within).nonzero()[0]
         if idx.shape[0] == 0:
             return float(lb.min())
         d, _ = self._sd_all(idx, pts)
@@ -278,7 +293,7 @@ class ObstacleField:
         """Exact sd and gradients for the obstacles whose bound is below ``within``."""
         within = self.prune if within is None else within
         H1, nc, _ = centres.shape
-        idx = np.flatnonzero(self.lower_bounds(centres) < within)
+        idx = (self.lower_bounds(centres) < within).nonzero()[0]  # np.flatnonzero, 1-D
         if idx.shape[0] == 0:  # nothing near (or no obstacles): no distance query at all
             return Near(idx, np.zeros((H1, nc, 0)), np.zeros((H1, nc, 0, 2)),
                         np.zeros((H1, nc, 0)))
@@ -312,7 +327,7 @@ class ObstacleField:
         if floor is not None:
             v = v + floor
         act = self.active(near)
-        return float(max(0.0, np.max(np.where(act, v, -np.inf)))) if np.any(act) else 0.0
+        return float(max(0.0, np.where(act, v, -np.inf).max())) if act.any() else 0.0
 
     def rows(self, near: Near, Jc: FloatArray, U_bar: FloatArray
              ) -> tuple[FloatArray, FloatArray]:

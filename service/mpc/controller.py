@@ -91,7 +91,7 @@ def _check_model(req: MPCRequest) -> None:
 
 def _check_state(req: MPCRequest) -> None:
     state = _vec(req.state, 7, "state")
-    if not np.all(np.isfinite(state[:6])):
+    if not np.isfinite(state[:6]).all():
         raise InvalidInput("state must be finite", field="state")
     if req.model.uses_phase and not np.isfinite(state[6]):
         raise InvalidInput("this model uses the gait phase: give state.phase",
@@ -102,7 +102,7 @@ def _check_reference(req: MPCRequest) -> None:
     ref = np.asarray(req.reference, dtype=np.float64)
     if ref.ndim != 2 or ref.shape[1] != 2 or ref.shape[0] < 1:
         raise InvalidInput("reference must be a non-empty list of [x, y]", field="reference")
-    if not np.all(np.isfinite(ref)):
+    if not np.isfinite(ref).all():
         raise InvalidInput("reference must be finite", field="reference")
 
 
@@ -124,7 +124,7 @@ def _check_footprint_and_obstacles(req: MPCRequest) -> None:
         raise InvalidInput("footprint needs at least one circle", field="footprint")
     for i, f in enumerate(req.footprint):
         off = np.asarray(f.offset, dtype=np.float64)
-        if off.shape != (2,) or not np.all(np.isfinite(off)):
+        if off.shape != (2,) or not np.isfinite(off).all():
             raise InvalidInput("offset must be [dx, dy]", field=f"footprint[{i}].offset")
         if not (math.isfinite(f.radius) and f.radius > 0):
             raise InvalidInput("radius must be > 0", field=f"footprint[{i}].radius")
@@ -140,15 +140,15 @@ def _obstacles(req: MPCRequest) -> tuple[Obstacle, ...]:
 
 def _check_commands(req: MPCRequest) -> None:
     last = _vec(req.last_command, 3, "last_command")
-    if not np.all(np.isfinite(last)):
+    if not np.isfinite(last).all():
         raise InvalidInput("last_command must be finite", field="last_command")
     lo, hi = _vec(req.u_min, 3, "u_min"), _vec(req.u_max, 3, "u_max")
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+    if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
         raise InvalidInput("command bounds must be finite", field="u_min")
-    if np.any(lo > 0) or np.any(hi < 0):
+    if (lo > 0).any() or (hi < 0).any():
         # zero (stop) must be admissible: it is the fallback command
         raise InvalidInput("command bounds must contain 0 (u_min <= 0 <= u_max)",
-                           field="u_min" if np.any(lo > 0) else "u_max")
+                           field="u_min" if (lo > 0).any() else "u_max")
 
 
 def _check_weights(req: MPCRequest) -> None:
@@ -157,10 +157,10 @@ def _check_weights(req: MPCRequest) -> None:
         if not (math.isfinite(v) and v >= 0):
             raise InvalidInput(f"{name} must be >= 0", field=name)
     floor = _vec(req.slow_floor, 3, "slow_floor")
-    if not np.all(np.isfinite(floor) & (floor > 0.0) & (floor <= 1.0)):
+    if not (np.isfinite(floor) & (floor > 0.0) & (floor <= 1.0)).all():
         raise InvalidInput("slow_floor must be 3 numbers in (0, 1]", field="slow_floor")
     du = _vec(req.weight_du, 3, "weight_du")
-    if not (np.all(np.isfinite(du)) and np.all(du > 0)):
+    if not (np.isfinite(du).all() and (du > 0).all()):
         # R > 0 keeps the QP strictly convex (unique commands)
         raise InvalidInput("weight_du must be > 0", field="weight_du")
 
@@ -176,11 +176,11 @@ def _check_iterations(req: MPCRequest) -> None:
         raise InvalidInput("time_budget_s must be > 0", field="time_budget_s")
     if req.trust_region is not None:
         tr = _vec(req.trust_region, 3, "trust_region")
-        if not np.all(np.isfinite(tr) & (tr > 0)):
+        if not (np.isfinite(tr) & (tr > 0)).all():
             raise InvalidInput("trust_region must be 3 numbers > 0", field="trust_region")
     if req.warm_start is not None:
         w = np.asarray(req.warm_start, dtype=np.float64)
-        if w.ndim != 2 or w.shape[1] != 3 or w.shape[0] < 1 or not np.all(np.isfinite(w)):
+        if w.ndim != 2 or w.shape[1] != 3 or w.shape[0] < 1 or not np.isfinite(w).all():
             raise InvalidInput("warm_start must be a list of finite [vx, vy, wz]",
                                field="warm_start")
 
@@ -244,6 +244,13 @@ def near_wall_scale(req: MPCRequest, fld: ObstacleField) -> FloatArray | float:
     return out
 
 
+def _per_step(v: FloatArray, H: int) -> FloatArray:
+    """``np.tile(v, H)`` for a 1-D v (v repeated H times), in half its time: np.tile's
+    Python wrapper costs more than the copy at these sizes (issue 16)."""
+    out: FloatArray = np.repeat(v[None], H, 0).reshape(-1)
+    return out
+
+
 def build_context(req: MPCRequest, t0: float) -> Context:
     H = int(req.horizon)
     state = np.asarray(req.state, dtype=np.float64).reshape(7)
@@ -260,8 +267,8 @@ def build_context(req: MPCRequest, t0: float) -> Context:
     w = np.array([req.weight_pos, req.weight_pos, req.weight_yaw,
                   req.weight_vel, req.weight_vel, req.weight_vel], dtype=np.float64)
     scale = near_wall_scale(req, fld)
-    lo = np.tile(np.asarray(req.u_min, dtype=np.float64) * scale, H)
-    hi = np.tile(np.asarray(req.u_max, dtype=np.float64) * scale, H)
+    lo = _per_step(np.asarray(req.u_min, dtype=np.float64) * scale, H)
+    hi = _per_step(np.asarray(req.u_max, dtype=np.float64) * scale, H)
     predictor = None if req.solver == "ipopt" else Predictor(req.model, x0, H)
     return Context(req, H, origin, x0, xref, ref_world[:, :3], fld, w,
                    np.asarray(req.weight_du, dtype=np.float64), lo, hi,
@@ -368,7 +375,7 @@ def _trust_box(ctx: Context, U_bar: FloatArray) -> tuple[FloatArray, FloatArray]
     tr = ctx.req.trust_region
     if tr is None or ctx.predictor.affine:
         return ctx.lo, ctx.hi
-    d = np.tile(np.asarray(tr, dtype=np.float64), ctx.H)
+    d = _per_step(np.asarray(tr, dtype=np.float64), ctx.H)
     return np.maximum(ctx.lo, U_bar - d), np.minimum(ctx.hi, U_bar + d)
 
 
@@ -472,8 +479,8 @@ def run_iterations(ctx: Context, step: StepFn) -> tuple[Iterate | None, int, str
         if _better(cand, best, tol):
             best = cand
         lin = ws.pop("_linearised", None)
-        model_err = 0.0 if lin is None else float(np.max(np.abs(lin[:, :3] - X[:, :3])))
-        step_size = float(np.max(np.abs(U - U_bar)))
+        model_err = 0.0 if lin is None else float(np.abs(lin[:, :3] - X[:, :3]).max())
+        step_size = float(np.abs(U - U_bar).max())
         U_bar, X_bar, near = U, X, near_new
         if viol <= tol and model_err <= req.dynamics_tolerance:
             message = message or f"converged in {it} iterations"

@@ -56,8 +56,12 @@ class Context:
     def tracking_cost(self, X: FloatArray, U: FloatArray) -> float:
         """The true cost J of commands U (H, 3) with local predictions X (H, 6)."""
         e = X - self.xref
-        du = np.diff(np.vstack([self.u_prev, U.reshape(self.H, 3)]), axis=0)
-        return float(np.sum(self.w * e**2) + np.sum(self.R * du**2))
+        u = U.reshape(self.H, 3)
+        # np.diff(np.vstack([u_prev, u]), axis=0) without the two wrappers' overhead
+        du = np.empty_like(u)
+        np.subtract(u[0], self.u_prev, out=du[0])
+        np.subtract(u[1:], u[:-1], out=du[1:])
+        return float((self.w * e**2).sum() + (self.R * du**2).sum())
 
 
 @dataclass

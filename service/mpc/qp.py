@@ -50,7 +50,7 @@ class QP:
             b = getattr(self, name)
             if b is not None and b.shape != (n,):
                 raise ProblemError(f"{name} must be ({n},), got {b.shape}")
-        if np.any(self.l > self.u):
+        if (self.l > self.u).any():
             raise ProblemError("l > u in some row")
 
     @property
@@ -142,7 +142,7 @@ def refine_active_set(qp: QP, x: FloatArray, y: FloatArray | None, tol: float = 
     except np.linalg.LinAlgError:
         return x
     xr = sol[:n]
-    if not np.all(np.isfinite(xr)) or qp.primal_residual(xr) > 10 * tol:
+    if not np.isfinite(xr).all() or qp.primal_residual(xr) > 10 * tol:
         return x
     if qp.objective(xr) > qp.objective(x) + 1e-9 * (1.0 + abs(qp.objective(x))):
         return x

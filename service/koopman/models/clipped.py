@@ -54,7 +54,7 @@ class ClippedStateModel(SumsModel):
         self.A_raw = self.A if A_raw is None else np.asarray(A_raw, dtype=np.float64)
         self.clip = clip
 
-    def affine_chain(self, readout: str, E: FloatArray, horizon: int
+    def affine_chain(self, readout: str, E: FloatArray | Callable[[], FloatArray], horizon: int
                      ) -> tuple[FloatArray, FloatArray]:
         """(T (H + 1, r, p), G (H, r, 3H)) for the readout y_k = E z_k of
         z_k = A^k z_0 + sum_{j<k} A^{k-1-j} B u_j: T_k = E A^k and
@@ -63,7 +63,9 @@ class ClippedStateModel(SumsModel):
         Independent of z_0 and U, so computed once per (readout, horizon) and kept on the model
         (issue 16: the MPC needs it at every solve; at most :data:`AFFINE_CHAIN_CACHE` of them,
         oldest dropped first); the arrays are read-only. The cache is
-        keyed by the identity of A and B as well, so replacing them invalidates it."""
+        keyed by the identity of A and B as well, so replacing them invalidates it. ``E`` may be
+        a function that builds it, called on a miss only (a selector eye(p)[:r] per solve cost
+        more than the cached lookup)."""
         key = (readout, int(horizon))
         cache: dict[tuple[str, int], tuple[Any, Any, FloatArray, FloatArray]] = \
             self.__dict__.setdefault("_affine_chains", {})
@@ -72,7 +74,7 @@ class ClippedStateModel(SumsModel):
             return hit[2], hit[3]
         H = int(horizon)
         # T_m = E A^m, by repeated right-multiplication (no matrix powers)
-        T = [np.asarray(E, dtype=np.float64)]
+        T = [np.asarray(E() if callable(E) else E, dtype=np.float64)]
         for _ in range(H):
             T.append(T[-1] @ self.A)
         Ts = np.stack(T)

@@ -149,7 +149,7 @@ class LiftedLinearModel(ClippedStateModel):
         H = int(horizon)
         phi0 = self.lift(np.asarray(x0, dtype=np.float64)[None])[0]
         # E A^k and the block-Toeplitz G depend only on (A, B, H): cached on the model
-        T, G = self.affine_chain("physical", np.eye(self.A.shape[0])[:N_PHYSICAL], H)
+        T, G = self.affine_chain("physical", lambda: np.eye(self.A.shape[0])[:N_PHYSICAL], H)
         c = T[1:] @ phi0  # (H, 6)
         return c, G
 

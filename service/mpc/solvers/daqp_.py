@@ -50,7 +50,7 @@ def solve(qp: QP, warm: FloatArray | None, time_limit: float | None,
     except Exception:  # a DAQP error must never leave this backend
         return Solution(False, "error", solve_time=time.perf_counter() - t0, solver="daqp")
     status = _STATUS.get(int(flag), "error")
-    found = status == "optimal" and np.all(np.isfinite(x))
+    found = status == "optimal" and bool(np.isfinite(x).all())
     x = np.asarray(x, dtype=np.float64) if found else None
     lam = np.asarray(info.get("lam", np.zeros(0)))
     return Solution(
