@@ -41,6 +41,7 @@ h_bar < prune_distance become rows.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -123,15 +124,26 @@ def footprint_centres(X: FloatArray, footprint: tuple[FootprintCircle, ...],
     return centres
 
 
+@functools.lru_cache(maxsize=64)
+def _knot_weights(substeps: int, ndim: int) -> tuple[FloatArray, FloatArray]:
+    """s = j / (S + 1), j = 0..S (0 the knot), and 1 - s, shaped (1, S + 1, 1, ...) for an
+    (H + 1, ...) array of ``ndim`` axes; read-only (shared by every solve)."""
+    s = (np.arange(substeps + 1, dtype=np.float64) / (substeps + 1)).reshape(
+        (1, -1, *([1] * (ndim - 1))))
+    s1 = 1.0 - s
+    s.flags.writeable = False
+    s1.flags.writeable = False
+    return s, s1
+
+
 def interpolate_knots(A: FloatArray, substeps: int) -> FloatArray:
     """Knot values A (H + 1, ...) -> (H (S + 1) + 1, ...): after each knot k < H the S points
     (1 - s) A_k + s A_{k+1}, s = j / (S + 1), j = 1..S (linear in A, so it interpolates the
     centres and their Jacobians alike). S = 0 returns A itself."""
     if substeps <= 0:
         return A
-    s = np.arange(substeps + 1, dtype=np.float64) / (substeps + 1)  # 0 (the knot), 1/(S+1), ..
-    s = s.reshape((1, -1, *([1] * (A.ndim - 1))))
-    seg = (1.0 - s) * A[:-1, None] + s * A[1:, None]  # (H, S + 1, ...)
+    s, s1 = _knot_weights(substeps, A.ndim)
+    seg = s1 * A[:-1, None] + s * A[1:, None]  # (H, S + 1, ...)
     out: FloatArray = np.concatenate([seg.reshape((-1, *A.shape[1:])), A[-1:]], axis=0)
     return out
 
@@ -191,6 +203,7 @@ class ObstacleField:
         self.gamma = float(gamma)
         self.substeps = int(substeps)
         self.subknot_prune = min(float(subknot_prune), self.prune)
+        self._point_cache: dict[int, tuple[IndexArray, FloatArray, FloatArray]] = {}
         # packed (and validated) once per obstacle tuple: vectorised distance queries
         self.packed = obstacle_set(obstacles)
         self.br = self.packed.br
@@ -229,15 +242,27 @@ class ObstacleField:
         return interpolate_knots(centre_jacobian(X, J, self.footprint, self._off),
                                  self.substeps)
 
-    def _pairs(self, n_points: int) -> tuple[IndexArray, FloatArray]:
+    def _points(self, n_points: int) -> tuple[IndexArray, FloatArray, FloatArray]:
         """For the points p = 1..P of a sequence of ``n_points`` = P + 1: the index of the
         point their CBF refers back to and its gamma (the previous knot and ``gamma`` at a
-        knot, 0 at a sub-knot: the plain constraint). S = 0: p - 1 and gamma everywhere."""
+        knot, 0 at a sub-knot: the plain constraint; S = 0: p - 1 and gamma everywhere), and
+        the distance below which the point gets a row (``prune_distance`` at a knot,
+        ``subknot_prune`` at a sub-knot). Built once per solve and size (2-5 uses)."""
+        hit = self._point_cache.get(n_points)
+        if hit is not None:
+            return hit
         step = self.substeps + 1
         p = np.arange(1, n_points)
         knot = p % step == 0
         prev = np.where(knot, p - step, 0)
         gam = np.where(knot, self.gamma, 0.0)
+        thr = np.where(knot, self.prune, self.subknot_prune)
+        self._point_cache[n_points] = (prev, gam, thr)
+        return prev, gam, thr
+
+    def _pairs(self, n_points: int) -> tuple[IndexArray, FloatArray]:
+        """The first two of :meth:`_points`."""
+        prev, gam, _ = self._points(n_points)
         return prev, gam
 
     def _floor(self, near: Near) -> FloatArray | None:
@@ -307,12 +332,11 @@ class ObstacleField:
         """Mask (P, nc, m) of the (point p = 1..P, i, j) that get a constraint row (P = H with
         no sub-knots): h_bar below ``prune_distance`` at a knot, below
         min(``prune_distance``, ``subknot_prune``) at a sub-knot."""
-        act = near.h[1:] < self.prune
-        if self.substeps > 0:
-            sub = np.arange(1, near.h.shape[0]) % (self.substeps + 1) != 0
-            act[sub] &= near.h[1:][sub] < self.subknot_prune
+        prev, gam, thr = self._points(near.h.shape[0])
+        # subknot_prune <= prune: "below prune and, at a sub-knot, below subknot_prune" is
+        # "below the point's threshold"
+        act = near.h[1:] < thr[:, None, None]
         if self.gamma > 0:
-            prev, gam = self._pairs(near.h.shape[0])
             act |= (gam > 0)[:, None, None] & (near.h[prev] < self.prune)
         return act
 
