@@ -312,7 +312,7 @@ def _tracking_terms(J: FloatArray, w: FloatArray) -> tuple[FloatArray, FloatArra
     keep = w > 0  # drop unweighted outputs (velocities by default)
     Jk = J[:, keep, :]
     Jm = Jk.reshape(-1, J.shape[2])
-    JW = Jm.T * np.tile(w[keep], H)
+    JW = Jm.T * _per_step(w[keep], H)
     JWJ = JW @ Jm
     if not J.flags.writeable:  # immutable: safe to keep (the entry holds J, so its id)
         if len(_TRACKING) >= _TRACKING_SIZE:

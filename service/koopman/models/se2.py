@@ -246,9 +246,15 @@ class SE2Linearizer(LocalLinearizer):
         u = np.asarray(U, dtype=np.float64).reshape(-1)
         d = self.cd + self.Gd @ u  # (H, 3)
         yaw_after = np.cumsum(d[:, 2])
-        yaw_before = np.concatenate([[0.0], yaw_after[:-1]])
+        # filled in place rather than by np.concatenate / np.stack (the same numbers; this
+        # runs 3-6 times per MPC solve, where the wrappers cost more than the arithmetic)
+        yaw_before = np.empty(self.H)
+        yaw_before[0] = 0.0
+        yaw_before[1:] = yaw_after[:-1]
         c, s = np.cos(yaw_before), np.sin(yaw_before)
-        inc = np.stack([c * d[:, 0] - s * d[:, 1], s * d[:, 0] + c * d[:, 1]], axis=1)
+        inc = np.empty((self.H, 2))
+        inc[:, 0] = c * d[:, 0] - s * d[:, 1]
+        inc[:, 1] = s * d[:, 0] + c * d[:, 1]
         X = np.empty((self.H, 6))
         X[:, :2] = np.cumsum(inc, axis=0)
         X[:, 2] = yaw_after
