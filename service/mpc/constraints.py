@@ -293,25 +293,28 @@ class ObstacleField:
         d, _ = self._sd_all(idx, pts)
         return float((d - self.radii[:, None]).min()) - self.margin
 
-    def _bounds(self, pts: FloatArray) -> FloatArray:
-        """|p - c_j| - R_j (P, J) for points ``pts`` (P, 2) and the obstacles' bounding circles
-        (centre c_j, radius R_j), a lower bound of sd_j(p).
+    def _bound_min(self, pts: FloatArray) -> FloatArray:
+        """min over the points ``pts`` (P, 2) of |p - c_j| - R_j (J,), for the obstacles'
+        bounding circles (centre c_j, radius R_j): a lower bound of min_p sd_j(p).
 
-        As sqrt(dx dx + dy dy) on the x and y columns: the arithmetic ``np.linalg.norm(axis=2)``
-        does on 2 components (the same bits), without its (P, J, 2) temporaries. Issue 16:
-        the bound is taken 3-4 times per solve, and on 13 points x 40 obstacles the norm's
-        numpy calls were ~15 % of a lifted-Koopman ``solve_mpc``."""
+        Computed as sqrt(min_p (dx dx + dy dy)) - R_j on the x and y columns. The same bits as
+        ``(np.linalg.norm(p - c, axis=-1) - R).min(axis=0)``: the norm of 2 components is that
+        sum's square root, and a square root and the subtraction of a constant, both rounded
+        monotonically, commute with the minimum. Issue 16: the bound is taken 3-5 times per
+        solve over (H (S + 1) + 1) x circles points (125 with the G1's 5 circles at H = 12),
+        and the norm's temporaries were ~15 % of a lifted-Koopman ``solve_mpc``."""
         dx = pts[:, 0:1] - self._bcx
         dy = pts[:, 1:2] - self._bcy
-        out: FloatArray = np.sqrt(dx * dx + dy * dy) - self.br
+        d2 = dx * dx
+        d2 += dy * dy
+        out: FloatArray = np.sqrt(d2.min(axis=0)) - self.br
         return out
 
     def lower_bounds(self, centres: FloatArray) -> FloatArray:
         """Lower bound (J,) of min over centres of sd_j - r_i - margin."""
         if not self.obstacles:
             return np.zeros(0)
-        lb: FloatArray = (self._bounds(centres.reshape(-1, 2)).min(axis=0) - self.radii.max()
-                          - self.margin)
+        lb: FloatArray = self._bound_min(centres.reshape(-1, 2)) - self.radii.max() - self.margin
         return lb
 
     def near(self, centres: FloatArray, within: float | None = None) -> Near:
@@ -410,7 +413,7 @@ class ObstacleField:
         pts = centres[1:]
         nc = pts.shape[1]
         flat = pts.reshape(-1, 2)
-        lb = self._bounds(flat).min(axis=0) - self.radii.max()
+        lb = self._bound_min(flat) - self.radii.max()
         # bound: the exact value of the obstacle with the lowest lower bound; only obstacles
         # whose lower bound is below it can hold the minimum (one vectorised query for them)
         first = np.array([int(np.argmin(lb))])
