@@ -41,6 +41,7 @@ h_bar < prune_distance become rows.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -100,16 +101,39 @@ def bounding_circles(obstacles: tuple[Obstacle, ...]) -> tuple[FloatArray, Float
     return cen, rad
 
 
-def footprint_centres(X: FloatArray, footprint: tuple[FootprintCircle, ...]) -> FloatArray:
+def footprint_offsets(footprint: tuple[FootprintCircle, ...]) -> FloatArray:
+    """The circles' offsets (nc, 2), robot frame."""
+    return np.array([f.offset for f in footprint], dtype=np.float64).reshape(-1, 2)
+
+
+def footprint_centres(X: FloatArray, footprint: tuple[FootprintCircle, ...],
+                      off: FloatArray | None = None) -> FloatArray:
     """Centres (H + 1, nc, 2) of the footprint circles at the current pose (the local origin)
-    and at the predicted local states X (H, >=3)."""
-    poses = np.vstack([np.zeros(3), X[:, :3]])
-    off = np.array([f.offset for f in footprint], dtype=np.float64)  # (nc, 2)
+    and at the predicted local states X (H, >=3); ``off``: :func:`footprint_offsets`, if at
+    hand (the field keeps it: it is asked 2-4 times per solve)."""
+    off = footprint_offsets(footprint) if off is None else off
+    H = X.shape[0]
+    poses = np.zeros((H + 1, 3))  # the current pose (the origin), then X's
+    poses[1:] = X[:, :3]
     c, s = np.cos(poses[:, 2])[:, None], np.sin(poses[:, 2])[:, None]
-    rx = c * off[None, :, 0] - s * off[None, :, 1]
-    ry = s * off[None, :, 0] + c * off[None, :, 1]
-    centres: FloatArray = poses[:, None, :2] + np.stack([rx, ry], axis=-1)
+    # written into one array instead of np.stack([rx, ry]) + poses: the same sums, fewer calls
+    centres: FloatArray = np.empty((H + 1, off.shape[0], 2))
+    centres[..., 0] = c * off[None, :, 0] - s * off[None, :, 1]
+    centres[..., 1] = s * off[None, :, 0] + c * off[None, :, 1]
+    centres += poses[:, None, :2]
     return centres
+
+
+@functools.lru_cache(maxsize=64)
+def _knot_weights(substeps: int, ndim: int) -> tuple[FloatArray, FloatArray]:
+    """s = j / (S + 1), j = 0..S (0 the knot), and 1 - s, shaped (1, S + 1, 1, ...) for an
+    (H + 1, ...) array of ``ndim`` axes; read-only (shared by every solve)."""
+    s = (np.arange(substeps + 1, dtype=np.float64) / (substeps + 1)).reshape(
+        (1, -1, *([1] * (ndim - 1))))
+    s1 = 1.0 - s
+    s.flags.writeable = False
+    s1.flags.writeable = False
+    return s, s1
 
 
 def interpolate_knots(A: FloatArray, substeps: int) -> FloatArray:
@@ -118,23 +142,23 @@ def interpolate_knots(A: FloatArray, substeps: int) -> FloatArray:
     centres and their Jacobians alike). S = 0 returns A itself."""
     if substeps <= 0:
         return A
-    s = np.arange(substeps + 1, dtype=np.float64) / (substeps + 1)  # 0 (the knot), 1/(S+1), ..
-    s = s.reshape((1, -1, *([1] * (A.ndim - 1))))
-    seg = (1.0 - s) * A[:-1, None] + s * A[1:, None]  # (H, S + 1, ...)
+    s, s1 = _knot_weights(substeps, A.ndim)
+    seg = s1 * A[:-1, None] + s * A[1:, None]  # (H, S + 1, ...)
     out: FloatArray = np.concatenate([seg.reshape((-1, *A.shape[1:])), A[-1:]], axis=0)
     return out
 
 
-def centre_jacobian(X: FloatArray, J: FloatArray, footprint: tuple[FootprintCircle, ...]
-                    ) -> FloatArray:
-    """d c_{k,i} / dU (H + 1, nc, 2, 3H): dp_k + dR(yaw_k) o_i dyaw_k (zero at k = 0)."""
+def centre_jacobian(X: FloatArray, J: FloatArray, footprint: tuple[FootprintCircle, ...],
+                    off: FloatArray | None = None) -> FloatArray:
+    """d c_{k,i} / dU (H + 1, nc, 2, 3H): dp_k + dR(yaw_k) o_i dyaw_k (zero at k = 0);
+    ``off`` as in :func:`footprint_centres`."""
     H, _, N = J.shape
-    off = np.array([f.offset for f in footprint], dtype=np.float64)
+    off = footprint_offsets(footprint) if off is None else off
     c, s = np.cos(X[:, 2])[:, None], np.sin(X[:, 2])[:, None]
     # dR/dyaw o = [-s ox - c oy, c ox - s oy]
-    drx = -s * off[None, :, 0] - c * off[None, :, 1]
-    dry = c * off[None, :, 0] - s * off[None, :, 1]
-    dro = np.stack([drx, dry], axis=-1)  # (H, nc, 2)
+    dro = np.empty((H, off.shape[0], 2))  # (H, nc, 2)
+    dro[..., 0] = -s * off[None, :, 0] - c * off[None, :, 1]
+    dro[..., 1] = c * off[None, :, 0] - s * off[None, :, 1]
     out = np.zeros((H + 1, off.shape[0], 2, N))
     out[1:] = J[:, None, :2, :] + dro[..., None] * J[:, None, None, 2, :]
     return out
@@ -173,15 +197,18 @@ class ObstacleField:
         self._local: dict[int, Obstacle] = {}
         self.radii = np.array([f.radius for f in footprint], dtype=np.float64)
         self.footprint = footprint
+        self._off = footprint_offsets(footprint)
         self.margin = float(margin)
         self.prune = float(prune_distance)
         self.gamma = float(gamma)
         self.substeps = int(substeps)
         self.subknot_prune = min(float(subknot_prune), self.prune)
+        self._point_cache: dict[int, tuple[IndexArray, FloatArray, FloatArray]] = {}
         # packed (and validated) once per obstacle tuple: vectorised distance queries
         self.packed = obstacle_set(obstacles)
         self.br = self.packed.br
         self.bc = (self.packed.bc - self.origin[:2]) @ self._R  # centres in the local frame
+        self._bcx, self._bcy = self.bc[:, 0].copy(), self.bc[:, 1].copy()
 
     @property
     def obstacles(self) -> tuple[Obstacle, ...]:
@@ -207,28 +234,42 @@ class ObstacleField:
     def centres(self, X: FloatArray) -> FloatArray:
         """The constrained centres (H (S + 1) + 1, nc, 2) of the predicted local states X: the
         knots' (:func:`footprint_centres`) with the sub-knots between them."""
-        return interpolate_knots(footprint_centres(X, self.footprint), self.substeps)
+        return interpolate_knots(footprint_centres(X, self.footprint, self._off),
+                                 self.substeps)
 
     def centre_jacobian(self, X: FloatArray, J: FloatArray) -> FloatArray:
         """d c / dU (H (S + 1) + 1, nc, 2, 3H) at the points of :meth:`centres`."""
-        return interpolate_knots(centre_jacobian(X, J, self.footprint), self.substeps)
+        return interpolate_knots(centre_jacobian(X, J, self.footprint, self._off),
+                                 self.substeps)
 
-    def _pairs(self, n_points: int) -> tuple[IndexArray, FloatArray]:
+    def _points(self, n_points: int) -> tuple[IndexArray, FloatArray, FloatArray]:
         """For the points p = 1..P of a sequence of ``n_points`` = P + 1: the index of the
         point their CBF refers back to and its gamma (the previous knot and ``gamma`` at a
-        knot, 0 at a sub-knot: the plain constraint). S = 0: p - 1 and gamma everywhere."""
+        knot, 0 at a sub-knot: the plain constraint; S = 0: p - 1 and gamma everywhere), and
+        the distance below which the point gets a row (``prune_distance`` at a knot,
+        ``subknot_prune`` at a sub-knot). Built once per solve and size (2-5 uses)."""
+        hit = self._point_cache.get(n_points)
+        if hit is not None:
+            return hit
         step = self.substeps + 1
         p = np.arange(1, n_points)
         knot = p % step == 0
         prev = np.where(knot, p - step, 0)
         gam = np.where(knot, self.gamma, 0.0)
+        thr = np.where(knot, self.prune, self.subknot_prune)
+        self._point_cache[n_points] = (prev, gam, thr)
+        return prev, gam, thr
+
+    def _pairs(self, n_points: int) -> tuple[IndexArray, FloatArray]:
+        """The first two of :meth:`_points`."""
+        prev, gam, _ = self._points(n_points)
         return prev, gam
 
     def _floor(self, near: Near) -> FloatArray | None:
         """The right-hand side (P, nc, m) of the points' constraints beyond the CBF term:
         (1 - s) min(h_0, 0) at the sub-knots of segment 0 (s = p / (S + 1), p = 1..S), 0
         elsewhere; None without sub-knots or when the current pose keeps its margin."""
-        if self.substeps <= 0 or not np.any(near.h[0] < 0):
+        if self.substeps <= 0 or not (near.h[0] < 0).any():
             return None
         w = np.zeros(near.h.shape[0] - 1)
         w[: self.substeps] = 1.0 - np.arange(1, self.substeps + 1) / (self.substeps + 1)
@@ -246,26 +287,41 @@ class ObstacleField:
             return float("inf")
         pts = np.array([f.offset for f in self.footprint], dtype=np.float64)
         lb = self.lower_bounds(pts)
-        idx = np.flatnonzero(lb < within)
+        idx = (lb < within).nonzero()[0]
         if idx.shape[0] == 0:
             return float(lb.min())
         d, _ = self._sd_all(idx, pts)
         return float((d - self.radii[:, None]).min()) - self.margin
 
+    def _bound_min(self, pts: FloatArray) -> FloatArray:
+        """min over the points ``pts`` (P, 2) of |p - c_j| - R_j (J,), for the obstacles'
+        bounding circles (centre c_j, radius R_j): a lower bound of min_p sd_j(p).
+
+        Computed as sqrt(min_p (dx dx + dy dy)) - R_j on the x and y columns. The same bits as
+        ``(np.linalg.norm(p - c, axis=-1) - R).min(axis=0)``: the norm of 2 components is that
+        sum's square root, and a square root and the subtraction of a constant, both rounded
+        monotonically, commute with the minimum. Issue 16: the bound is taken 3-5 times per
+        solve over (H (S + 1) + 1) x circles points (125 with the G1's 5 circles at H = 12),
+        and the norm's temporaries were ~15 % of a lifted-Koopman ``solve_mpc``."""
+        dx = pts[:, 0:1] - self._bcx
+        dy = pts[:, 1:2] - self._bcy
+        d2 = dx * dx
+        d2 += dy * dy
+        out: FloatArray = np.sqrt(d2.min(axis=0)) - self.br
+        return out
+
     def lower_bounds(self, centres: FloatArray) -> FloatArray:
         """Lower bound (J,) of min over centres of sd_j - r_i - margin."""
         if not self.obstacles:
             return np.zeros(0)
-        pts = centres.reshape(-1, 2)
-        d = np.linalg.norm(pts[:, None, :] - self.bc[None], axis=2) - self.br[None]
-        lb: FloatArray = d.min(axis=0) - self.radii.max() - self.margin
+        lb: FloatArray = self._bound_min(centres.reshape(-1, 2)) - self.radii.max() - self.margin
         return lb
 
     def near(self, centres: FloatArray, within: float | None = None) -> Near:
         """Exact sd and gradients for the obstacles whose bound is below ``within``."""
         within = self.prune if within is None else within
         H1, nc, _ = centres.shape
-        idx = np.flatnonzero(self.lower_bounds(centres) < within)
+        idx = (self.lower_bounds(centres) < within).nonzero()[0]  # np.flatnonzero, 1-D
         if idx.shape[0] == 0:  # nothing near (or no obstacles): no distance query at all
             return Near(idx, np.zeros((H1, nc, 0)), np.zeros((H1, nc, 0, 2)),
                         np.zeros((H1, nc, 0)))
@@ -279,12 +335,11 @@ class ObstacleField:
         """Mask (P, nc, m) of the (point p = 1..P, i, j) that get a constraint row (P = H with
         no sub-knots): h_bar below ``prune_distance`` at a knot, below
         min(``prune_distance``, ``subknot_prune``) at a sub-knot."""
-        act = near.h[1:] < self.prune
-        if self.substeps > 0:
-            sub = np.arange(1, near.h.shape[0]) % (self.substeps + 1) != 0
-            act[sub] &= near.h[1:][sub] < self.subknot_prune
+        prev, gam, thr = self._points(near.h.shape[0])
+        # subknot_prune <= prune: "below prune and, at a sub-knot, below subknot_prune" is
+        # "below the point's threshold"
+        act = near.h[1:] < thr[:, None, None]
         if self.gamma > 0:
-            prev, gam = self._pairs(near.h.shape[0])
             act |= (gam > 0)[:, None, None] & (near.h[prev] < self.prune)
         return act
 
@@ -299,7 +354,7 @@ class ObstacleField:
         if floor is not None:
             v = v + floor
         act = self.active(near)
-        return float(max(0.0, np.max(np.where(act, v, -np.inf)))) if np.any(act) else 0.0
+        return float(max(0.0, np.where(act, v, -np.inf).max())) if act.any() else 0.0
 
     def rows(self, near: Near, Jc: FloatArray, U_bar: FloatArray
              ) -> tuple[FloatArray, FloatArray]:
@@ -358,8 +413,7 @@ class ObstacleField:
         pts = centres[1:]
         nc = pts.shape[1]
         flat = pts.reshape(-1, 2)
-        lb = np.linalg.norm(flat[:, None, :] - self.bc[None], axis=2) - self.br[None]
-        lb = lb.min(axis=0) - self.radii.max()
+        lb = self._bound_min(flat) - self.radii.max()
         # bound: the exact value of the obstacle with the lowest lower bound; only obstacles
         # whose lower bound is below it can hold the minimum (one vectorised query for them)
         first = np.array([int(np.argmin(lb))])
