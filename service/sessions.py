@@ -93,14 +93,15 @@ POOL_MIN_SESSIONS = 3
 POOL_TAU_S = 0.5
 
 
-def run_mpc(req: MPCRequest) -> MPCResult:
-    """``service.mpc.controller.solve_mpc`` with the error contract of the HTTP API.
+def run_mpc(req: MPCRequest, *, constants_checked: bool = False) -> MPCResult:
+    """``service.mpc.controller.solve_mpc`` with the error contract of the HTTP API
+    (``constants_checked`` as there).
 
     The controller reports infeasibility in ``status`` and bad input as ``KoopnavError``; any
     other exception is a solver failure and becomes ``SolverError`` (503), never a bare 500.
     """
     try:
-        return solve_mpc(req)
+        return solve_mpc(req, constants_checked=constants_checked)
     except KoopnavError:
         raise
     except Exception as exc:  # a backend blew up: report it as such, leak no internals
@@ -108,13 +109,16 @@ def run_mpc(req: MPCRequest) -> MPCResult:
                           f"{type(exc).__name__}") from exc
 
 
-def timed_solve(fields: dict[str, Any], tick: dict[str, Any]) -> tuple[MPCResult, float]:
+def timed_solve(fields: dict[str, Any], tick: dict[str, Any], *,
+                constants_checked: bool = False) -> tuple[MPCResult, float]:
     """:func:`run_mpc` of the request made of a session's constant ``fields``
     (:meth:`SessionManager.static_request`) and one ``tick``'s
     (:meth:`SessionManager.begin_tick`), and its wall time (s): what decides where the session's
-    next tick runs. Here and in a solver process (service.solve_pool) alike."""
+    next tick runs. Here and in a solver process (service.solve_pool) alike.
+    ``constants_checked``: an earlier tick with the same ``fields`` was solved, so only the
+    tick's fields are validated (``controller.TICK_FIELDS``)."""
     t0 = time.perf_counter()
-    result = run_mpc(MPCRequest(**fields, **tick))
+    result = run_mpc(MPCRequest(**fields, **tick), constants_checked=constants_checked)
     return result, time.perf_counter() - t0
 
 
@@ -191,6 +195,9 @@ class Session:
     lock: threading.Lock = field(default_factory=threading.Lock, repr=False, metadata=TRANSIENT)
     #: wall seconds the last control tick took (see SessionManager.try_step_now)
     last_step_s: float = field(default=0.0, metadata=TRANSIENT)
+    #: a tick of this session was solved in this process: its constant fields passed the
+    #: controller's validation, which later ticks then skip (they check the tick's fields)
+    constants_checked: bool = field(default=False, repr=False, metadata=TRANSIENT)
 
 
 @dataclass(frozen=True)
@@ -390,7 +397,9 @@ class SessionManager:
                 answer = await pool.solve(session.id, lambda: (cfg.model_id,
                                                                self.static_request(cfg)), tick)
             if answer is None:
-                answer = timed_solve(self.static_request(cfg), tick)
+                answer = timed_solve(self.static_request(cfg), tick,
+                                     constants_checked=session.constants_checked)
+                session.constants_checked = True
             self._note_solve(answer[1])
             return self.end_tick(session, state, answer[0], answer[1])
         finally:
@@ -430,7 +439,9 @@ class SessionManager:
         one session: its lock here, a compare-and-set in Redis for a cluster)."""
         state = np.asarray(state, dtype=np.float64)
         tick = self.begin_tick(session, state)
-        result, solve_s = timed_solve(self.static_request(session.config), tick)
+        result, solve_s = timed_solve(self.static_request(session.config), tick,
+                                      constants_checked=session.constants_checked)
+        session.constants_checked = True
         return self.end_tick(session, state, result, solve_s)
 
     def begin_tick(self, session: Session, state: FloatArray) -> dict[str, Any]:

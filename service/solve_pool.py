@@ -93,6 +93,9 @@ def serve(sock: socket.socket) -> None:
     models: dict[str, Any] = {}  # model id -> the one object every session of it shares
     users: dict[str, int] = {}
     model_of: dict[str, str] = {}
+    #: sessions whose constant fields passed the controller's validation here (a solve of
+    #: theirs returned): later solves check the tick's fields only
+    checked: set[str] = set()
     sock.sendall(_frame(("ready",)))
     while True:
         head = _recv_exact(sock, _HEADER.size)
@@ -114,15 +117,19 @@ def serve(sock: socket.socket) -> None:
             users[model_id] = users.get(model_id, 0) + 1
             model_of[key] = model_id
             fields[key] = kw
+            checked.discard(key)
         elif op == "drop":
             _release(msg[1], fields, models, users, model_of)
+            checked.discard(msg[1])
         elif op == "solve":
             _, key, tick = msg
             reply: tuple[Any, ...]
             try:
                 if key not in fields:
                     raise SolverError(f"the solver process has no session {key!r}")
-                reply = ("ok", *timed_solve(fields[key], tick))
+                reply = ("ok", *timed_solve(fields[key], tick,
+                                            constants_checked=key in checked))
+                checked.add(key)
             except KoopnavError as exc:
                 reply = ("err", exc)
             try:

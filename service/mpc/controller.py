@@ -138,10 +138,13 @@ def _obstacles(req: MPCRequest) -> tuple[Obstacle, ...]:
     return obs if isinstance(obs, tuple) else tuple(obs)
 
 
-def _check_commands(req: MPCRequest) -> None:
+def _check_last_command(req: MPCRequest) -> None:
     last = _vec(req.last_command, 3, "last_command")
     if not np.isfinite(last).all():
         raise InvalidInput("last_command must be finite", field="last_command")
+
+
+def _check_command_bounds(req: MPCRequest) -> None:
     lo, hi = _vec(req.u_min, 3, "u_min"), _vec(req.u_max, 3, "u_max")
     if not (np.isfinite(lo).all() and np.isfinite(hi).all()):
         raise InvalidInput("command bounds must be finite", field="u_min")
@@ -178,6 +181,9 @@ def _check_iterations(req: MPCRequest) -> None:
         tr = _vec(req.trust_region, 3, "trust_region")
         if not (np.isfinite(tr) & (tr > 0)).all():
             raise InvalidInput("trust_region must be 3 numbers > 0", field="trust_region")
+
+
+def _check_warm_start(req: MPCRequest) -> None:
     if req.warm_start is not None:
         w = np.asarray(req.warm_start, dtype=np.float64)
         if w.ndim != 2 or w.shape[1] != 3 or w.shape[0] < 1 or not np.isfinite(w).all():
@@ -200,13 +206,20 @@ def _check_solver(req: MPCRequest) -> None:
 
 #: the checks of :func:`validate_request`, in the order the first bad field is reported
 _CHECKS = (_check_model, _check_state, _check_reference, _check_horizon_and_speed,
-           _check_footprint_and_obstacles, _check_commands, _check_weights, _check_iterations,
-           _check_solver)
+           _check_footprint_and_obstacles, _check_last_command, _check_command_bounds,
+           _check_weights, _check_iterations, _check_warm_start, _check_solver)
+#: the checks of the fields an MPC session changes at every tick (:data:`TICK_FIELDS`)
+_TICK_CHECKS = (_check_state, _check_reference, _check_last_command, _check_warm_start)
+#: the request fields a session's ticks differ in; every other field is the same at each tick
+TICK_FIELDS = ("state", "reference", "last_command", "warm_start")
 
 
-def validate_request(req: MPCRequest) -> None:
-    """Raise InvalidInput naming the first bad field of ``req``."""
-    for check in _CHECKS:
+def validate_request(req: MPCRequest, *, constants_checked: bool = False) -> None:
+    """Raise InvalidInput naming the first bad field of ``req``. ``constants_checked``: every
+    field but :data:`TICK_FIELDS` is known to be valid (a session's earlier tick passed with
+    the same ones), so only those are checked; issue 16: the other checks were ~6 % of a
+    solve, at every tick, of fields that never change."""
+    for check in _TICK_CHECKS if constants_checked else _CHECKS:
         check(req)
 
 
@@ -497,7 +510,7 @@ def run_iterations(ctx: Context, step: StepFn) -> tuple[Iterate | None, int, str
 
 # --------------------------------------------------------------------------- entry point
 
-def solve_mpc(req: MPCRequest) -> MPCResult:
+def solve_mpc(req: MPCRequest, *, constants_checked: bool = False) -> MPCResult:
     """Solve one MPC problem (paper section IV-B); see the module docstring for the method.
 
     Raises InvalidInput (naming the field) for a malformed request, never for an infeasible
@@ -505,7 +518,7 @@ def solve_mpc(req: MPCRequest) -> MPCResult:
     commands).
     """
     t0 = time.perf_counter()
-    validate_request(req)
+    validate_request(req, constants_checked=constants_checked)
     ctx = build_context(req, t0)
     step: StepFn = nlp_step if req.solver == "ipopt" else qp_step
     best, iterations, message, relaxed = run_iterations(ctx, step)

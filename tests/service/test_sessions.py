@@ -296,3 +296,44 @@ def test_a_slow_step_sends_the_next_one_to_a_thread(model: DynamicsModel) -> Non
     z = zero.create(_config(model), start=START)
     zero.step(z.id, _state(*START))
     assert zero.try_step_now(z.id, _state(*START)) is None
+
+
+def test_later_ticks_check_only_the_tick_fields(model: DynamicsModel,
+                                                monkeypatch: pytest.MonkeyPatch) -> None:
+    """A session's first tick validates the whole MPC request; later ticks only the fields a
+    tick changes (what begin_tick returns is controller.TICK_FIELDS), with the same answers;
+    a bad tick field is still refused naming it."""
+    from service.errors import InvalidInput
+    from service.mpc import controller
+
+    calls: list[str] = []
+
+    def counted(check: Any) -> Any:
+        def run(req: Any) -> None:
+            calls.append(check.__name__)
+            check(req)
+        run.__name__ = check.__name__
+        return run
+
+    monkeypatch.setattr(controller, "_CHECKS", tuple(counted(c) for c in controller._CHECKS))
+    monkeypatch.setattr(controller, "_TICK_CHECKS",
+                        tuple(counted(c) for c in controller._TICK_CHECKS))
+    mgr, ref = SessionManager(4, 60.0), SessionManager(4, 60.0)
+    s, r = mgr.create(_config(model), start=START), ref.create(_config(model), start=START)
+    assert set(mgr.begin_tick(mgr.get(s.id), _state(*START))) <= set(controller.TICK_FIELDS)
+    mgr.get(s.id).progress = 0
+    first = mgr.step(s.id, _state(*START))
+    assert "_check_weights" in calls and "_check_footprint_and_obstacles" in calls
+    calls.clear()
+    second = mgr.step(s.id, _state(0.6, 1.5))
+    assert calls == [c.__name__ for c in controller._TICK_CHECKS]
+    # the same answers as a manager whose every tick is validated in full
+    ref.get(r.id).constants_checked = False
+    np.testing.assert_array_equal(first.result.commands,
+                                  ref.step(r.id, _state(*START)).result.commands)
+    ref.get(r.id).constants_checked = False
+    np.testing.assert_array_equal(second.result.commands,
+                                  ref.step(r.id, _state(0.6, 1.5)).result.commands)
+    with pytest.raises(InvalidInput) as e:
+        mgr.step(s.id, np.array([0.6, 1.5, np.inf, 0.0, 0.0, 0.0, np.nan]))
+    assert e.value.field == "state"

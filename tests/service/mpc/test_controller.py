@@ -7,7 +7,7 @@ from service.errors import InvalidInput
 from service.geometry import Circle, Segment, signed_distance
 from service.koopman.spec import MODEL_KINDS
 from service.mpc.constraints import ObstacleField
-from service.mpc.controller import near_wall_scale, solve_mpc
+from service.mpc.controller import TICK_FIELDS, near_wall_scale, solve_mpc, validate_request
 from service.mpc.problem import NO_OBSTACLE_CLEARANCE, STATUSES, FootprintCircle, MPCRequest
 from service.mpc.solvers import SOLVERS
 from tests.service.mpc.models import fitted
@@ -209,6 +209,37 @@ def test_bad_requests_name_the_field(koopman, change: dict, field: str) -> None:
     with pytest.raises(InvalidInput) as e:
         solve_mpc(replace(base, **change))
     assert e.value.field == field
+
+
+@pytest.mark.parametrize(("change", "field"), [
+    ({"state": np.array([0, 0, np.inf, 0, 0, 0, 0.0])}, "state"),
+    ({"state": np.array([0, 0, 0, 0, 0, 0, np.nan])}, "state.phase"),
+    ({"reference": np.zeros((0, 2))}, "reference"),
+    ({"last_command": np.array([0.0, np.nan, 0.0])}, "last_command"),
+    ({"warm_start": np.full((4, 2), 0.0)}, "warm_start"),
+])
+def test_tick_fields_are_checked_when_the_constants_were(koopman, change: dict,
+                                                         field: str) -> None:
+    """A session's later ticks (constants_checked) still have their own fields checked."""
+    base = MPCRequest(model=koopman, state=np.zeros(7), reference=np.array([[1.0, 0.0]]))
+    assert set(change) <= set(TICK_FIELDS)
+    with pytest.raises(InvalidInput) as e:
+        solve_mpc(replace(base, **change), constants_checked=True)
+    assert e.value.field == field
+
+
+def test_constants_checked_skips_the_constant_fields_only(koopman) -> None:
+    """What ``constants_checked`` skips is exactly the checks of the non-tick fields: a bad
+    constant passes unseen (the caller vouched for it), and the tick checks alone name the
+    same first bad tick field as the full validation does."""
+    base = MPCRequest(model=koopman, state=np.zeros(7), reference=np.array([[1.0, 0.0]]))
+    bad_constant = replace(base, weight_pos=-1.0)
+    with pytest.raises(InvalidInput, match="weight_pos"):
+        validate_request(bad_constant)
+    validate_request(bad_constant, constants_checked=True)
+    good = solve_mpc(base)
+    again = solve_mpc(base, constants_checked=True)
+    np.testing.assert_array_equal(good.commands, again.commands)
 
 
 @pytest.mark.parametrize("kind", ["koopman", "se2_koopman"])
