@@ -257,6 +257,8 @@ class ObstacleField:
         prev = np.where(knot, p - step, 0)
         gam = np.where(knot, self.gamma, 0.0)
         thr = np.where(knot, self.prune, self.subknot_prune)
+        for a in (prev, gam, thr):
+            a.flags.writeable = False  # shared by every use in this solve
         self._point_cache[n_points] = (prev, gam, thr)
         return prev, gam, thr
 

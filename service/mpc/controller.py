@@ -217,8 +217,8 @@ TICK_FIELDS = ("state", "reference", "last_command", "warm_start")
 def validate_request(req: MPCRequest, *, constants_checked: bool = False) -> None:
     """Raise InvalidInput naming the first bad field of ``req``. ``constants_checked``: every
     field but :data:`TICK_FIELDS` is known to be valid (a session's earlier tick passed with
-    the same ones), so only those are checked; issue 16: the other checks were ~6 % of a
-    solve, at every tick, of fields that never change."""
+    the same ones), so only those are checked; issue 16: the other checks were 2-8 % of a
+    solve (58 of 69 us), at every tick, of fields that never change."""
     for check in _TICK_CHECKS if constants_checked else _CHECKS:
         check(req)
 
