@@ -397,9 +397,7 @@ class SessionManager:
                 answer = await pool.solve(session.id, lambda: (cfg.model_id,
                                                                self.static_request(cfg)), tick)
             if answer is None:
-                answer = timed_solve(self.static_request(cfg), tick,
-                                     constants_checked=session.constants_checked)
-                session.constants_checked = True
+                answer = self._solve_here(session, tick)
             self._note_solve(answer[1])
             return self.end_tick(session, state, answer[0], answer[1])
         finally:
@@ -439,10 +437,16 @@ class SessionManager:
         one session: its lock here, a compare-and-set in Redis for a cluster)."""
         state = np.asarray(state, dtype=np.float64)
         tick = self.begin_tick(session, state)
-        result, solve_s = timed_solve(self.static_request(session.config), tick,
-                                      constants_checked=session.constants_checked)
-        session.constants_checked = True
+        result, solve_s = self._solve_here(session, tick)
         return self.end_tick(session, state, result, solve_s)
+
+    def _solve_here(self, session: Session, tick: dict[str, Any]) -> tuple[MPCResult, float]:
+        """:func:`timed_solve` of ``tick`` in this process; the session's constant fields are
+        validated on its first solve here only (``Session.constants_checked``)."""
+        answer = timed_solve(self.static_request(session.config), tick,
+                             constants_checked=session.constants_checked)
+        session.constants_checked = True
+        return answer
 
     def begin_tick(self, session: Session, state: FloatArray) -> dict[str, Any]:
         """First half of :meth:`advance`: plans if the session has no path yet, moves the

@@ -112,15 +112,13 @@ def serve(sock: socket.socket) -> None:
         if op == "open":
             _, key, model_id, kw = msg
             if key in model_of:  # opened again (the server lost track): drop the old copy
-                _release(key, fields, models, users, model_of)
+                _release(key, fields, models, users, model_of, checked)
             kw["model"] = models.setdefault(model_id, kw["model"])
             users[model_id] = users.get(model_id, 0) + 1
             model_of[key] = model_id
             fields[key] = kw
-            checked.discard(key)
         elif op == "drop":
-            _release(msg[1], fields, models, users, model_of)
-            checked.discard(msg[1])
+            _release(msg[1], fields, models, users, model_of, checked)
         elif op == "solve":
             _, key, tick = msg
             reply: tuple[Any, ...]
@@ -140,8 +138,11 @@ def serve(sock: socket.socket) -> None:
 
 
 def _release(key: str, fields: dict[str, dict[str, Any]], models: dict[str, Any],
-             users: dict[str, int], model_of: dict[str, str]) -> None:
+             users: dict[str, int], model_of: dict[str, str], checked: set[str]) -> None:
+    """Forget session ``key``: its fields, its validation mark, its hold on its model (a
+    model no session holds is dropped). ``checked`` only ever holds keys of ``fields``."""
     fields.pop(key, None)
+    checked.discard(key)
     model_id = model_of.pop(key, None)
     if model_id is not None:
         users[model_id] -= 1
